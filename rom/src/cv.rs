@@ -1,0 +1,1 @@
+//! cv (in progress).

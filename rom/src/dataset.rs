@@ -1,0 +1,747 @@
+//! The binned DEM run: state, input and output spaces of the DE-ROM method.
+//!
+//! A [`Dataset`] holds, for every sample (DEM frame, normally 0.1 s apart), the inputs
+//! `X = (previous rpm, rpm, time since the last rpm change)` and, per mesh cell, the particle
+//! count of each material and the mean and variance of the particle velocity
+//! `u = (u_x, u_y, u_z)` in m/s (variances in m²/s², the granular temperature per axis).
+//! The state space `Z` of the seed paper is the cell-averaged velocity; the output `Y` is the
+//! RSD of the material-1 fraction over the cells holding more than `rsd_min_particles`
+//! particles (Eq. 8):
+//!
+//! ```text
+//! RSD = σ / C̄,   σ = sqrt( Σ_i (C_i − C̄)² / (N − 1) ),   C_i = n1_i / (n1_i + n2_i)
+//! ```
+//!
+//! # On-disk format, version 1 (`.drds`)
+//! ```text
+//! bytes 0..8    magic  b"DEROMDS\n"
+//! bytes 8..12   format version, u32 little-endian (= 1)
+//! bytes 12..    one gzip stream holding:
+//!   u64 LE      length L of the JSON header
+//!   L bytes     JSON header ([`Header`]: name, mesh, thresholds, campaigns, samples)
+//!   records     n_samples x n_cells cell records, sample-major, cell index
+//!               c = ix·ny·nz + iy·nz + iz (ix axial), each 32 bytes:
+//!               u32 n_material1, u32 n_material2, f32 mean u_x, u_y, u_z (m/s),
+//!               f32 var u_x, u_y, u_z (m²/s²)
+//!   exits       Σ campaigns' n_exits records, each 24 bytes: f64 entry time (s),
+//!               f64 exit time (s), u32 material (1 or 2), u32 campaign index
+//! ```
+//! Cells with no particles carry zero mean and variance. Readers never allocate from a
+//! count in the file before the bytes are there: records are read one at a time.
+
+use std::collections::BTreeMap;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, RomError};
+
+/// File magic of a dataset.
+pub const MAGIC: &[u8; 8] = b"DEROMDS\n";
+/// The dataset format version this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+/// Largest JSON header accepted (bytes); a bigger claim is refused before allocating.
+pub const MAX_HEADER_BYTES: u64 = 256 << 20;
+/// Default Eq. 8 threshold: cells with more than this many particles enter the RSD.
+pub const DEFAULT_RSD_MIN_PARTICLES: u32 = 30;
+/// Default state-space mask: cells with fewer than this many particles are masked.
+pub const DEFAULT_MASK_MIN_PARTICLES: u32 = 10;
+
+/// A regular box mesh cut from the blender geometry; x is the blender axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Mesh {
+    /// Geometry the mesh was cut from (`periodic-section`, `full-blender`, ...).
+    pub geometry: String,
+    /// Axial slices.
+    pub nx: usize,
+    /// Cells along y.
+    pub ny: usize,
+    /// Cells along z (vertical).
+    pub nz: usize,
+    /// Lower corner of the box (m).
+    pub lo: [f64; 3],
+    /// Upper corner of the box (m).
+    pub hi: [f64; 3],
+    /// Whether x is periodic (positions are wrapped modulo the length when binned).
+    pub periodic_x: bool,
+}
+
+impl Mesh {
+    /// Number of cells, `nx · ny · nz`.
+    pub fn n_cells(&self) -> usize {
+        self.nx * self.ny * self.nz
+    }
+
+    /// Flat cell index `ix·ny·nz + iy·nz + iz`.
+    pub fn index(&self, ix: usize, iy: usize, iz: usize) -> usize {
+        (ix * self.ny + iy) * self.nz + iz
+    }
+
+    /// `(ix, iy, iz)` of a flat cell index.
+    pub fn coords(&self, c: usize) -> (usize, usize, usize) {
+        (
+            c / (self.ny * self.nz),
+            (c / self.nz) % self.ny,
+            c % self.nz,
+        )
+    }
+
+    /// Cell edge lengths `(dx, dy, dz)` in m.
+    pub fn spacing(&self) -> [f64; 3] {
+        [
+            (self.hi[0] - self.lo[0]) / self.nx as f64,
+            (self.hi[1] - self.lo[1]) / self.ny as f64,
+            (self.hi[2] - self.lo[2]) / self.nz as f64,
+        ]
+    }
+
+    /// The cell holding point `p` (m), or `None` outside the box. Periodic x is wrapped.
+    pub fn locate(&self, p: [f64; 3]) -> Option<usize> {
+        let d = self.spacing();
+        let mut idx = [0usize; 3];
+        let n = [self.nx, self.ny, self.nz];
+        for k in 0..3 {
+            let mut q = p[k] - self.lo[k];
+            if k == 0 && self.periodic_x {
+                let len = self.hi[0] - self.lo[0];
+                q = q.rem_euclid(len);
+            }
+            if !q.is_finite() || q < 0.0 {
+                return None;
+            }
+            let i = (q / d[k]).floor() as usize;
+            // A point exactly on the upper face belongs to the last cell.
+            idx[k] = if i == n[k] && q <= d[k] * n[k] as f64 {
+                n[k] - 1
+            } else {
+                i
+            };
+            if idx[k] >= n[k] {
+                return None;
+            }
+        }
+        Some(self.index(idx[0], idx[1], idx[2]))
+    }
+
+    fn check(&self, path: &Path) -> Result<()> {
+        if self.nx == 0 || self.ny == 0 || self.nz == 0 {
+            return Err(RomError::format(
+                path,
+                "mesh",
+                "every dimension needs at least one cell",
+            ));
+        }
+        if self.n_cells() > 1 << 24 {
+            return Err(RomError::format(path, "mesh", "more than 2^24 cells"));
+        }
+        for k in 0..3 {
+            if !(self.lo[k].is_finite() && self.hi[k].is_finite() && self.hi[k] > self.lo[k]) {
+                return Err(RomError::format(
+                    path,
+                    "mesh.lo/hi",
+                    format!("axis {k}: need finite lo < hi"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One step of an rpm schedule: from `t_s` on, the blades turn at `rpm` (or ramp linearly to
+/// the next step's rpm when `ramp` is set).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleStep {
+    /// Start time (s).
+    pub t_s: f64,
+    /// Blade speed (rpm).
+    pub rpm: f64,
+    /// Ramp linearly to the next step instead of holding.
+    #[serde(default)]
+    pub ramp: bool,
+}
+
+/// Where a campaign's data came from.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// DEM engine (`LIGGGHTS-PUBLIC`).
+    pub engine: String,
+    /// Engine version string as the engine printed it.
+    pub engine_version: String,
+    /// Deck file, relative to the repository.
+    pub deck: String,
+    /// SHA-256 of the deck file.
+    pub deck_sha256: String,
+    /// Geometry and material parameters (SI units, names as in the deck).
+    pub parameters: BTreeMap<String, f64>,
+    /// The rpm schedule the deck ran.
+    pub schedule: Vec<ScheduleStep>,
+    /// Seed of the schedule and the particle insertion.
+    pub seed: Option<u64>,
+    /// DEM time step (s).
+    pub dt_s: f64,
+    /// Largest number of particles present.
+    pub n_particles: u64,
+    /// Wall time of the DEM run (s).
+    pub wall_time_s: f64,
+    /// Command line that ran it.
+    pub command: String,
+    /// Free text: what the run cannot represent, how materials were loaded.
+    pub notes: String,
+}
+
+/// Continuous feed of a full-blender campaign.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Feed {
+    /// Particles per second entering the blender.
+    pub rate_per_s: f64,
+    /// Fraction of material 1 in the feed.
+    pub material1_fraction: f64,
+}
+
+/// One DEM run: a sequence of samples with its own provenance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Campaign {
+    /// Short name (`case1`, `full-a`).
+    pub name: String,
+    /// Where the data came from.
+    pub provenance: Provenance,
+    /// Continuous feed, if any.
+    pub feed: Option<Feed>,
+    /// Number of particle exit records of this campaign.
+    pub n_exits: u64,
+}
+
+/// Particles leaving through the outlet during the sampling interval that ends at a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutletSample {
+    /// Particles of material 1 and material 2 that left.
+    pub count: [u32; 2],
+}
+
+/// Per-sample inputs and scalars.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SampleMeta {
+    /// Simulated time (s) in its campaign.
+    pub t_s: f64,
+    /// Blade speed (rpm).
+    pub rpm: f64,
+    /// Blade speed before the last change (rpm); equal to `rpm` in the first segment.
+    pub prev_rpm: f64,
+    /// Time since the last rpm change (s).
+    pub t_since_change_s: f64,
+    /// Index into [`Dataset::campaigns`].
+    pub campaign: u32,
+    /// Outflow during the interval ending here (full blender only).
+    pub outlet: Option<OutletSample>,
+}
+
+/// Statistics of one cell in one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CellStats {
+    /// Particles of material 1 and material 2.
+    pub count: [u32; 2],
+    /// Mean velocity (m/s).
+    pub mean_u: [f32; 3],
+    /// Velocity variance (m²/s²), population form.
+    pub var_u: [f32; 3],
+}
+
+impl CellStats {
+    /// Total particle count.
+    pub fn total(&self) -> u32 {
+        self.count[0] + self.count[1]
+    }
+}
+
+/// A particle's passage through a full blender.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExitRecord {
+    /// First time the particle was seen (s).
+    pub entry_s: f64,
+    /// Time it crossed the outlet (s).
+    pub exit_s: f64,
+    /// Material (1 or 2).
+    pub material: u32,
+    /// Index into [`Dataset::campaigns`].
+    pub campaign: u32,
+}
+
+/// A run of constant rpm inside one campaign: samples `start..end`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    /// First sample.
+    pub start: usize,
+    /// One past the last sample.
+    pub end: usize,
+    /// Blade speed (rpm).
+    pub rpm: f64,
+    /// Blade speed before (rpm).
+    pub prev_rpm: f64,
+    /// Campaign index.
+    pub campaign: u32,
+}
+
+/// The JSON header of the on-disk format.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Header {
+    /// Always `derom-dataset`.
+    pub format: String,
+    /// Dataset name.
+    pub name: String,
+    /// The mesh.
+    pub mesh: Mesh,
+    /// Nominal sampling interval (s).
+    pub sample_interval_s: f64,
+    /// Eq. 8 threshold.
+    pub rsd_min_particles: u32,
+    /// State-space mask threshold.
+    pub mask_min_particles: u32,
+    /// Campaigns.
+    pub campaigns: Vec<Campaign>,
+    /// Samples in order.
+    pub samples: Vec<SampleMeta>,
+}
+
+/// A binned DEM run (one or more campaigns on one mesh).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// Dataset name.
+    pub name: String,
+    /// The mesh.
+    pub mesh: Mesh,
+    /// Nominal sampling interval (s).
+    pub sample_interval_s: f64,
+    /// Eq. 8 threshold: cells with more than this many particles enter the RSD.
+    pub rsd_min_particles: u32,
+    /// Cells with fewer than this many particles are masked in the state space.
+    pub mask_min_particles: u32,
+    /// Campaigns.
+    pub campaigns: Vec<Campaign>,
+    /// Samples in order (campaign by campaign).
+    pub samples: Vec<SampleMeta>,
+    /// `n_samples · n_cells` cell statistics, sample-major.
+    pub cells: Vec<CellStats>,
+    /// Particle passages (full blender).
+    pub exits: Vec<ExitRecord>,
+}
+
+/// Which velocity component.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Component {
+    /// Axial.
+    Ux = 0,
+    /// Horizontal, across the axis.
+    Uy = 1,
+    /// Vertical.
+    Uz = 2,
+}
+
+impl Component {
+    /// The three components in order.
+    pub const ALL: [Component; 3] = [Component::Ux, Component::Uy, Component::Uz];
+
+    /// `u_x`, `u_y`, `u_z`.
+    pub fn name(self) -> &'static str {
+        ["u_x", "u_y", "u_z"][self as usize]
+    }
+}
+
+impl Dataset {
+    /// Number of cells.
+    pub fn n_cells(&self) -> usize {
+        self.mesh.n_cells()
+    }
+
+    /// Number of samples.
+    pub fn n_samples(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// The cells of sample `s`.
+    pub fn sample_cells(&self, s: usize) -> &[CellStats] {
+        let n = self.n_cells();
+        &self.cells[s * n..(s + 1) * n]
+    }
+
+    /// Runs of constant rpm, never crossing a campaign boundary.
+    pub fn segments(&self) -> Vec<Segment> {
+        let mut out: Vec<Segment> = Vec::new();
+        for (i, s) in self.samples.iter().enumerate() {
+            let same = out.last().is_some_and(|g| {
+                g.end == i
+                    && g.campaign == s.campaign
+                    && g.rpm.to_bits() == s.rpm.to_bits()
+                    && s.t_since_change_s > 0.0
+            });
+            match out.last_mut() {
+                Some(g) if same => g.end = i + 1,
+                _ => out.push(Segment {
+                    start: i,
+                    end: i + 1,
+                    rpm: s.rpm,
+                    prev_rpm: s.prev_rpm,
+                    campaign: s.campaign,
+                }),
+            }
+        }
+        out
+    }
+
+    /// Segment index of every sample.
+    pub fn segment_of_sample(&self) -> Vec<usize> {
+        let mut out = vec![0; self.n_samples()];
+        for (g, seg) in self.segments().iter().enumerate() {
+            out[seg.start..seg.end].fill(g);
+        }
+        out
+    }
+
+    /// Eq. 8 RSD of the material-1 fraction over `cells` holding more than `min_particles`.
+    /// `None` when fewer than two cells qualify or the mean fraction is zero.
+    pub fn rsd_of(cells: &[CellStats], min_particles: u32) -> Option<f64> {
+        let mut n = 0usize;
+        let mut sum = 0.0;
+        let mut sum2 = 0.0;
+        for c in cells.iter().filter(|c| c.total() > min_particles) {
+            let f = f64::from(c.count[0]) / f64::from(c.total());
+            n += 1;
+            sum += f;
+            sum2 += f * f;
+        }
+        if n < 2 {
+            return None;
+        }
+        let mean = sum / n as f64;
+        if mean <= 0.0 {
+            return None;
+        }
+        let var = ((sum2 - n as f64 * mean * mean) / (n as f64 - 1.0)).max(0.0);
+        Some(var.sqrt() / mean)
+    }
+
+    /// Per-sample RSD (Eq. 8) over all cells with the given threshold.
+    pub fn rsd_series(&self, min_particles: u32) -> Vec<Option<f64>> {
+        (0..self.n_samples())
+            .map(|s| Self::rsd_of(self.sample_cells(s), min_particles))
+            .collect()
+    }
+
+    /// Per-sample RSD over the cells of axial slice `ix` only (the outlet slice of a full
+    /// blender is `nx − 1`).
+    pub fn slice_rsd_series(&self, ix: usize, min_particles: u32) -> Vec<Option<f64>> {
+        let per = self.mesh.ny * self.mesh.nz;
+        (0..self.n_samples())
+            .map(|s| {
+                let cells = self.sample_cells(s);
+                cells
+                    .get(ix * per..(ix + 1) * per)
+                    .and_then(|c| Self::rsd_of(c, min_particles))
+            })
+            .collect()
+    }
+
+    /// The `n_samples × n_cells` matrix of mean velocity component `comp` (m/s), row-major.
+    pub fn velocity(&self, comp: Component) -> Vec<f64> {
+        self.cells
+            .iter()
+            .map(|c| f64::from(c.mean_u[comp as usize]))
+            .collect()
+    }
+
+    /// Per-cell particle totals, `n_samples × n_cells`, row-major.
+    pub fn totals(&self) -> Vec<u32> {
+        self.cells.iter().map(CellStats::total).collect()
+    }
+
+    /// The header of this dataset (everything but the records).
+    pub fn header(&self) -> Header {
+        Header {
+            format: "derom-dataset".into(),
+            name: self.name.clone(),
+            mesh: self.mesh.clone(),
+            sample_interval_s: self.sample_interval_s,
+            rsd_min_particles: self.rsd_min_particles,
+            mask_min_particles: self.mask_min_particles,
+            campaigns: self.campaigns.clone(),
+            samples: self.samples.clone(),
+        }
+    }
+
+    /// Check every invariant the downstream code relies on; `path` names the source in errors.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        self.mesh.check(path)?;
+        let n = self.n_cells();
+        if self.cells.len() != self.samples.len() * n {
+            return Err(RomError::format(
+                path,
+                "cells",
+                format!(
+                    "{} cell records for {} samples x {n} cells",
+                    self.cells.len(),
+                    self.samples.len()
+                ),
+            ));
+        }
+        if !(self.sample_interval_s.is_finite() && self.sample_interval_s > 0.0) {
+            return Err(RomError::format(
+                path,
+                "sample_interval_s",
+                "must be finite and > 0",
+            ));
+        }
+        let exits_total: u64 = self.campaigns.iter().map(|c| c.n_exits).sum();
+        if exits_total != self.exits.len() as u64 {
+            return Err(RomError::format(
+                path,
+                "exits",
+                "count differs from campaigns' n_exits",
+            ));
+        }
+        for (i, s) in self.samples.iter().enumerate() {
+            let f = |field: &str| format!("samples[{i}].{field}");
+            if s.campaign as usize >= self.campaigns.len() {
+                return Err(RomError::format(path, f("campaign"), "no such campaign"));
+            }
+            for (name, v) in [
+                ("t_s", s.t_s),
+                ("rpm", s.rpm),
+                ("prev_rpm", s.prev_rpm),
+                ("t_since_change_s", s.t_since_change_s),
+            ] {
+                if !v.is_finite() {
+                    return Err(RomError::format(
+                        path,
+                        f(name),
+                        format!("non-finite value {v}"),
+                    ));
+                }
+            }
+            if s.rpm < 0.0 || s.prev_rpm < 0.0 || s.t_since_change_s < 0.0 {
+                return Err(RomError::format(
+                    path,
+                    f("rpm"),
+                    "rpm and time since change must be >= 0",
+                ));
+            }
+            if i > 0 {
+                let p = &self.samples[i - 1];
+                if p.campaign == s.campaign && s.t_s <= p.t_s {
+                    return Err(RomError::format(
+                        path,
+                        f("t_s"),
+                        format!("time {} not after {}", s.t_s, p.t_s),
+                    ));
+                }
+                if p.campaign > s.campaign {
+                    return Err(RomError::format(
+                        path,
+                        f("campaign"),
+                        "campaigns out of order",
+                    ));
+                }
+            }
+        }
+        for (k, c) in self.cells.iter().enumerate() {
+            if c.mean_u
+                .iter()
+                .chain(c.var_u.iter())
+                .any(|v| !v.is_finite())
+            {
+                return Err(RomError::format(
+                    path,
+                    format!("cells[sample {}, cell {}]", k / n.max(1), k % n.max(1)),
+                    "non-finite velocity statistic",
+                ));
+            }
+            if c.var_u.iter().any(|v| *v < 0.0) {
+                return Err(RomError::format(
+                    path,
+                    format!("cells[{k}]"),
+                    "negative variance",
+                ));
+            }
+        }
+        for (k, e) in self.exits.iter().enumerate() {
+            if !(e.entry_s.is_finite() && e.exit_s.is_finite())
+                || e.exit_s < e.entry_s
+                || e.campaign as usize >= self.campaigns.len()
+            {
+                return Err(RomError::format(
+                    path,
+                    format!("exits[{k}]"),
+                    "bad exit record",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Write atomically: to `path.tmp`, then rename.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        self.validate(path)?;
+        crate::io::write_atomic(path, |w| self.write_to(w))
+    }
+
+    fn write_to(&self, w: &mut dyn Write) -> std::io::Result<()> {
+        w.write_all(MAGIC)?;
+        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
+        let mut gz = flate2::write::GzEncoder::new(BufWriter::new(w), flate2::Compression::new(6));
+        let header = serde_json::to_vec(&self.header()).map_err(std::io::Error::other)?;
+        gz.write_all(&(header.len() as u64).to_le_bytes())?;
+        gz.write_all(&header)?;
+        let mut rec = [0u8; 32];
+        for c in &self.cells {
+            rec[0..4].copy_from_slice(&c.count[0].to_le_bytes());
+            rec[4..8].copy_from_slice(&c.count[1].to_le_bytes());
+            for k in 0..3 {
+                rec[8 + 4 * k..12 + 4 * k].copy_from_slice(&c.mean_u[k].to_le_bytes());
+                rec[20 + 4 * k..24 + 4 * k].copy_from_slice(&c.var_u[k].to_le_bytes());
+            }
+            gz.write_all(&rec)?;
+        }
+        let mut rec = [0u8; 24];
+        for e in &self.exits {
+            rec[0..8].copy_from_slice(&e.entry_s.to_le_bytes());
+            rec[8..16].copy_from_slice(&e.exit_s.to_le_bytes());
+            rec[16..20].copy_from_slice(&e.material.to_le_bytes());
+            rec[20..24].copy_from_slice(&e.campaign.to_le_bytes());
+            gz.write_all(&rec)?;
+        }
+        gz.finish()?.flush()
+    }
+
+    /// Read and validate a dataset file.
+    pub fn read(path: &Path) -> Result<Dataset> {
+        let f = std::fs::File::open(path).map_err(|e| RomError::io(path, e))?;
+        Self::read_from(BufReader::new(f), path)
+    }
+
+    /// Read and validate a dataset from any reader; `path` names it in errors.
+    pub fn read_from(mut r: impl Read, path: &Path) -> Result<Dataset> {
+        let fmt = |field: &str, msg: String| RomError::format(path, field, msg);
+        let mut head = [0u8; 12];
+        r.read_exact(&mut head)
+            .map_err(|e| fmt("magic", format!("cannot read the 12-byte preamble: {e}")))?;
+        if &head[0..8] != MAGIC {
+            return Err(fmt("magic", "not a derom dataset (bad magic)".into()));
+        }
+        let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
+        if version != FORMAT_VERSION {
+            return Err(RomError::Version {
+                path: path.into(),
+                found: version,
+                expected: FORMAT_VERSION,
+            });
+        }
+        let mut gz = BufReader::new(flate2::read::GzDecoder::new(r));
+        let mut len = [0u8; 8];
+        gz.read_exact(&mut len)
+            .map_err(|e| fmt("header length", e.to_string()))?;
+        let len = u64::from_le_bytes(len);
+        if len > MAX_HEADER_BYTES {
+            return Err(fmt(
+                "header length",
+                format!("{len} bytes exceeds the {MAX_HEADER_BYTES}-byte limit"),
+            ));
+        }
+        let mut json = Vec::new();
+        (&mut gz)
+            .take(len)
+            .read_to_end(&mut json)
+            .map_err(|e| fmt("header", e.to_string()))?;
+        if json.len() as u64 != len {
+            return Err(fmt(
+                "header",
+                format!("file ends after {} of {len} header bytes", json.len()),
+            ));
+        }
+        let h: Header = serde_json::from_slice(&json).map_err(|e| fmt("header", e.to_string()))?;
+        if h.format != "derom-dataset" {
+            return Err(fmt(
+                "format",
+                format!("expected \"derom-dataset\", found {:?}", h.format),
+            ));
+        }
+        h.mesh.check(path)?;
+        let n_rec = h.samples.len() * h.mesh.n_cells();
+        let mut cells = Vec::new();
+        let mut rec = [0u8; 32];
+        let f32_at = |b: &[u8], o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+        let u32_at = |b: &[u8], o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+        for k in 0..n_rec {
+            gz.read_exact(&mut rec)
+                .map_err(|e| fmt("cells", format!("record {k} of {n_rec}: {e}")))?;
+            cells.push(CellStats {
+                count: [u32_at(&rec, 0), u32_at(&rec, 4)],
+                mean_u: [f32_at(&rec, 8), f32_at(&rec, 12), f32_at(&rec, 16)],
+                var_u: [f32_at(&rec, 20), f32_at(&rec, 24), f32_at(&rec, 28)],
+            });
+        }
+        let n_exits: u64 = h.campaigns.iter().map(|c| c.n_exits).sum();
+        let mut exits = Vec::new();
+        let mut rec = [0u8; 24];
+        for k in 0..n_exits {
+            gz.read_exact(&mut rec)
+                .map_err(|e| fmt("exits", format!("record {k} of {n_exits}: {e}")))?;
+            let f64_at = |o: usize| {
+                let mut b = [0u8; 8];
+                b.copy_from_slice(&rec[o..o + 8]);
+                f64::from_le_bytes(b)
+            };
+            exits.push(ExitRecord {
+                entry_s: f64_at(0),
+                exit_s: f64_at(8),
+                material: u32_at(&rec, 16),
+                campaign: u32_at(&rec, 20),
+            });
+        }
+        let mut rest = [0u8; 1];
+        match gz.read(&mut rest) {
+            Ok(0) => {}
+            Ok(_) => return Err(fmt("end", "trailing bytes after the last record".into())),
+            Err(e) => return Err(fmt("end", e.to_string())),
+        }
+        let ds = Dataset {
+            name: h.name,
+            mesh: h.mesh,
+            sample_interval_s: h.sample_interval_s,
+            rsd_min_particles: h.rsd_min_particles,
+            mask_min_particles: h.mask_min_particles,
+            campaigns: h.campaigns,
+            samples: h.samples,
+            cells,
+            exits,
+        };
+        ds.validate(path)?;
+        Ok(ds)
+    }
+}
+
+/// `(previous rpm, time since the last rpm change)` for each `(t_s, rpm)` sample of one
+/// campaign, when no schedule is at hand: a change happens at the first sample whose rpm
+/// differs from its predecessor's, and the time since change counts from that sample.
+/// The DEM ingest uses the schedule's own change times instead.
+pub fn history_from_rpm(times_s: &[f64], rpm: &[f64]) -> Vec<(f64, f64)> {
+    let mut out = Vec::with_capacity(times_s.len());
+    let mut t0 = times_s.first().copied().unwrap_or(0.0);
+    let mut prev = rpm.first().copied().unwrap_or(0.0);
+    let mut cur = prev;
+    for (i, (&t, &r)) in times_s.iter().zip(rpm).enumerate() {
+        if i > 0 && r.to_bits() != cur.to_bits() {
+            prev = cur;
+            cur = r;
+            t0 = t;
+        }
+        out.push((prev, t - t0));
+    }
+    out
+}

@@ -1,0 +1,1 @@
+//! Ordinary Kriging (in progress).

@@ -1,0 +1,30 @@
+//! # rom — the DE-ROM core
+//!
+//! Turns a binned DEM run ([`dataset::Dataset`]) into a reduced-order model of the blender's
+//! velocity field and mixing output, after Rogers, Hashemi & Ierapetritou (AIChE J. 60 (2014)
+//! 3184, "Discrete element reduced-order modeling of dynamic particulate systems"):
+//!
+//! 1. Savitzky–Golay smoothing in time within each constant-rpm segment ([`savgol`]);
+//! 2. PCA by thin SVD of each velocity component, `Z = T P' + ε` (Eq. 6) ([`pca`]);
+//! 3. ordinary Kriging from the inputs to every PC score and to the RSD (Eqs. 1–5) ([`kriging`]);
+//! 4. PLS of the RSD on the leading scores (Eq. 9) ([`pls`]);
+//! 5. reconstruction `Z_new = T_pred P'` (Eq. 7) ([`model`]);
+//! 6. k-fold and leave-one-segment-out cross-validation ([`cv`]).
+//!
+//! The `dem` module reads LIGGGHTS output and bins it into datasets.
+#![warn(missing_docs)]
+#![deny(clippy::float_cmp)]
+
+pub mod cv;
+pub mod dataset;
+pub mod dem;
+pub mod error;
+pub mod io;
+pub mod kriging;
+pub mod model;
+pub mod pca;
+pub mod pls;
+pub mod savgol;
+
+pub use dataset::{CellStats, Component, Dataset, Mesh};
+pub use error::{Result, RomError};

@@ -1,0 +1,1 @@
+//! pca (in progress).

@@ -1,0 +1,1 @@
+//! savgol (in progress).

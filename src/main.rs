@@ -1,0 +1,38 @@
+//! `derom`: dynamic reduced-order models of powder blenders from DEM data.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod dem_cmd;
+
+/// Dynamic reduced-order models of powder blenders from stored DEM results.
+#[derive(Parser)]
+#[command(name = "derom", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// DEM side: geometry, schedules, ingest of LIGGGHTS output.
+    Dem {
+        #[command(subcommand)]
+        cmd: dem_cmd::DemCmd,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Dem { cmd } => dem_cmd::run(cmd),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("derom: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
