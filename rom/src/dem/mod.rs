@@ -1,2 +1,3 @@
 //! DEM side: blender geometry (STL), rpm schedules, LIGGGHTS dump and outflow readers,
 //! binning onto the mesh, and ingest into a [`crate::Dataset`].
+pub mod schedule;

@@ -1,0 +1,121 @@
+//! Blade-speed schedules: steps and linear ramps, read from TOML.
+//!
+//! ```toml
+//! t_end_s = 76.0
+//! [[step]]
+//! t_s = 0.0
+//! rpm = 120.0
+//! [[step]]
+//! t_s = 4.0
+//! rpm = 44.0
+//! ramp = false   # true: ramp linearly from this step's rpm to the next step's
+//! ```
+//! Step `k` holds from `t_s[k]` to `t_s[k+1]` (the last to `t_end_s`). Times must be
+//! strictly increasing and rpm finite and non-negative.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::ScheduleStep;
+use crate::error::{Result, RomError};
+
+/// A validated rpm schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Schedule {
+    /// End of the schedule (s).
+    pub t_end_s: f64,
+    /// Steps in time order.
+    #[serde(rename = "step")]
+    pub steps: Vec<ScheduleStep>,
+}
+
+impl Schedule {
+    /// Parse and validate TOML text; `path` names the source in errors.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Schedule> {
+        let s: Schedule =
+            toml::from_str(text).map_err(|e| RomError::format(path, "schedule", e.to_string()))?;
+        s.validate(path)?;
+        Ok(s)
+    }
+
+    /// Read and validate a schedule file.
+    pub fn read(path: &Path) -> Result<Schedule> {
+        let text = std::fs::read_to_string(path).map_err(|e| RomError::io(path, e))?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Check ordering and values.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        if self.steps.is_empty() {
+            return Err(RomError::format(
+                path,
+                "step",
+                "a schedule needs at least one step",
+            ));
+        }
+        for (k, s) in self.steps.iter().enumerate() {
+            if !(s.t_s.is_finite() && s.rpm.is_finite() && s.rpm >= 0.0) {
+                return Err(RomError::format(
+                    path,
+                    format!("step[{k}]"),
+                    "t_s and rpm must be finite, rpm >= 0",
+                ));
+            }
+            if k > 0 && s.t_s <= self.steps[k - 1].t_s {
+                return Err(RomError::format(
+                    path,
+                    format!("step[{k}].t_s"),
+                    format!("{} is not after {}", s.t_s, self.steps[k - 1].t_s),
+                ));
+            }
+        }
+        if !(self.t_end_s.is_finite() && self.t_end_s > self.steps[self.steps.len() - 1].t_s) {
+            return Err(RomError::format(
+                path,
+                "t_end_s",
+                "must be after the last step",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Index of the step in force at `t` (the last with `t_s <= t`; 0 before the first).
+    pub fn step_index(&self, t: f64) -> usize {
+        self.steps.iter().rposition(|s| s.t_s <= t).unwrap_or(0)
+    }
+
+    /// Blade speed at time `t` (rpm), ramps interpolated.
+    pub fn rpm_at(&self, t: f64) -> f64 {
+        let k = self.step_index(t);
+        let s = &self.steps[k];
+        match self.steps.get(k + 1) {
+            Some(n) if s.ramp => {
+                s.rpm + (n.rpm - s.rpm) * ((t - s.t_s) / (n.t_s - s.t_s)).clamp(0.0, 1.0)
+            }
+            _ => s.rpm,
+        }
+    }
+
+    /// `(previous rpm, time since the last change)` at `t`: the change is the start of the
+    /// step in force; the previous rpm is the rpm just before it (the first step's own rpm
+    /// for the first step).
+    pub fn history_at(&self, t: f64) -> (f64, f64) {
+        let k = self.step_index(t);
+        let s = &self.steps[k];
+        let prev = if k == 0 {
+            s.rpm
+        } else {
+            self.rpm_at_end_of(k - 1)
+        };
+        (prev, (t - s.t_s).max(0.0))
+    }
+
+    fn rpm_at_end_of(&self, k: usize) -> f64 {
+        match (self.steps[k].ramp, self.steps.get(k + 1)) {
+            (true, Some(n)) => n.rpm,
+            _ => self.steps[k].rpm,
+        }
+    }
+}
