@@ -19,12 +19,14 @@ pub mod cv;
 pub mod dataset;
 pub mod dem;
 pub mod error;
+pub mod field;
 pub mod io;
 pub mod kriging;
 pub mod model;
 pub mod pca;
 pub mod pls;
 pub mod savgol;
+pub mod synthetic;
 
 pub use dataset::{CellStats, Component, Dataset, Mesh};
 pub use error::{Result, RomError};

@@ -1,1 +1,290 @@
-//! pca (in progress).
+//! Principal component analysis by thin SVD.
+//!
+//! For a state matrix `Z ∈ ℝ^{N×k}` (N samples, k cells), centred by the column means `z̄`
+//! (and optionally divided by the column standard deviations `s`), the thin SVD
+//! `Z_c = U Σ V'` gives scores `T = U Σ = Z_c V` and loadings `P = V`, so that
+//! `Z = T P' + ε` (seed paper, Eq. 6). Component `a` explains the fraction
+//! `σ_a² / Σ_b σ_b²` of the variance; the model keeps the fewest components whose cumulative
+//! fraction reaches the target (the paper's 95 %), or a fixed number. New states are
+//! projected with `T = (Z − z̄) P` and reconstructed with `Z = T P' + z̄` (Eq. 7).
+//!
+//! Columns with zero variance are not scaled (their scale is 1).
+
+use faer::{Mat, MatRef};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, RomError};
+
+/// How many components to keep.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Retain {
+    /// The fewest components whose cumulative explained variance reaches this fraction.
+    Variance(f64),
+    /// Exactly this many (capped at the rank bound `min(N, k)`).
+    Fixed(usize),
+}
+
+/// PCA settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PcaParams {
+    /// Components kept.
+    pub retain: Retain,
+    /// Divide each column by its standard deviation before the SVD.
+    pub unit_variance: bool,
+}
+
+impl PcaParams {
+    /// Keep components up to `fraction` of the variance, centring only.
+    pub fn variance(fraction: f64) -> Self {
+        PcaParams {
+            retain: Retain::Variance(fraction),
+            unit_variance: false,
+        }
+    }
+
+    /// Keep exactly `k` components, centring only.
+    pub fn fixed(k: usize) -> Self {
+        PcaParams {
+            retain: Retain::Fixed(k),
+            unit_variance: false,
+        }
+    }
+
+    /// Fit to the rows of `z` (N samples × k variables).
+    pub fn fit(&self, z: MatRef<'_, f64>) -> Result<Pca> {
+        let (n, k) = (z.nrows(), z.ncols());
+        if n < 2 {
+            return Err(RomError::TooFewSamples {
+                what: "PCA",
+                needed: 2,
+                found: n,
+            });
+        }
+        if k == 0 {
+            return Err(RomError::InvalidParameter {
+                name: "PCA",
+                msg: "no variables".into(),
+            });
+        }
+        for j in 0..k {
+            for i in 0..n {
+                if !z[(i, j)].is_finite() {
+                    return Err(RomError::NonFinite {
+                        what: "PCA input",
+                        index: i * k + j,
+                    });
+                }
+            }
+        }
+        let mean: Vec<f64> = (0..k)
+            .map(|j| (0..n).map(|i| z[(i, j)]).sum::<f64>() / n as f64)
+            .collect();
+        let scale: Vec<f64> = (0..k)
+            .map(|j| {
+                if !self.unit_variance {
+                    return 1.0;
+                }
+                let v =
+                    (0..n).map(|i| (z[(i, j)] - mean[j]).powi(2)).sum::<f64>() / (n as f64 - 1.0);
+                if v > 0.0 {
+                    v.sqrt()
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let zc = Mat::from_fn(n, k, |i, j| (z[(i, j)] - mean[j]) / scale[j]);
+        let svd = zc.thin_svd().map_err(|_| RomError::NoConvergence {
+            what: "PCA thin SVD",
+        })?;
+        let s: Vec<f64> = (0..n.min(k)).map(|a| svd.S()[a]).collect();
+        let total: f64 = s.iter().map(|v| v * v).sum();
+        let explained: Vec<f64> = s
+            .iter()
+            .map(|v| if total > 0.0 { v * v / total } else { 0.0 })
+            .collect();
+        let n_keep = match self.retain {
+            Retain::Fixed(c) => c.clamp(1, s.len()),
+            Retain::Variance(f) => {
+                if !(f > 0.0 && f <= 1.0) {
+                    return Err(RomError::InvalidParameter {
+                        name: "pca.variance",
+                        msg: format!("{f} is not in (0, 1]"),
+                    });
+                }
+                let mut cum = 0.0;
+                let mut c = 0;
+                for e in &explained {
+                    cum += e;
+                    c += 1;
+                    if cum >= f - 1e-12 {
+                        break;
+                    }
+                }
+                c.max(1)
+            }
+        };
+        let v = svd.V();
+        let loadings = Mat::from_fn(k, n_keep, |i, a| v[(i, a)]);
+        let score_var: Vec<f64> = s[..n_keep]
+            .iter()
+            .map(|v| v * v / (n as f64 - 1.0))
+            .collect();
+        Ok(Pca {
+            mean,
+            scale,
+            loadings,
+            singular_values: s,
+            explained,
+            score_var,
+        })
+    }
+}
+
+/// A fitted PCA model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Pca {
+    /// Column means `z̄`.
+    pub mean: Vec<f64>,
+    /// Column scales `s` (1 without unit-variance scaling).
+    pub scale: Vec<f64>,
+    /// Loadings `P` (k variables × α components), orthonormal columns.
+    #[serde(with = "crate::model::mat_serde")]
+    pub loadings: Mat<f64>,
+    /// All singular values of the centred (scaled) training matrix.
+    pub singular_values: Vec<f64>,
+    /// Explained-variance fraction of every component.
+    pub explained: Vec<f64>,
+    /// Variance of each kept score over the training samples (for Hotelling's T²).
+    pub score_var: Vec<f64>,
+}
+
+impl Pca {
+    /// Number of kept components α.
+    pub fn n_components(&self) -> usize {
+        self.loadings.ncols()
+    }
+
+    /// Number of variables k.
+    pub fn n_vars(&self) -> usize {
+        self.loadings.nrows()
+    }
+
+    /// Cumulative explained variance of the kept components.
+    pub fn explained_kept(&self) -> f64 {
+        self.explained[..self.n_components()].iter().sum()
+    }
+
+    /// Scores `T = ((Z − z̄)/s) P` of the rows of `z`.
+    pub fn transform(&self, z: MatRef<'_, f64>) -> Result<Mat<f64>> {
+        if z.ncols() != self.n_vars() {
+            return Err(RomError::DimensionMismatch {
+                what: "PCA transform columns",
+                expected: self.n_vars(),
+                found: z.ncols(),
+            });
+        }
+        let zc = Mat::from_fn(z.nrows(), z.ncols(), |i, j| {
+            (z[(i, j)] - self.mean[j]) / self.scale[j]
+        });
+        Ok(&zc * &self.loadings)
+    }
+
+    /// Reconstruct one state `z = (t P') ∘ s + z̄` (Eq. 7) into `out` (length k), no allocation.
+    pub fn reconstruct_into(&self, t: &[f64], out: &mut [f64]) {
+        let p = self.loadings.as_ref();
+        for (j, o) in out.iter_mut().enumerate() {
+            let mut v = 0.0;
+            for (a, ta) in t.iter().enumerate() {
+                v += ta * p[(j, a)];
+            }
+            *o = v * self.scale[j] + self.mean[j];
+        }
+    }
+
+    /// Reconstruct all rows of a score matrix.
+    pub fn inverse(&self, t: MatRef<'_, f64>) -> Mat<f64> {
+        let z = t * self.loadings.transpose();
+        Mat::from_fn(z.nrows(), z.ncols(), |i, j| {
+            z[(i, j)] * self.scale[j] + self.mean[j]
+        })
+    }
+
+    /// Hotelling's `T² = Σ_a t_a² / var(t_a)` of one score vector.
+    pub fn hotelling_t2(&self, t: &[f64]) -> f64 {
+        t.iter()
+            .zip(&self.score_var)
+            .map(|(v, s)| if *s > 0.0 { v * v / s } else { 0.0 })
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random(n: usize, k: usize, seed: u64) -> Mat<f64> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        Mat::from_fn(n, k, |_, _| rng.gen_range(-1.0..1.0))
+    }
+
+    #[test]
+    fn loadings_orthonormal_and_full_rank_reconstruction_exact() {
+        for (n, k, seed) in [(20, 5, 1), (8, 12, 2), (50, 50, 3), (3, 2, 4)] {
+            let z = random(n, k, seed);
+            for unit_variance in [false, true] {
+                let pca = PcaParams {
+                    retain: Retain::Fixed(n.min(k)),
+                    unit_variance,
+                }
+                .fit(z.as_ref())
+                .unwrap();
+                let p = &pca.loadings;
+                let g = p.transpose() * p;
+                let tol = 1e-13 * ((n * k) as f64).sqrt() * 10.0;
+                for a in 0..g.nrows() {
+                    for b in 0..g.ncols() {
+                        let e = if a == b { 1.0 } else { 0.0 };
+                        assert!((g[(a, b)] - e).abs() < tol, "P'P[{a},{b}] = {}", g[(a, b)]);
+                    }
+                }
+                let t = pca.transform(z.as_ref()).unwrap();
+                let zr = pca.inverse(t.as_ref());
+                for i in 0..n {
+                    for j in 0..k {
+                        assert!((zr[(i, j)] - z[(i, j)]).abs() < tol, "({n},{k}) z[{i},{j}]");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn variance_rule_keeps_the_fewest_components() {
+        // Rank-2 signal with tiny noise: 2 components carry > 99.9 % of the variance.
+        let base = random(40, 2, 7);
+        let mix = random(2, 10, 8);
+        let noise = random(40, 10, 9);
+        let z = Mat::from_fn(40, 10, |i, j| (&base * &mix)[(i, j)] + 1e-4 * noise[(i, j)]);
+        let pca = PcaParams::variance(0.95).fit(z.as_ref()).unwrap();
+        assert_eq!(pca.n_components(), pca.n_components().min(2));
+        assert!(pca.explained_kept() >= 0.95);
+        let sum: f64 = pca.explained.iter().sum();
+        assert!((sum - 1.0).abs() < 1e-12);
+        let one = PcaParams::variance(1e-9).fit(z.as_ref()).unwrap();
+        assert_eq!(one.n_components(), 1);
+    }
+
+    #[test]
+    fn refuses_nan_and_tiny_inputs() {
+        let mut z = random(5, 3, 1);
+        z[(2, 1)] = f64::NAN;
+        assert!(matches!(
+            PcaParams::variance(0.95).fit(z.as_ref()),
+            Err(RomError::NonFinite { index: 7, .. })
+        ));
+        let z = random(1, 3, 1);
+        assert!(PcaParams::variance(0.95).fit(z.as_ref()).is_err());
+    }
+}

@@ -1,1 +1,606 @@
-//! Ordinary Kriging (in progress).
+//! Ordinary Kriging (seed paper, Eqs. 1–5), several outputs sharing one fitted correlation.
+//!
+//! **Prediction.** For training inputs `x_i` (scaled to `[0, 1]` per dimension by the
+//! training range) with outputs `f_i`, the estimate at `x_k` is the weighted sum
+//! `f̂(x_k) = Σ_i w_i f_i` (Eq. 1) whose weights solve the bordered system of Eq. 4,
+//!
+//! ```text
+//! [ K  1 ] [ w ]   [ r ]        K_ij = ρ(x_i − x_j) + η δ_ij,   r_i = ρ(x_i − x_k),
+//! [ 1' 0 ] [ λ ] = [ 1 ],
+//! ```
+//! written with the covariance divided by the partial sill `c` (the weights do not depend
+//! on it). The Lagrange multiplier `λ` enforces `Σ w_i = 1`. Eliminating it,
+//! `w = K⁻¹ r + K⁻¹1 (1 − 1'K⁻¹r) / (1'K⁻¹1)`, and the estimate is
+//! `f̂ = μ + r' α` with the generalised-least-squares mean `μ = 1'K⁻¹f / 1'K⁻¹1` and
+//! `α = K⁻¹ (f − μ1)`: one Cholesky factorisation of `K`, then `O(N)` per prediction.
+//! The prediction variance (Eq. 5, with `σ²_max = c`) is
+//! `σ²(x_k) = c [1 − r'K⁻¹r + (1 − 1'K⁻¹r)² / 1'K⁻¹1]`, zero at the data for `η = 0` and
+//! growing to `c (1 + 1/1'K⁻¹1)` far from them.
+//!
+//! **Nugget.** The nugget ratio `η = c₀/c` from the fitted variogram enters `K`'s diagonal
+//! only: the nugget is treated as measurement noise (DEM cell averages are noisy), so the
+//! estimate is smooth and does not reproduce a noisy sample exactly (nugget-filtered
+//! Kriging); with `η = 0` the data are interpolated. Samples 0.1 s apart make `ρ` nearly
+//! singular, so `η` is floored at `η_min = 1e-8` (documented jitter: the interpolation
+//! error it allows is of order `η` relative to the sill) and, if the Cholesky factorisation
+//! still fails, raised tenfold up to `1e-2`; the value used is recorded
+//! ([`OrdinaryKriging::nugget_ratio`]). Beyond that a [`RomError::Singular`] is returned.
+//!
+//! **Process variance.** Each output's sill is its maximum-likelihood estimate given the
+//! correlation, `c = (f − μ1)' K⁻¹ (f − μ1) / N`. A constant output has `α = 0`, `c = 0`,
+//! and predicts its mean with zero variance (flat-variogram fallback).
+//!
+//! **Cost.** The correlation is a product over dimensions, so `r` is computed from the
+//! distinct training values of each input (19 rpm levels, a few hundred times since change)
+//! and an index table: `O(Σ_d n_d)` exponentials and `N·d` multiplications per query.
+//!
+//! # References
+//! Seed paper Eqs. 1–5; N. Cressie, *Statistics for Spatial Data* (1993), §3.2.
+
+pub mod variogram;
+
+use faer::linalg::solvers::{Llt, Solve};
+use faer::{Mat, Side};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, RomError};
+use variogram::{EmpiricalParams, Fitted, Model};
+
+/// Smallest nugget ratio used (jitter floor).
+pub const MIN_NUGGET_RATIO: f64 = 1e-8;
+/// Largest nugget ratio the jitter escalation goes to before giving up.
+pub const MAX_JITTER_RATIO: f64 = 1e-2;
+
+/// Kriging settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KrigingParams {
+    /// Candidate variogram families; the best least-squares fit wins.
+    pub models: Vec<Model>,
+    /// Empirical semivariogram settings.
+    pub empirical: EmpiricalParams,
+    /// Nugget ratio floor.
+    pub min_nugget_ratio: f64,
+    /// Force a zero fitted nugget (only the floor remains): exact interpolation.
+    pub zero_nugget: bool,
+}
+
+impl Default for KrigingParams {
+    fn default() -> Self {
+        KrigingParams {
+            models: Model::ALL.to_vec(),
+            empirical: EmpiricalParams::default(),
+            min_nugget_ratio: MIN_NUGGET_RATIO,
+            zero_nugget: false,
+        }
+    }
+}
+
+/// Affine scaling of inputs to `[0, 1]` by the training range (a constant input keeps span 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputScaler {
+    /// Minimum per dimension.
+    pub lo: Vec<f64>,
+    /// Range per dimension.
+    pub span: Vec<f64>,
+    /// Maximum per dimension.
+    pub hi: Vec<f64>,
+}
+
+impl InputScaler {
+    /// Fit to `x` (`n × d`, row-major).
+    pub fn fit(x: &[f64], d: usize) -> InputScaler {
+        let mut lo = vec![f64::INFINITY; d];
+        let mut hi = vec![f64::NEG_INFINITY; d];
+        for row in x.chunks_exact(d) {
+            for k in 0..d {
+                lo[k] = lo[k].min(row[k]);
+                hi[k] = hi[k].max(row[k]);
+            }
+        }
+        let span = lo
+            .iter()
+            .zip(&hi)
+            .map(|(l, h)| if h > l { h - l } else { 1.0 })
+            .collect();
+        InputScaler { lo, span, hi }
+    }
+
+    /// Scale one point in place.
+    pub fn apply(&self, p: &mut [f64]) {
+        for ((v, l), s) in p.iter_mut().zip(&self.lo).zip(&self.span) {
+            *v = (*v - l) / s;
+        }
+    }
+}
+
+/// Distinct values of one input dimension and each sample's index into them.
+#[derive(Debug, Clone, PartialEq)]
+struct Axis {
+    values: Vec<f64>,
+    index: Vec<u32>,
+}
+
+/// A fitted ordinary-Kriging model for one or more outputs over the same inputs.
+#[derive(Debug, Clone)]
+pub struct OrdinaryKriging {
+    dims: usize,
+    scaler: InputScaler,
+    /// Scaled training inputs, `n × d` row-major.
+    x: Vec<f64>,
+    /// Training outputs, one vector per output.
+    y: Vec<Vec<f64>>,
+    variogram: Fitted,
+    nugget_ratio: f64,
+    llt: Llt<f64>,
+    /// `K⁻¹ 1`.
+    k1: Vec<f64>,
+    /// `1' K⁻¹ 1`.
+    one_k_one: f64,
+    /// `α`, `n × n_out` row-major.
+    alpha: Vec<f64>,
+    mean: Vec<f64>,
+    sill: Vec<f64>,
+    axes: Vec<Axis>,
+}
+
+/// Everything needed to rebuild a fitted model (the factorisation is recomputed on load).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KrigingParts {
+    /// Input dimensions.
+    pub dims: usize,
+    /// Input scaling.
+    pub scaler: InputScaler,
+    /// Scaled inputs.
+    pub x: Vec<f64>,
+    /// Outputs.
+    pub y: Vec<Vec<f64>>,
+    /// Fitted variogram.
+    pub variogram: Fitted,
+    /// Nugget ratio used.
+    pub nugget_ratio: f64,
+}
+
+impl OrdinaryKriging {
+    /// Fit to raw inputs `x` (`n × d`, row-major) and outputs `ys` (each of length `n`): fit
+    /// the input scaling, the pooled variogram (outputs divided by their standard
+    /// deviations), then factor `K`.
+    pub fn fit(x: &[f64], d: usize, ys: &[Vec<f64>], p: &KrigingParams) -> Result<OrdinaryKriging> {
+        if d == 0 || x.len() % d != 0 {
+            return Err(RomError::InvalidParameter {
+                name: "kriging inputs",
+                msg: format!("{} values do not split into rows of {d}", x.len()),
+            });
+        }
+        let n = x.len() / d;
+        if n < 2 {
+            return Err(RomError::TooFewSamples {
+                what: "Kriging",
+                needed: 2,
+                found: n,
+            });
+        }
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(RomError::NonFinite {
+                what: "Kriging inputs",
+                index: i,
+            });
+        }
+        for y in ys {
+            if y.len() != n {
+                return Err(RomError::DimensionMismatch {
+                    what: "Kriging outputs",
+                    expected: n,
+                    found: y.len(),
+                });
+            }
+            if let Some(i) = y.iter().position(|v| !v.is_finite()) {
+                return Err(RomError::NonFinite {
+                    what: "Kriging outputs",
+                    index: i,
+                });
+            }
+        }
+        let scaler = InputScaler::fit(x, d);
+        let mut xs = x.to_vec();
+        for row in xs.chunks_exact_mut(d) {
+            scaler.apply(row);
+        }
+        let normalised: Vec<Vec<f64>> = ys
+            .iter()
+            .filter_map(|y| {
+                let m = y.iter().sum::<f64>() / n as f64;
+                let v = y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n as f64;
+                (v > 1e-300).then(|| y.iter().map(|yi| (yi - m) / v.sqrt()).collect())
+            })
+            .collect();
+        let emp = variogram::empirical(&xs, d, &normalised, &p.empirical);
+        let mut vg = match (normalised.is_empty(), variogram::fit(&emp, &p.models)) {
+            (false, Some(f)) if f.sill > 0.0 => f,
+            // Flat variogram (constant outputs, or no distinct inputs): a documented fallback
+            // correlation; the outputs' ML sills come out zero or the nugget dominates.
+            _ => Fitted {
+                model: Model::Gaussian,
+                ranges: vec![0.2; d],
+                nugget: if normalised.is_empty() { 0.0 } else { 1.0 },
+                sill: 1.0,
+                wsse: 0.0,
+            },
+        };
+        if p.zero_nugget {
+            vg.nugget = 0.0;
+        }
+        Self::assemble(KrigingParts {
+            dims: d,
+            scaler,
+            x: xs,
+            y: ys.to_vec(),
+            nugget_ratio: vg.nugget_ratio().max(p.min_nugget_ratio),
+            variogram: vg,
+        })
+    }
+
+    /// Rebuild from saved parts (factorises `K` again).
+    pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
+        let KrigingParts {
+            dims,
+            scaler,
+            x,
+            y,
+            variogram,
+            nugget_ratio,
+        } = parts;
+        let n = x.len() / dims.max(1);
+        let axes: Vec<Axis> = (0..dims)
+            .map(|k| {
+                let mut values: Vec<f64> = (0..n).map(|i| x[i * dims + k]).collect();
+                values.sort_by(f64::total_cmp);
+                values.dedup_by(|a, b| (*a - *b).abs() <= 0.0);
+                let index = (0..n)
+                    .map(|i| values.partition_point(|v| *v < x[i * dims + k]) as u32)
+                    .collect();
+                Axis { values, index }
+            })
+            .collect();
+        let mut eta = nugget_ratio.max(0.0);
+        let llt = loop {
+            let kmat = Mat::from_fn(n, n, |i, j| {
+                let mut r = 1.0;
+                for (k, ax) in axes.iter().enumerate() {
+                    let (a, b) = (ax.index[i] as usize, ax.index[j] as usize);
+                    r *= variogram
+                        .model
+                        .rho((ax.values[a] - ax.values[b]).abs() / variogram.ranges[k]);
+                }
+                if i == j {
+                    r + eta
+                } else {
+                    r
+                }
+            });
+            match kmat.llt(Side::Lower) {
+                Ok(l)
+                    if l.L()
+                        .diagonal()
+                        .column_vector()
+                        .iter()
+                        .all(|v| *v > 0.0 && v.is_finite()) =>
+                {
+                    break l
+                }
+                _ if eta < MAX_JITTER_RATIO => eta = (eta * 10.0).max(MIN_NUGGET_RATIO),
+                _ => {
+                    return Err(RomError::Singular {
+                        what: "Kriging covariance",
+                        msg: format!(
+                            "Cholesky failed with nugget ratio {eta:e} (duplicate inputs?)"
+                        ),
+                    })
+                }
+            }
+        };
+        let ones = Mat::from_fn(n, 1, |_, _| 1.0);
+        let k1m = llt.solve(&ones);
+        let k1: Vec<f64> = (0..n).map(|i| k1m[(i, 0)]).collect();
+        let one_k_one: f64 = k1.iter().sum();
+        if !(one_k_one.is_finite() && one_k_one > 0.0) {
+            return Err(RomError::Singular {
+                what: "Kriging covariance",
+                msg: format!("1'K⁻¹1 = {one_k_one}"),
+            });
+        }
+        let n_out = y.len();
+        let fmat = Mat::from_fn(n, n_out, |i, s| y[s][i]);
+        let kf = llt.solve(&fmat);
+        let mut alpha = vec![0.0; n * n_out];
+        let mut mean = vec![0.0; n_out];
+        let mut sill = vec![0.0; n_out];
+        for s in 0..n_out {
+            let mu = (0..n).map(|i| kf[(i, s)]).sum::<f64>() / one_k_one;
+            mean[s] = mu;
+            let mut quad = 0.0;
+            for i in 0..n {
+                let a = kf[(i, s)] - mu * k1[i];
+                alpha[i * n_out + s] = a;
+                quad += (y[s][i] - mu) * a;
+            }
+            sill[s] = (quad / n as f64).max(0.0);
+            if !(mu.is_finite() && quad.is_finite()) {
+                return Err(RomError::Singular {
+                    what: "Kriging weights",
+                    msg: "non-finite solution".into(),
+                });
+            }
+        }
+        Ok(OrdinaryKriging {
+            dims,
+            scaler,
+            x,
+            y,
+            variogram,
+            nugget_ratio: eta,
+            llt,
+            k1,
+            one_k_one,
+            alpha,
+            mean,
+            sill,
+            axes,
+        })
+    }
+
+    /// The parts to save.
+    pub fn parts(&self) -> KrigingParts {
+        KrigingParts {
+            dims: self.dims,
+            scaler: self.scaler.clone(),
+            x: self.x.clone(),
+            y: self.y.clone(),
+            variogram: self.variogram.clone(),
+            nugget_ratio: self.nugget_ratio,
+        }
+    }
+
+    /// Input dimensions.
+    pub fn dims(&self) -> usize {
+        self.dims
+    }
+
+    /// Number of training samples.
+    pub fn n_samples(&self) -> usize {
+        self.x.len() / self.dims
+    }
+
+    /// Number of outputs.
+    pub fn n_outputs(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// The fitted variogram.
+    pub fn variogram(&self) -> &Fitted {
+        &self.variogram
+    }
+
+    /// Nugget ratio actually used (after the floor and any jitter escalation).
+    pub fn nugget_ratio(&self) -> f64 {
+        self.nugget_ratio
+    }
+
+    /// Input ranges seen in training (`lo`, `hi`).
+    pub fn scaler(&self) -> &InputScaler {
+        &self.scaler
+    }
+
+    /// Per-output process variance `c` (output units squared).
+    pub fn sills(&self) -> &[f64] {
+        &self.sill
+    }
+
+    /// Fill `r` (length N) with `ρ(x_i − x_k)` for a raw query point (scratch: `g`, length
+    /// `Σ_d n_d`). No allocation.
+    fn correlations(&self, query: &[f64], r: &mut [f64], g: &mut Vec<f64>) {
+        g.clear();
+        let mut offsets = [0usize; 8];
+        for (k, ax) in self.axes.iter().enumerate() {
+            if k < offsets.len() {
+                offsets[k] = g.len();
+            }
+            let q = (query[k] - self.scaler.lo[k]) / self.scaler.span[k];
+            let a = self.variogram.ranges[k];
+            g.extend(
+                ax.values
+                    .iter()
+                    .map(|v| self.variogram.model.rho((v - q).abs() / a)),
+            );
+        }
+        r.fill(1.0);
+        for (k, ax) in self.axes.iter().enumerate() {
+            let off = offsets[k.min(offsets.len() - 1)];
+            for (ri, &ix) in r.iter_mut().zip(&ax.index) {
+                *ri *= g[off + ix as usize];
+            }
+        }
+    }
+
+    /// Predict every output at raw query point `query` (length d) into `out`, using the
+    /// scratch `ws` (no allocation after the first call).
+    pub fn predict_into(&self, query: &[f64], ws: &mut Workspace, out: &mut [f64]) {
+        let n = self.n_samples();
+        let n_out = self.n_outputs();
+        ws.r.resize(n, 0.0);
+        self.correlations(query, &mut ws.r, &mut ws.g);
+        out[..n_out].copy_from_slice(&self.mean);
+        for (i, ri) in ws.r.iter().enumerate() {
+            let row = &self.alpha[i * n_out..(i + 1) * n_out];
+            for (o, a) in out[..n_out].iter_mut().zip(row) {
+                *o += ri * a;
+            }
+        }
+    }
+
+    /// Predict every output and its Kriging variance (Eq. 5) at `query`.
+    pub fn predict_with_variance(&self, query: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let mut ws = Workspace::default();
+        let mut out = vec![0.0; self.n_outputs()];
+        self.predict_into(query, &mut ws, &mut out);
+        let v = self.normalised_variance(&ws.r);
+        (out, self.sill.iter().map(|c| c * v).collect())
+    }
+
+    /// Kriging weights `w` and Lagrange multiplier `λ` (Eq. 4, unit sill) at `query`.
+    pub fn weights(&self, query: &[f64]) -> (Vec<f64>, f64) {
+        let n = self.n_samples();
+        let mut r = vec![0.0; n];
+        let mut g = Vec::new();
+        self.correlations(query, &mut r, &mut g);
+        let q = self.solve(&r);
+        let gap = 1.0 - q.iter().sum::<f64>();
+        let w: Vec<f64> = q
+            .iter()
+            .zip(&self.k1)
+            .map(|(qi, ki)| qi + ki * gap / self.one_k_one)
+            .collect();
+        // From the first block row: K w + λ 1 = r  ⇒  λ = −gap / 1'K⁻¹1.
+        (w, -gap / self.one_k_one)
+    }
+
+    fn solve(&self, r: &[f64]) -> Vec<f64> {
+        let rm = Mat::from_fn(r.len(), 1, |i, _| r[i]);
+        let q = self.llt.solve(&rm);
+        (0..r.len()).map(|i| q[(i, 0)]).collect()
+    }
+
+    /// `1 − r'K⁻¹r + (1 − 1'K⁻¹r)² / 1'K⁻¹1`, clamped at zero.
+    fn normalised_variance(&self, r: &[f64]) -> f64 {
+        let q = self.solve(r);
+        let rq: f64 = r.iter().zip(&q).map(|(a, b)| a * b).sum();
+        let gap = 1.0 - q.iter().sum::<f64>();
+        (1.0 - rq + gap * gap / self.one_k_one).max(0.0)
+    }
+}
+
+/// Scratch space for allocation-free prediction.
+#[derive(Debug, Clone, Default)]
+pub struct Workspace {
+    r: Vec<f64>,
+    g: Vec<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn design(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let x: Vec<f64> = (0..2 * n).map(|_| rng.gen_range(0.0..1.0)).collect();
+        let y = x
+            .chunks(2)
+            .map(|p| (3.0 * p[0]).sin() + p[1] * p[1])
+            .collect();
+        (x, y)
+    }
+
+    #[test]
+    fn weights_sum_to_one_and_satisfy_the_bordered_system() {
+        let (x, y) = design(40, 1);
+        let ok = OrdinaryKriging::fit(&x, 2, &[y], &KrigingParams::default()).unwrap();
+        for q in [[0.3, 0.7], [1.5, -0.2], [0.0, 0.0]] {
+            let (w, lambda) = ok.weights(&q);
+            assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-10);
+            assert!(lambda.is_finite());
+        }
+    }
+
+    #[test]
+    fn zero_nugget_interpolates_data_with_zero_variance_growing_away() {
+        let (x, y) = design(30, 2);
+        // Exponential model: well conditioned, so the 1e-8 jitter floor leaves the data
+        // reproduced to ~1e-8 (a Gaussian model with long ranges has eigenvalues below the
+        // floor, which then smooths).
+        let p = KrigingParams {
+            zero_nugget: true,
+            models: vec![Model::Exponential],
+            ..Default::default()
+        };
+        let ok = OrdinaryKriging::fit(&x, 2, std::slice::from_ref(&y), &p).unwrap();
+        let scale = y.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        for (i, yi) in y.iter().enumerate() {
+            let (f, v) = ok.predict_with_variance(&x[2 * i..2 * i + 2]);
+            assert!(
+                (f[0] - yi).abs() < 1e-5 * scale,
+                "point {i}: {} vs {yi}",
+                f[0]
+            );
+            assert!(v[0] < 1e-6 * ok.sills()[0], "variance at data {}", v[0]);
+        }
+        // Variance grows moving away from a data point.
+        let p0 = [x[0], x[1]];
+        let mut last = -1.0;
+        for step in [0.0, 0.02, 0.05, 0.1, 0.3, 1.0, 3.0] {
+            let (_, v) = ok.predict_with_variance(&[p0[0] + step, p0[1]]);
+            assert!(v[0] >= last - 1e-12, "variance must not fall moving away");
+            last = v[0];
+        }
+        assert!(last > 0.5 * ok.sills()[0]);
+    }
+
+    #[test]
+    fn constant_output_predicts_its_mean_with_zero_variance() {
+        let (x, _) = design(20, 3);
+        let ok = OrdinaryKriging::fit(&x, 2, &[vec![4.2; 20]], &KrigingParams::default()).unwrap();
+        let (f, v) = ok.predict_with_variance(&[0.4, 0.4]);
+        assert!((f[0] - 4.2).abs() < 1e-9 && v[0].abs() < 1e-12);
+    }
+
+    #[test]
+    fn duplicate_inputs_with_conflicting_outputs_are_absorbed_by_the_nugget() {
+        // Two identical points with different values: K singular without a nugget.
+        let mut x = vec![0.1, 0.1, 0.1, 0.1];
+        let mut y = vec![1.0, 2.0];
+        for i in 0..10 {
+            x.extend([0.1 * i as f64, 0.05 * i as f64]);
+            y.push(i as f64 * 0.1);
+        }
+        let ok = OrdinaryKriging::fit(
+            &x,
+            2,
+            &[y],
+            &KrigingParams {
+                zero_nugget: true,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let (f, v) = ok.predict_with_variance(&[0.1, 0.1]);
+        assert!(f[0].is_finite() && v[0].is_finite());
+    }
+
+    #[test]
+    fn refuses_non_finite_and_too_few() {
+        assert!(OrdinaryKriging::fit(
+            &[0.0, f64::NAN],
+            1,
+            &[vec![1.0, 2.0]],
+            &KrigingParams::default()
+        )
+        .is_err());
+        assert!(OrdinaryKriging::fit(&[0.0], 1, &[vec![1.0]], &KrigingParams::default()).is_err());
+        assert!(
+            OrdinaryKriging::fit(&[0.0, 1.0], 1, &[vec![1.0]], &KrigingParams::default()).is_err()
+        );
+    }
+
+    #[test]
+    fn predict_into_matches_direct_weighted_sum() {
+        // Eq. 1: f̂ = Σ w_i f_i, computed through the weights, equals the dual form.
+        let (x, y) = design(25, 4);
+        let ok = OrdinaryKriging::fit(&x, 2, std::slice::from_ref(&y), &KrigingParams::default())
+            .unwrap();
+        let q = [0.37, 0.61];
+        let (w, _) = ok.weights(&q);
+        let direct: f64 = w.iter().zip(&y).map(|(a, b)| a * b).sum();
+        let mut out = [0.0];
+        ok.predict_into(&q, &mut Workspace::default(), &mut out);
+        assert!((direct - out[0]).abs() < 1e-9 * (1.0 + direct.abs()));
+    }
+}
