@@ -1,0 +1,767 @@
+//! Streaming reader of LIGGGHTS `dump custom` text files.
+//!
+//! A frame is nine header lines and then one line per particle:
+//! ```text
+//! ITEM: TIMESTEP
+//! 2000
+//! ITEM: NUMBER OF ATOMS
+//! 234
+//! ITEM: BOX BOUNDS pp ff ff
+//! 0 0.04
+//! -0.02 0.02
+//! -0.02 0.02
+//! ITEM: ATOMS id type x y z vx vy vz radius
+//! 1 2 0.00621857 0.00750729 -0.0145653 0.272276 0.0235597 0.0304863 0.0025
+//! ...
+//! ```
+//! The `ITEM: ATOMS` line names the columns; they may come in any order and extra columns
+//! are ignored, but `id type x y z vx vy vz radius` must all be there. Frames may be
+//! concatenated in one file or written one file per frame (a `*` in the dump name, which
+//! LIGGGHTS replaces by the timestep). Files starting with the gzip magic are decompressed
+//! on the fly. Positions are in m, velocities in m/s, radii in m (LIGGGHTS `units si`).
+//!
+//! The reader holds one frame at a time. It never trusts a count from the file for an
+//! allocation: at most [`MAX_PREALLOC`] particles are reserved before they are read, and a
+//! line longer than [`MAX_LINE_BYTES`] is refused.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+
+use crate::error::{Result, RomError};
+
+/// Longest line accepted (bytes).
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+/// Most particles reserved in advance from a frame's `NUMBER OF ATOMS` line.
+pub const MAX_PREALLOC: usize = 1 << 16;
+
+/// One particle of a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Particle {
+    /// LIGGGHTS atom id (unique while the particle exists).
+    pub id: u64,
+    /// LIGGGHTS atom type (material 1 or 2 in the blender decks).
+    pub atom_type: u32,
+    /// Position (m).
+    pub pos: [f64; 3],
+    /// Velocity (m/s).
+    pub vel: [f64; 3],
+    /// Radius (m).
+    pub radius: f64,
+}
+
+/// The simulation box of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bounds {
+    /// Lower corner (m).
+    pub lo: [f64; 3],
+    /// Upper corner (m).
+    pub hi: [f64; 3],
+    /// Boundary flags per axis as LIGGGHTS writes them (`pp`, `ff`, `fs`, `mm`, ...).
+    pub flags: [String; 3],
+    /// Tilt factors `xy xz yz` (m) of a triclinic box, `None` for an orthogonal box.
+    pub tilt: Option<[f64; 3]>,
+}
+
+impl Bounds {
+    /// Whether axis `k` (0 = x) is periodic.
+    pub fn periodic(&self, k: usize) -> bool {
+        self.flags.get(k).is_some_and(|f| f.starts_with('p'))
+    }
+}
+
+/// One dump frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Timestep number (simulated time is `timestep · dt`).
+    pub timestep: u64,
+    /// Simulation box.
+    pub bounds: Bounds,
+    /// Particles in file order.
+    pub particles: Vec<Particle>,
+}
+
+/// Required columns, in the order of [`ColumnMap::idx`].
+const REQUIRED: [&str; 9] = ["id", "type", "x", "y", "z", "vx", "vy", "vz", "radius"];
+
+/// Position of each required column in an `ITEM: ATOMS` line.
+#[derive(Debug, Clone)]
+struct ColumnMap {
+    idx: [usize; 9],
+    n_cols: usize,
+}
+
+impl ColumnMap {
+    fn parse(names: &[&str]) -> std::result::Result<ColumnMap, String> {
+        let mut idx = [usize::MAX; 9];
+        for (k, req) in REQUIRED.iter().enumerate() {
+            match names.iter().position(|n| n == req) {
+                Some(p) => idx[k] = p,
+                None => {
+                    return Err(format!(
+                        "ITEM: ATOMS lacks column `{req}` (need {}; found {})",
+                        REQUIRED.join(" "),
+                        names.join(" ")
+                    ))
+                }
+            }
+        }
+        Ok(ColumnMap {
+            idx,
+            n_cols: names.len(),
+        })
+    }
+}
+
+/// Read one line into `buf` (without the line end). `Ok(false)` at end of input.
+fn read_line_bounded(r: &mut dyn BufRead, buf: &mut Vec<u8>) -> std::io::Result<Option<()>> {
+    buf.clear();
+    let n = r.take(MAX_LINE_BYTES as u64 + 1).read_until(b'\n', buf)?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if buf.last() == Some(&b'\n') {
+        buf.pop();
+        if buf.last() == Some(&b'\r') {
+            buf.pop();
+        }
+    } else if buf.len() > MAX_LINE_BYTES {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("line longer than {MAX_LINE_BYTES} bytes"),
+        ));
+    }
+    Ok(Some(()))
+}
+
+/// Line-numbered, length-bounded text lines of one file.
+pub(crate) struct Lines {
+    path: PathBuf,
+    reader: Box<dyn BufRead + Send>,
+    buf: Vec<u8>,
+    line: u64,
+}
+
+impl Lines {
+    /// Open `path`, decompressing gzip (detected by its magic bytes).
+    pub(crate) fn open(path: &Path) -> Result<Lines> {
+        let f = File::open(path).map_err(|e| RomError::io(path, e))?;
+        let mut br = BufReader::with_capacity(1 << 16, f);
+        let magic = br.fill_buf().map_err(|e| RomError::io(path, e))?;
+        let reader: Box<dyn BufRead + Send> = if magic.starts_with(&[0x1f, 0x8b]) {
+            Box::new(BufReader::with_capacity(
+                1 << 16,
+                flate2::bufread::MultiGzDecoder::new(br),
+            ))
+        } else {
+            Box::new(br)
+        };
+        Ok(Self::from_reader(path, reader))
+    }
+
+    /// Lines of any reader; `path` names it in errors.
+    pub(crate) fn from_reader(path: &Path, reader: Box<dyn BufRead + Send>) -> Lines {
+        Lines {
+            path: path.to_path_buf(),
+            reader,
+            buf: Vec::new(),
+            line: 0,
+        }
+    }
+
+    /// The next line, trimmed of trailing white space, or `None` at end of file.
+    pub(crate) fn next_line(&mut self) -> Result<Option<&str>> {
+        let got = read_line_bounded(&mut *self.reader, &mut self.buf).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::InvalidData {
+                RomError::format(&self.path, format!("line {}", self.line + 1), e.to_string())
+            } else {
+                RomError::io(&self.path, e)
+            }
+        })?;
+        if got.is_none() {
+            return Ok(None);
+        }
+        self.line += 1;
+        let s = std::str::from_utf8(&self.buf).map_err(|_| {
+            RomError::format(&self.path, format!("line {}", self.line), "not UTF-8 text")
+        })?;
+        Ok(Some(s.trim_end()))
+    }
+
+    /// Number of the line last returned (1-based).
+    pub(crate) fn line_no(&self) -> u64 {
+        self.line
+    }
+
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub(crate) fn err(&self, msg: impl Into<String>) -> RomError {
+        RomError::format(&self.path, format!("line {}", self.line), msg)
+    }
+}
+
+/// Streaming frame reader of one dump file (any number of concatenated frames).
+pub struct DumpReader {
+    lines: Lines,
+    done: bool,
+}
+
+impl DumpReader {
+    /// Open a dump file (plain or gzip).
+    pub fn open(path: &Path) -> Result<DumpReader> {
+        Ok(DumpReader {
+            lines: Lines::open(path)?,
+            done: false,
+        })
+    }
+
+    /// Read dump text from any reader; `name` labels it in errors.
+    pub fn from_reader(name: &Path, reader: Box<dyn BufRead + Send>) -> DumpReader {
+        DumpReader {
+            lines: Lines::from_reader(name, reader),
+            done: false,
+        }
+    }
+
+    /// The file this reader reads.
+    pub fn path(&self) -> &Path {
+        self.lines.path()
+    }
+
+    fn expect_line(&mut self, what: &str) -> Result<String> {
+        match self.lines.next_line()? {
+            Some(l) => Ok(l.to_string()),
+            None => Err(RomError::format(
+                self.lines.path(),
+                format!("line {}", self.lines.line_no() + 1),
+                format!("file ends where {what} was expected"),
+            )),
+        }
+    }
+
+    fn expect_item(&mut self, item: &str) -> Result<String> {
+        let l = self.expect_line(&format!("`ITEM: {item}`"))?;
+        let rest = l
+            .trim_start()
+            .strip_prefix("ITEM:")
+            .map(str::trim_start)
+            .filter(|r| r.starts_with(item));
+        match rest {
+            Some(r) => Ok(r[item.len()..].trim().to_string()),
+            None => Err(self
+                .lines
+                .err(format!("expected `ITEM: {item}`, found {:?}", clip(&l)))),
+        }
+    }
+
+    fn expect_uint(&mut self, what: &str) -> Result<u64> {
+        let l = self.expect_line(what)?;
+        l.trim().parse::<u64>().map_err(|_| {
+            self.lines
+                .err(format!("expected {what}, found {:?}", clip(&l)))
+        })
+    }
+
+    /// The next frame, `Ok(None)` at the end of the file.
+    pub fn next_frame(&mut self) -> Result<Option<Frame>> {
+        if self.done {
+            return Ok(None);
+        }
+        // Skip blank lines between frames; end of file here is a clean end.
+        let first = loop {
+            match self.lines.next_line()? {
+                None => {
+                    self.done = true;
+                    return Ok(None);
+                }
+                Some(l) if l.trim().is_empty() => continue,
+                Some(l) => break l.to_string(),
+            }
+        };
+        let result = self.frame_after_first_line(&first);
+        if result.is_err() {
+            self.done = true;
+        }
+        result.map(Some)
+    }
+
+    fn frame_after_first_line(&mut self, first: &str) -> Result<Frame> {
+        let is_ts = first
+            .trim_start()
+            .strip_prefix("ITEM:")
+            .is_some_and(|r| r.trim() == "TIMESTEP");
+        if !is_ts {
+            return Err(self.lines.err(format!(
+                "expected `ITEM: TIMESTEP`, found {:?}",
+                clip(first)
+            )));
+        }
+        let timestep = self.expect_uint("the timestep (a non-negative integer)")?;
+        self.expect_item("NUMBER OF ATOMS")?;
+        let n = self.expect_uint("the number of atoms (a non-negative integer)")?;
+        let flags_text = self.expect_item("BOX BOUNDS")?;
+        let words: Vec<&str> = flags_text.split_whitespace().collect();
+        let (triclinic, flag_words) = match words.as_slice() {
+            ["xy", "xz", "yz", rest @ ..] => (true, rest.to_vec()),
+            rest => (false, rest.to_vec()),
+        };
+        let flags: [String; 3] = match flag_words.as_slice() {
+            [] => ["pp".into(), "pp".into(), "pp".into()],
+            [a, b, c] => [a.to_string(), b.to_string(), c.to_string()],
+            _ => {
+                return Err(self.lines.err(format!(
+                    "expected three boundary flags (like `pp ff ff`) after BOX BOUNDS, found {:?}",
+                    clip(&flags_text)
+                )))
+            }
+        };
+        let mut lo = [0.0; 3];
+        let mut hi = [0.0; 3];
+        let mut tilt = [0.0; 3];
+        for k in 0..3 {
+            let l = self.expect_line("a box bounds line")?;
+            let v: Vec<&str> = l.split_whitespace().collect();
+            let need = if triclinic { 3 } else { 2 };
+            if v.len() != need {
+                return Err(self.lines.err(format!(
+                    "expected {need} numbers (box bounds of axis {k}), found {:?}",
+                    clip(&l)
+                )));
+            }
+            let num = |s: &str| -> Result<f64> {
+                s.parse::<f64>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| {
+                        self.lines
+                            .err(format!("box bound {s:?} is not a finite number"))
+                    })
+            };
+            lo[k] = num(v[0])?;
+            hi[k] = num(v[1])?;
+            if triclinic {
+                tilt[k] = num(v[2])?;
+            }
+        }
+        let cols_text = self.expect_item("ATOMS")?;
+        let names: Vec<&str> = cols_text.split_whitespace().collect();
+        let map = ColumnMap::parse(&names).map_err(|m| self.lines.err(m))?;
+        let mut particles = Vec::with_capacity((n as usize).min(MAX_PREALLOC));
+        for i in 0..n {
+            let l = match self.lines.next_line()? {
+                Some(l) => l,
+                None => {
+                    return Err(RomError::format(
+                        self.lines.path(),
+                        format!("line {}", self.lines.line_no() + 1),
+                        format!("file ends after {i} of the {n} atoms of timestep {timestep}"),
+                    ))
+                }
+            };
+            let p = parse_atom(l, &map).map_err(|m| {
+                RomError::format(
+                    self.lines.path(),
+                    format!("line {}", self.lines.line_no()),
+                    format!("atom {} of {n} (timestep {timestep}): {m}", i + 1),
+                )
+            })?;
+            particles.push(p);
+        }
+        Ok(Frame {
+            timestep,
+            bounds: Bounds {
+                lo,
+                hi,
+                flags,
+                tilt: triclinic.then_some(tilt),
+            },
+            particles,
+        })
+    }
+}
+
+impl Iterator for DumpReader {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        self.next_frame().transpose()
+    }
+}
+
+fn parse_atom(line: &str, map: &ColumnMap) -> std::result::Result<Particle, String> {
+    // Fields of interest by column; the rest is skipped.
+    let mut fields: [&str; 9] = [""; 9];
+    let mut n = 0usize;
+    for (c, w) in line.split_whitespace().enumerate() {
+        n = c + 1;
+        for k in 0..9 {
+            if map.idx[k] == c {
+                fields[k] = w;
+            }
+        }
+    }
+    if n != map.n_cols {
+        return Err(format!(
+            "expected {} columns as the ATOMS header says, found {n}",
+            map.n_cols
+        ));
+    }
+    let int = |k: usize| -> std::result::Result<u64, String> {
+        let s = fields[k];
+        s.parse::<u64>().or_else(|_| {
+            // Some writers print integers in float form ("12.0"); accept exact ones.
+            s.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite() && *v >= 0.0 && v.fract() == 0.0 && *v < 9.0e15)
+                .map(|v| v as u64)
+                .ok_or_else(|| {
+                    format!(
+                        "column `{}` = {s:?} is not a non-negative integer",
+                        REQUIRED[k]
+                    )
+                })
+        })
+    };
+    let num = |k: usize| -> std::result::Result<f64, String> {
+        let s = fields[k];
+        s.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("column `{}` = {s:?} is not a finite number", REQUIRED[k]))
+    };
+    let atom_type = int(1)?;
+    let atom_type =
+        u32::try_from(atom_type).map_err(|_| format!("atom type {atom_type} too large"))?;
+    Ok(Particle {
+        id: int(0)?,
+        atom_type,
+        pos: [num(2)?, num(3)?, num(4)?],
+        vel: [num(5)?, num(6)?, num(7)?],
+        radius: num(8)?,
+    })
+}
+
+fn clip(s: &str) -> String {
+    if s.len() <= 80 {
+        s.to_string()
+    } else {
+        let mut end = 80;
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        format!("{}...", &s[..end])
+    }
+}
+
+/// The files a dump name stands for, in timestep order.
+///
+/// A name without `*` is that one file. A `*` in the file-name part (not in the folders)
+/// matches any run of characters; the matches are sorted numerically by what the `*` stood
+/// for when that is an integer (the timestep, as LIGGGHTS writes it), and by name after all
+/// numeric ones otherwise. No match is an error.
+pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
+    let name = pattern
+        .file_name()
+        .and_then(|n| n.to_str())
+        .ok_or_else(|| RomError::format(pattern, "dump", "no usable file name"))?;
+    if let Some(dir) = pattern.parent().and_then(|d| d.to_str()) {
+        if dir.contains('*') {
+            return Err(RomError::format(
+                pattern,
+                "dump",
+                "`*` is only allowed in the file name, not in folders",
+            ));
+        }
+    }
+    let Some(star) = name.find('*') else {
+        return Ok(vec![pattern.to_path_buf()]);
+    };
+    let (prefix, suffix) = (&name[..star], &name[star + 1..]);
+    if suffix.contains('*') {
+        return Err(RomError::format(pattern, "dump", "more than one `*`"));
+    }
+    let dir = match pattern.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let rd = std::fs::read_dir(&dir).map_err(|e| RomError::io(&dir, e))?;
+    let mut found: Vec<(Option<u64>, String, PathBuf)> = Vec::new();
+    for entry in rd {
+        let entry = entry.map_err(|e| RomError::io(&dir, e))?;
+        let fname = entry.file_name();
+        let Some(f) = fname.to_str() else { continue };
+        if f.len() >= prefix.len() + suffix.len() && f.starts_with(prefix) && f.ends_with(suffix) {
+            let mid = &f[prefix.len()..f.len() - suffix.len()];
+            let is_file = entry.file_type().map(|t| !t.is_dir()).unwrap_or(false);
+            if is_file {
+                found.push((mid.parse::<u64>().ok(), f.to_string(), dir.join(f)));
+            }
+        }
+    }
+    if found.is_empty() {
+        return Err(RomError::format(
+            pattern,
+            "dump",
+            "no file matches this pattern",
+        ));
+    }
+    found.sort_by(|a, b| match (a.0, b.0) {
+        (Some(x), Some(y)) => x.cmp(&y).then_with(|| a.1.cmp(&b.1)),
+        (Some(_), None) => std::cmp::Ordering::Less,
+        (None, Some(_)) => std::cmp::Ordering::Greater,
+        (None, None) => a.1.cmp(&b.1),
+    });
+    Ok(found.into_iter().map(|f| f.2).collect())
+}
+
+/// Frames of several dump files in sequence, one file open at a time.
+pub struct DumpFrames {
+    files: std::vec::IntoIter<PathBuf>,
+    current: Option<DumpReader>,
+    failed: bool,
+}
+
+impl DumpFrames {
+    /// Frames of `files` in the given order.
+    pub fn new(files: Vec<PathBuf>) -> DumpFrames {
+        DumpFrames {
+            files: files.into_iter(),
+            current: None,
+            failed: false,
+        }
+    }
+
+    /// Frames of the files a dump name stands for (see [`dump_files`]).
+    pub fn from_pattern(pattern: &Path) -> Result<DumpFrames> {
+        Ok(Self::new(dump_files(pattern)?))
+    }
+}
+
+impl Iterator for DumpFrames {
+    /// A frame and the file it came from.
+    type Item = Result<(Frame, PathBuf)>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        loop {
+            if self.current.is_none() {
+                let path = self.files.next()?;
+                match DumpReader::open(&path) {
+                    Ok(r) => self.current = Some(r),
+                    Err(e) => {
+                        self.failed = true;
+                        return Some(Err(e));
+                    }
+                }
+            }
+            let r = self.current.as_mut()?;
+            match r.next_frame() {
+                Ok(Some(f)) => return Some(Ok((f, r.path().to_path_buf()))),
+                Ok(None) => self.current = None,
+                Err(e) => {
+                    self.failed = true;
+                    return Some(Err(e));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn data(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/data/dem")
+            .join(name)
+    }
+
+    fn from_str(text: &str) -> DumpReader {
+        DumpReader::from_reader(
+            Path::new("mem.dump"),
+            Box::new(std::io::Cursor::new(text.as_bytes().to_vec())),
+        )
+    }
+
+    fn err_text(r: Result<Option<Frame>>) -> String {
+        match r {
+            Err(e) => e.to_string(),
+            Ok(f) => panic!("expected an error, got {f:?}"),
+        }
+    }
+
+    const HEAD: &str = "ITEM: TIMESTEP\n5\nITEM: NUMBER OF ATOMS\n2\nITEM: BOX BOUNDS pp ff ff\n0 0.04\n-0.02 0.02\n-0.02 0.02\n";
+
+    #[test]
+    fn real_frame_file() {
+        let mut r = DumpReader::open(&data("frame_2000.dump")).unwrap();
+        let f = r.next_frame().unwrap().unwrap();
+        assert_eq!(f.timestep, 2000);
+        assert_eq!(f.particles.len(), 234);
+        assert_eq!(f.bounds.lo, [0.0, -0.02, -0.02]);
+        assert_eq!(f.bounds.hi, [0.04, 0.02, 0.02]);
+        assert!(f.bounds.periodic(0) && !f.bounds.periodic(1) && !f.bounds.periodic(2));
+        assert!(f.bounds.tilt.is_none());
+        let p = f.particles[0];
+        assert_eq!(p.id, 1);
+        assert_eq!(p.atom_type, 2);
+        assert_eq!(p.pos, [0.00621857, 0.00750729, -0.0145653]);
+        assert_eq!(p.vel, [0.272276, 0.0235597, 0.0304863]);
+        assert_eq!(p.radius, 0.0025);
+        assert!(f
+            .particles
+            .iter()
+            .all(|p| p.atom_type == 1 || p.atom_type == 2));
+        assert!(r.next_frame().unwrap().is_none());
+    }
+
+    #[test]
+    fn real_concatenated_file_with_other_column_order() {
+        // all.dump: columns `radius vz vy vx z y x type id mass`, frames 0, 5000, 10000.
+        let frames: Vec<Frame> = DumpReader::open(&data("all.dump"))
+            .unwrap()
+            .collect::<Result<_>>()
+            .unwrap();
+        let steps: Vec<u64> = frames.iter().map(|f| f.timestep).collect();
+        assert_eq!(steps, [0, 5000, 10000]);
+        assert!(frames[0].particles.is_empty());
+        // Variable particle count between frames (particles leave through the outlet).
+        assert!(frames[1].particles.len() > frames[2].particles.len());
+        // The last frame equals the per-frame file of the same timestep, column order aside.
+        let single = DumpReader::open(&data("frame_10000.dump"))
+            .unwrap()
+            .next_frame()
+            .unwrap()
+            .unwrap();
+        assert_eq!(single, frames[2]);
+    }
+
+    #[test]
+    fn gzip_equals_plain() {
+        let plain = DumpReader::open(&data("frame_4000.dump"))
+            .unwrap()
+            .next_frame()
+            .unwrap()
+            .unwrap();
+        let gz = DumpReader::open(&data("frame_4000.dump.gz"))
+            .unwrap()
+            .next_frame()
+            .unwrap()
+            .unwrap();
+        assert_eq!(plain, gz);
+        assert_eq!(plain.timestep, 4000);
+    }
+
+    #[test]
+    fn glob_sorts_numerically() {
+        let files = dump_files(&data("frame_*.dump")).unwrap();
+        let names: Vec<String> = files
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            ["frame_2000.dump", "frame_4000.dump", "frame_10000.dump"]
+        );
+        let steps: Vec<u64> = DumpFrames::new(files)
+            .map(|f| f.unwrap().0.timestep)
+            .collect();
+        assert_eq!(steps, [2000, 4000, 10000]);
+        assert!(dump_files(&data("nothing_*.dump")).is_err());
+    }
+
+    #[test]
+    fn missing_column_is_named() {
+        let text = format!("{HEAD}ITEM: ATOMS id type x y z vx vy radius\n");
+        let e = err_text(from_str(&text).next_frame());
+        assert!(
+            e.contains("mem.dump") && e.contains("line 9") && e.contains("`vz`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn extra_columns_trailing_spaces_and_crlf() {
+        let text = format!(
+            "{HEAD}ITEM: ATOMS mass id radius type vz vy vx z y x fx \r\n\
+             1 7 0.002 1 3 2 1 0.03 0.02 0.01 9 \r\n\
+             1 8 0.002 2 -3 -2 -1 0.01 0.01 0.01 9   \n"
+        );
+        let f = from_str(&text).next_frame().unwrap().unwrap();
+        assert_eq!(f.particles.len(), 2);
+        assert_eq!(f.particles[0].id, 7);
+        assert_eq!(f.particles[0].atom_type, 1);
+        assert_eq!(f.particles[0].pos, [0.01, 0.02, 0.03]);
+        assert_eq!(f.particles[0].vel, [1.0, 2.0, 3.0]);
+        assert_eq!(f.particles[1].vel, [-1.0, -2.0, -3.0]);
+    }
+
+    #[test]
+    fn claimed_count_beyond_file_is_an_error_without_allocation() {
+        let text = "ITEM: TIMESTEP\n5\nITEM: NUMBER OF ATOMS\n18446744073709551615\nITEM: BOX BOUNDS pp ff ff\n0 1\n0 1\n0 1\nITEM: ATOMS id type x y z vx vy vz radius\n1 1 0 0 0 0 0 0 0.001\n";
+        let e = err_text(from_str(text).next_frame());
+        assert!(
+            e.contains("file ends after 1 of the 18446744073709551615 atoms"),
+            "{e}"
+        );
+        assert!(e.contains("line 11"), "{e}");
+    }
+
+    #[test]
+    fn bad_number_names_line_and_column() {
+        let text = format!(
+            "{HEAD}ITEM: ATOMS id type x y z vx vy vz radius\n1 1 0 0 0 0 0 0 0.001\n2 1 0 abc 0 0 0 0 0.001\n"
+        );
+        let e = err_text(from_str(&text).next_frame());
+        assert!(
+            e.contains("line 11") && e.contains("`y`") && e.contains("abc"),
+            "{e}"
+        );
+        let text =
+            format!("{HEAD}ITEM: ATOMS id type x y z vx vy vz radius\n1 1 0 0 0 nan 0 0 0.001\n");
+        let e = err_text(from_str(&text).next_frame());
+        assert!(e.contains("`vx`") && e.contains("finite"), "{e}");
+        let text = format!("{HEAD}ITEM: ATOMS id type x y z vx vy vz radius\n1 1 0 0 0 0 0 0\n");
+        let e = err_text(from_str(&text).next_frame());
+        assert!(e.contains("expected 9 columns"), "{e}");
+    }
+
+    #[test]
+    fn bad_header_lines() {
+        let e = err_text(from_str("ITEM: TIMESTEP\nx\n").next_frame());
+        assert!(e.contains("line 2") && e.contains("timestep"), "{e}");
+        let e = err_text(from_str("hello\n").next_frame());
+        assert!(e.contains("line 1") && e.contains("ITEM: TIMESTEP"), "{e}");
+        let e = err_text(
+            from_str("ITEM: TIMESTEP\n1\nITEM: NUMBER OF ATOMS\n0\nITEM: BOX BOUNDS pp ff\n")
+                .next_frame(),
+        );
+        assert!(
+            e.contains("line 5") && e.contains("three boundary flags"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn overlong_line_is_refused() {
+        let mut text = String::from("ITEM: TIMESTEP\n");
+        text.push_str(&"1".repeat(MAX_LINE_BYTES + 10));
+        text.push('\n');
+        let e = err_text(from_str(&text).next_frame());
+        assert!(e.contains("line 2") && e.contains("longer than"), "{e}");
+    }
+
+    #[test]
+    fn triclinic_bounds_and_empty_frames() {
+        let text = "ITEM: TIMESTEP\n3\nITEM: NUMBER OF ATOMS\n0\nITEM: BOX BOUNDS xy xz yz pp pp fm\n0 1 0.1\n0 2 0\n0 3 0\nITEM: ATOMS id type x y z vx vy vz radius\n\nITEM: TIMESTEP\n4\nITEM: NUMBER OF ATOMS\n0\nITEM: BOX BOUNDS pp pp fm\n0 1\n0 2\n0 3\nITEM: ATOMS id type x y z vx vy vz radius\n";
+        let frames: Vec<Frame> = from_str(text).collect::<Result<_>>().unwrap();
+        assert_eq!(frames.len(), 2);
+        assert_eq!(frames[0].bounds.tilt, Some([0.1, 0.0, 0.0]));
+        assert_eq!(frames[0].bounds.hi, [1.0, 2.0, 3.0]);
+        assert_eq!(frames[1].bounds.flags[2], "fm");
+    }
+}
