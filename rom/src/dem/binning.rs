@@ -71,7 +71,10 @@ pub fn preset_mesh(geometry: &str, dims: Option<[usize; 3]>) -> Result<Mesh> {
     if d.iter().any(|&k| k == 0 || k > 1024) {
         return Err(RomError::InvalidParameter {
             name: "mesh",
-            msg: format!("{}x{}x{}: each dimension must be 1..=1024", d[0], d[1], d[2]),
+            msg: format!(
+                "{}x{}x{}: each dimension must be 1..=1024",
+                d[0], d[1], d[2]
+            ),
         });
     }
     match geometry {
@@ -171,8 +174,7 @@ impl Acc {
 /// result does not depend on the thread count beyond f64 rounding of the sums.
 pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
     let nc = mesh.n_cells();
-    let idx: Vec<std::result::Result<Option<usize>, ()>> = if particles.len() >= PAR_MIN_PARTICLES
-    {
+    let idx: Vec<std::result::Result<Option<usize>, ()>> = if particles.len() >= PAR_MIN_PARTICLES {
         particles.par_iter().map(|p| cell_of(mesh, p)).collect()
     } else {
         particles.iter().map(|p| cell_of(mesh, p)).collect()
@@ -228,14 +230,15 @@ pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
         })
         .collect();
     // Pass 2: squared deviations from the cell mean.
-    let pass2 = |acc: &mut Vec<[f64; 3]>, p: &Particle, c: &std::result::Result<Option<usize>, ()>| {
-        if let Ok(Some(c)) = *c {
-            for k in 0..3 {
-                let d = p.vel[k] - mean[c][k];
-                acc[c][k] += d * d;
+    let pass2 =
+        |acc: &mut Vec<[f64; 3]>, p: &Particle, c: &std::result::Result<Option<usize>, ()>| {
+            if let Ok(Some(c)) = *c {
+                for k in 0..3 {
+                    let d = p.vel[k] - mean[c][k];
+                    acc[c][k] += d * d;
+                }
             }
-        }
-    };
+        };
     let dev: Vec<[f64; 3]> = if particles.len() >= PAR_MIN_PARTICLES {
         particles
             .par_iter()
@@ -438,7 +441,11 @@ mod tests {
     #[test]
     fn real_frame_every_particle_binned_once() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/dem/frame_2000.dump");
-        let f = DumpReader::open(&path).unwrap().next_frame().unwrap().unwrap();
+        let f = DumpReader::open(&path)
+            .unwrap()
+            .next_frame()
+            .unwrap()
+            .unwrap();
         let m = periodic_section_mesh([4, 8, 8]);
         let b = bin_frame(&m, &f.particles);
         let n1 = f.particles.iter().filter(|p| p.atom_type == 1).count() as u32;

@@ -81,13 +81,14 @@ pub struct Frame {
     pub particles: Vec<Particle>,
 }
 
-/// Required columns, in the order of [`ColumnMap::idx`].
+/// Required columns; [`ColumnMap::slot`] indexes this list.
 const REQUIRED: [&str; 9] = ["id", "type", "x", "y", "z", "vx", "vy", "vz", "radius"];
 
-/// Position of each required column in an `ITEM: ATOMS` line.
+/// Where the required columns sit in an `ITEM: ATOMS` line.
 #[derive(Debug, Clone)]
 struct ColumnMap {
-    idx: [usize; 9],
+    /// For each column of the line, which required field it holds.
+    slot: Vec<Option<usize>>,
     n_cols: usize,
 }
 
@@ -106,8 +107,12 @@ impl ColumnMap {
                 }
             }
         }
+        let mut slot = vec![None; names.len()];
+        for (k, &c) in idx.iter().enumerate() {
+            slot[c] = Some(k);
+        }
         Ok(ColumnMap {
-            idx,
+            slot,
             n_cols: names.len(),
         })
     }
@@ -395,10 +400,8 @@ fn parse_atom(line: &str, map: &ColumnMap) -> std::result::Result<Particle, Stri
     let mut n = 0usize;
     for (c, w) in line.split_whitespace().enumerate() {
         n = c + 1;
-        for k in 0..9 {
-            if map.idx[k] == c {
-                fields[k] = w;
-            }
+        if let Some(&Some(k)) = map.slot.get(c) {
+            fields[k] = w;
         }
     }
     if n != map.n_cols {

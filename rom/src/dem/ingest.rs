@@ -42,9 +42,10 @@
 //! frames has no known material: it is counted in [`CampaignReport::outflow_unknown`]
 //! instead. Each exit with a known particle also gives an [`ExitRecord`]: entry time = the
 //! first frame the particle appears in (so up to one dump interval late), exit time = the
-//! outflow time (raised to the entry time where the four-digit rounding of LIGGGHTS puts it
-//! earlier). A particle still listed in frames after its outflow time (LIGGGHTS deletes
-//! counted particles at the next neighbour-list build) is the same particle, not a new one.
+//! outflow time, raised to the entry time where it is earlier (a particle first listed in
+//! the frame just after it was counted, or four-digit rounding). LIGGGHTS lists a counted
+//! particle until the next neighbour-list build deletes it: such a particle in the frames
+//! after its outflow time is the same particle, not a new one.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -593,7 +594,10 @@ impl<'a> CampaignRun<'a> {
                         });
                     }
                 }
-                None => self.rep.outflow_unknown += 1,
+                None => {
+                    self.lingering.insert(r.id);
+                    self.rep.outflow_unknown += 1;
+                }
             }
         }
         count
@@ -621,17 +625,17 @@ impl<'a> CampaignRun<'a> {
         self.rep.frames_read += 1;
         self.rep.max_particles = self.rep.max_particles.max(f.particles.len() as u64);
         let t = f.timestep as f64 * m.dt_s;
-        let out = self.take_exits(Some(t));
-        // Particles of this frame: new ones enter, lingering ones are not new.
-        let mut still = HashSet::new();
+        // Particles of this frame enter unless they already left (LIGGGHTS lists a counted
+        // particle until the next neighbour-list build deletes it); then this interval's
+        // outflow leaves. A particle that left just before its first frame is thus known.
         for p in &f.particles {
-            if self.lingering.contains(&p.id) {
-                still.insert(p.id);
-                continue;
+            if !self.lingering.contains(&p.id) {
+                self.alive.entry(p.id).or_insert((p.atom_type, t));
             }
-            self.alive.entry(p.id).or_insert((p.atom_type, t));
         }
-        self.lingering = still;
+        let out = self.take_exits(Some(t));
+        let present: HashSet<u64> = f.particles.iter().map(|p| p.id).collect();
+        self.lingering.retain(|id| present.contains(id));
         self.t_prev = Some(t);
         // Schedule window, with a tolerance of a thousandth of a time step.
         let sched = &self.src.schedule;
@@ -680,7 +684,10 @@ impl<'a> CampaignRun<'a> {
             prev_rpm,
             t_since_change_s: since,
             campaign: self.campaign,
-            outlet: self.outflow.is_some().then_some(OutletSample { count: out }),
+            outlet: self
+                .outflow
+                .is_some()
+                .then_some(OutletSample { count: out }),
         });
         ds.cells.extend_from_slice(&b.cells);
         Ok(())
@@ -758,7 +765,7 @@ pub fn outlet_windows(ds: &Dataset, window_s: f64) -> Result<Vec<OutletWindow>> 
             continue;
         };
         let n_win = ((t1 - t0) / window_s + 1e-9).floor();
-        if n_win < 1.0 || n_win > 1e8 {
+        if !(1.0..=1e8).contains(&n_win) {
             continue;
         }
         let n_win = n_win as usize;
@@ -832,7 +839,9 @@ pub fn outlet_stream_rsd(ds: &Dataset, window_s: f64) -> Result<Vec<StreamRsd>> 
             let (a, b) = segment_span(ds, seg.start, seg.end);
             let w: Vec<OutletWindow> = wins
                 .iter()
-                .filter(|w| w.campaign == seg.campaign && w.t_start_s >= a - 1e-9 && w.t_end_s <= b + 1e-9)
+                .filter(|w| {
+                    w.campaign == seg.campaign && w.t_start_s >= a - 1e-9 && w.t_end_s <= b + 1e-9
+                })
                 .copied()
                 .collect();
             StreamRsd {
@@ -940,7 +949,8 @@ mod tests {
         Tmp(d)
     }
 
-    const SCHEDULE: &str = "t_end_s = 0.45\n[[step]]\nt_s = 0.1\nrpm = 0.0\n[[step]]\nt_s = 0.2\nrpm = 30.0\n";
+    const SCHEDULE: &str =
+        "t_end_s = 0.45\n[[step]]\nt_s = 0.1\nrpm = 0.0\n[[step]]\nt_s = 0.2\nrpm = 30.0\n";
 
     fn manifest(dir: &Path, extra: &str) -> PathBuf {
         let d = data_dir();
@@ -1019,23 +1029,44 @@ mod tests {
         }
         assert_eq!(r.bins.outside, 0);
         assert_eq!(r.max_particles, 234);
-        // Outflow: 266 rows; those before the first frame (t <= 0.1) have unknown material.
+        // Outflow: 266 rows; those up to the first frame (t <= 0.1) have unknown material
+        // unless the particle is still listed in that frame.
         assert_eq!(r.outflow_rows, 266);
         assert_eq!(r.outflow_unknown + r.exits, 266);
-        let before_first = read_outflow(&data_dir().join("outflow.txt"))
+        let first = DumpReader::open(&data_dir().join("frame_2000.dump"))
+            .unwrap()
+            .next_frame()
+            .unwrap()
+            .unwrap();
+        let listed: HashSet<u64> = first.particles.iter().map(|p| p.id).collect();
+        let unknown = read_outflow(&data_dir().join("outflow.txt"))
             .unwrap()
             .iter()
-            .filter(|o| o.time_s <= 0.1)
+            .filter(|o| o.time_s <= 0.1 && !listed.contains(&o.id))
             .count() as u64;
-        assert_eq!(r.outflow_unknown, before_first);
-        let o = ds.samples[1].outlet.unwrap();
-        assert_eq!(u64::from(o.count[0] + o.count[1]), r.outflow_in_samples);
-        assert!(ds.exits.iter().all(|e| e.entry_s == 0.1 || e.entry_s == 0.2));
+        assert_eq!(r.outflow_unknown, unknown);
+        let in_samples: u32 = ds
+            .samples
+            .iter()
+            .map(|s| s.outlet.unwrap().count.iter().sum::<u32>())
+            .sum();
+        assert_eq!(u64::from(in_samples), r.outflow_in_samples);
+        // Known exits up to t = 0.2 are all in the two samples.
+        let up_to_02 = ds.exits.iter().filter(|e| e.exit_s <= 0.2).count() as u64;
+        assert_eq!(r.outflow_in_samples, up_to_02);
+        assert!(ds
+            .exits
+            .iter()
+            .all(|e| e.entry_s == 0.1 || e.entry_s == 0.2));
         assert_eq!(ds.campaigns[0].provenance.n_particles, 234);
         assert_eq!(ds.campaigns[0].provenance.seed, Some(3));
         assert_eq!(ds.campaigns[0].provenance.schedule.len(), 2);
         // The recorded hash "00" does not match the deck: a warning, not an error.
-        assert!(rep.warnings.iter().any(|w| w.contains("SHA-256")), "{:?}", rep.warnings);
+        assert!(
+            rep.warnings.iter().any(|w| w.contains("SHA-256")),
+            "{:?}",
+            rep.warnings
+        );
         // Round trip through the file format.
         let out = t.0.join("tiny.drds");
         ds.write(&out).unwrap();
@@ -1043,7 +1074,9 @@ mod tests {
         // RTD and outlet stream over the one constant-rpm segment with exits.
         let rtd = rtd_per_segment(&ds);
         assert_eq!(rtd.len(), 2);
-        assert!(rtd.iter().all(|r| r.mean_residence_s.is_none_or(|m| m >= 0.0)));
+        assert!(rtd
+            .iter()
+            .all(|r| r.mean_residence_s.is_none_or(|m| m >= 0.0)));
         let w = outlet_windows(&ds, 0.05).unwrap();
         assert_eq!(w.len(), 2);
         assert!(outlet_stream_rsd(&ds, 0.05).is_ok());
@@ -1057,18 +1090,27 @@ mod tests {
         let text = std::fs::read_to_string(&p1).unwrap();
         let p2 = t.0.join("m2.toml");
         std::fs::write(&p2, text.replace("\"tiny\"", "\"tiny2\"")).unwrap();
-        let (ds, rep) = ingest_manifests(&[p1.clone(), p2.clone()], &IngestOptions::new("x")).unwrap();
+        let (ds, rep) =
+            ingest_manifests(&[p1.clone(), p2.clone()], &IngestOptions::new("x")).unwrap();
         assert_eq!(ds.campaigns.len(), 2);
         assert_eq!(rep.campaigns.len(), 2);
         assert_eq!(ds.n_samples(), 4);
         assert_eq!(ds.samples[2].campaign, 1);
-        assert_eq!(ds.exits.len() as u64, ds.campaigns.iter().map(|c| c.n_exits).sum::<u64>());
+        assert_eq!(
+            ds.exits.len() as u64,
+            ds.campaigns.iter().map(|c| c.n_exits).sum::<u64>()
+        );
         let e = ingest_manifests(&[p1.clone(), p1.clone()], &IngestOptions::new("x"))
             .unwrap_err()
             .to_string();
         assert!(e.contains("used twice"), "{e}");
         let p3 = t.0.join("m3.toml");
-        std::fs::write(&p3, text.replace("periodic-section", "full-blender").replace("\"tiny\"", "\"t3\"")).unwrap();
+        std::fs::write(
+            &p3,
+            text.replace("periodic-section", "full-blender")
+                .replace("\"tiny\"", "\"t3\""),
+        )
+        .unwrap();
         let e = ingest_manifests(&[p1, p3], &IngestOptions::new("x"))
             .unwrap_err()
             .to_string();

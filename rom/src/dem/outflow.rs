@@ -55,9 +55,8 @@ pub fn read_outflow(path: &Path) -> Result<Vec<OutflowRecord>> {
             continue;
         }
         if !have_header {
-            return Err(lines.err(
-                "expected the header `# ID time diameter x y z u v w` before the first row",
-            ));
+            return Err(lines
+                .err("expected the header `# ID time diameter x y z u v w` before the first row"));
         }
         let rec = parse_row(t).map_err(|m| lines.err(m))?;
         out.push(rec);
@@ -141,27 +140,40 @@ mod tests {
         ids.sort_unstable();
         ids.dedup();
         assert_eq!(ids.len(), 266);
-        assert!(recs.iter().all(|r| r.diameter == 0.004 || r.diameter == 0.005));
+        assert!(recs
+            .iter()
+            .all(|r| r.diameter == 0.004 || r.diameter == 0.005));
         // Everything crossed the outlet plane x = 0.02 inside [-0.02, 0] x [-0.02, 0] (the
         // centre is recorded within a radius of the face).
         assert!(recs.iter().all(|r| r.pos[0] >= 0.02 && r.pos[0] < 0.025));
-        assert!(recs.iter().all(|r| r.pos[1] <= 0.0025 && r.pos[2] <= 0.0025));
+        assert!(recs
+            .iter()
+            .all(|r| r.pos[1] <= 0.0025 && r.pos[2] <= 0.0025));
         // Last crossing within the 10000 steps of 5e-5 s.
         assert!(recs[265].time_s <= 0.5);
     }
 
     #[test]
     fn errors_name_the_line() {
-        let p = tmp_file("a.txt", "# ID time diameter x y z u v w\n1 0.1 0.004 0 0 0 0 0\n");
+        let p = tmp_file(
+            "a.txt",
+            "# ID time diameter x y z u v w\n1 0.1 0.004 0 0 0 0 0\n",
+        );
         let e = read_outflow(&p).unwrap_err().to_string();
-        assert!(e.contains("line 2") && e.contains("at least 9 columns"), "{e}");
+        assert!(
+            e.contains("line 2") && e.contains("at least 9 columns"),
+            "{e}"
+        );
         let p = tmp_file("b.txt", "# ID diameter x y z u v w\n1 0.004 0 0 0 0 0 0\n");
         let e = read_outflow(&p).unwrap_err().to_string();
         assert!(e.contains("line 1") && e.contains("writeTime"), "{e}");
         let p = tmp_file("c.txt", "1 0.1 0.004 0 0 0 0 0 0\n");
         let e = read_outflow(&p).unwrap_err().to_string();
         assert!(e.contains("line 1") && e.contains("header"), "{e}");
-        let p = tmp_file("d.txt", "# ID time diameter x y z u v w\n1 x 0.004 0 0 0 0 0 0\n");
+        let p = tmp_file(
+            "d.txt",
+            "# ID time diameter x y z u v w\n1 x 0.004 0 0 0 0 0 0\n",
+        );
         let e = read_outflow(&p).unwrap_err().to_string();
         assert!(e.contains("line 2") && e.contains("`time`"), "{e}");
         let p = tmp_file("e.txt", "");

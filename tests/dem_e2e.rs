@@ -1,0 +1,266 @@
+//! End to end: run the tiny LIGGGHTS deck, ingest its dumps with `derom dem ingest`, and
+//! check the dataset against the raw dumps with an independent reading of them.
+//!
+//! Skipped (passing) when `liggghts` is not on the PATH, unless `DEROM_REQUIRE_LIGGGHTS=1`.
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn find_on_path(exe: &str) -> Option<PathBuf> {
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path)
+        .map(|d| d.join(exe))
+        .find(|p| p.is_file())
+}
+
+/// One frame as plain numbers: timestep and `(id, type, x, y, z, vx, vy, vz)` rows.
+struct RawFrame {
+    timestep: u64,
+    rows: Vec<(u64, u32, [f64; 3], [f64; 3])>,
+}
+
+/// A deliberately simple reader of one-frame dump files, independent of `rom::dem::dump`.
+fn read_raw(path: &Path) -> RawFrame {
+    let text = std::fs::read_to_string(path).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0].trim(), "ITEM: TIMESTEP");
+    let timestep: u64 = lines[1].trim().parse().unwrap();
+    let n: usize = lines[3].trim().parse().unwrap();
+    let cols: Vec<&str> = lines[8]
+        .trim()
+        .strip_prefix("ITEM: ATOMS")
+        .unwrap()
+        .split_whitespace()
+        .collect();
+    let at = |name: &str| cols.iter().position(|c| *c == name).unwrap();
+    let (ci, ct) = (at("id"), at("type"));
+    let cx = [at("x"), at("y"), at("z")];
+    let cv = [at("vx"), at("vy"), at("vz")];
+    let rows = lines[9..9 + n]
+        .iter()
+        .map(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            let f = |k: usize| w[k].parse::<f64>().unwrap();
+            (
+                w[ci].parse().unwrap(),
+                w[ct].parse().unwrap(),
+                [f(cx[0]), f(cx[1]), f(cx[2])],
+                [f(cv[0]), f(cv[1]), f(cv[2])],
+            )
+        })
+        .collect();
+    assert_eq!(lines.len(), 9 + n, "{}", path.display());
+    RawFrame { timestep, rows }
+}
+
+#[test]
+fn tiny_deck_through_ingest() {
+    let Some(liggghts) = find_on_path("liggghts") else {
+        if std::env::var("DEROM_REQUIRE_LIGGGHTS").as_deref() == Ok("1") {
+            panic!("liggghts is not on PATH and DEROM_REQUIRE_LIGGGHTS=1");
+        }
+        eprintln!("dem_e2e: liggghts not on PATH, test skipped");
+        return;
+    };
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dem");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    for f in ["tiny.in", "outlet.stl"] {
+        std::fs::copy(data.join(f), dir.join(f)).unwrap();
+    }
+    let out = Command::new(&liggghts)
+        .args(["-in", "tiny.in", "-log", "log.liggghts"])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "liggghts failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // Schedule and manifest as the run script writes them.
+    std::fs::write(
+        dir.join("tiny.schedule.toml"),
+        "t_end_s = 0.5\n[[step]]\nt_s = 0.0\nrpm = 0.0\n[[step]]\nt_s = 0.2\nrpm = 30.0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("tiny.manifest.toml"),
+        r#"name = "tiny"
+geometry = "periodic-section"
+deck = "tests/data/dem/tiny.in"
+deck_sha256 = "unknown"
+schedule = "tiny.schedule.toml"
+dt_s = 5e-5
+dump = "frame_*.dump"
+log = "log.liggghts"
+outflow = "outflow.txt"
+wall_time_s = 1.0
+seed = 32452867
+engine_version = "LIGGGHTS-PUBLIC 3.8.0"
+command = "liggghts -in tiny.in -log log.liggghts"
+notes = "tiny end-to-end deck"
+
+[parameters]
+radius_type1_m = 0.002
+radius_type2_m = 0.0025
+"#,
+    )
+    .unwrap();
+    let drds = dir.join("tiny.drds");
+    let out = Command::new(env!("CARGO_BIN_EXE_derom"))
+        .args([
+            "dem",
+            "ingest",
+            "tiny.manifest.toml",
+            "-o",
+            "tiny.drds",
+            "--mesh",
+            "4x8x8",
+        ])
+        .arg("--progress")
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{stderr}");
+    assert!(out.status.success(), "derom dem ingest failed: {stderr}");
+    let ds = rom::Dataset::read(&drds).unwrap();
+
+    // The raw frames, in timestep order.
+    let mut frames: Vec<RawFrame> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| {
+            let p = e.unwrap().path();
+            let n = p.file_name()?.to_str()?.to_string();
+            (n.starts_with("frame_") && n.ends_with(".dump")).then(|| read_raw(&p))
+        })
+        .collect();
+    frames.sort_by_key(|f| f.timestep);
+    let steps: Vec<u64> = frames.iter().map(|f| f.timestep).collect();
+    assert_eq!(steps, [0, 2000, 4000, 6000, 8000, 10000]);
+    assert_eq!(ds.n_samples(), frames.len());
+    assert_eq!(ds.campaigns.len(), 1);
+    let mesh = &ds.mesh;
+    assert_eq!((mesh.nx, mesh.ny, mesh.nz), (4, 8, 8));
+    assert!(mesh.periodic_x);
+
+    let len = mesh.hi[0] - mesh.lo[0];
+    let mut wrapped = 0usize;
+    for (s, f) in frames.iter().enumerate() {
+        let meta = &ds.samples[s];
+        assert!((meta.t_s - f.timestep as f64 * 5e-5).abs() < 1e-12);
+        assert_eq!(meta.rpm, if meta.t_s < 0.2 - 1e-9 { 0.0 } else { 30.0 });
+        // Independent binning: x wrapped modulo the length, 1 cm slices, 1 cm y-z cells.
+        let mut expect = vec![[0u32; 2]; mesh.n_cells()];
+        for &(_, ty, x, _) in &f.rows {
+            let xr = (x[0] - mesh.lo[0]).rem_euclid(len);
+            if x[0] < mesh.lo[0] || x[0] >= mesh.hi[0] {
+                wrapped += 1;
+            }
+            let ix = ((xr / 0.01).floor() as usize).min(3);
+            let iy = ((x[1] + 0.04) / 0.01).floor() as usize;
+            let iz = ((x[2] + 0.04) / 0.01).floor() as usize;
+            expect[mesh.index(ix, iy, iz)][(ty - 1) as usize] += 1;
+        }
+        let cells = ds.sample_cells(s);
+        let got: Vec<[u32; 2]> = cells.iter().map(|c| c.count).collect();
+        assert_eq!(got, expect, "cell counts of timestep {}", f.timestep);
+        // Every particle binned exactly once, material counts equal the dump's.
+        for m in 0..2 {
+            let n = f.rows.iter().filter(|r| r.1 as usize == m + 1).count() as u32;
+            assert_eq!(cells.iter().map(|c| c.count[m]).sum::<u32>(), n);
+        }
+        assert!(cells
+            .iter()
+            .all(|c| c.mean_u.iter().chain(&c.var_u).all(|v| v.is_finite())));
+        // Total momentum per axis matches the dump's (mean x count summed over cells).
+        for k in 0..3 {
+            let sum_dump: f64 = f.rows.iter().map(|r| r.3[k]).sum();
+            let sum_ds: f64 = cells
+                .iter()
+                .map(|c| f64::from(c.mean_u[k]) * f64::from(c.total()))
+                .sum();
+            assert!((sum_dump - sum_ds).abs() < 1e-4 * (1.0 + sum_dump.abs()));
+        }
+    }
+    eprintln!("dem_e2e: {wrapped} dumped positions outside [0, L) were wrapped");
+
+    // Outflow: every particle counted at the outlet was inserted and is gone or lingering.
+    let log = std::fs::read_to_string(dir.join("log.liggghts")).unwrap();
+    let inserted: usize = log
+        .lines()
+        .find_map(|l| {
+            l.split("inserted ")
+                .nth(1)?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap();
+    assert_eq!(inserted, 300);
+    let outflow = std::fs::read_to_string(dir.join("outflow.txt")).unwrap();
+    let rows: Vec<(u64, f64)> = outflow
+        .lines()
+        .filter(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            (w[0].parse().unwrap(), w[1].parse().unwrap())
+        })
+        .collect();
+    let out_ids: HashSet<u64> = rows.iter().map(|r| r.0).collect();
+    assert_eq!(out_ids.len(), rows.len(), "an id left twice");
+    let last = frames.last().unwrap();
+    let present_not_out = last.rows.iter().filter(|r| !out_ids.contains(&r.0)).count();
+    assert_eq!(rows.len(), inserted - present_not_out);
+    assert!(!rows.is_empty());
+    // Exit records: one per outflow row whose particle appeared in a frame, material from
+    // the dumps; outlet counts per sample add up to the same per material.
+    let mut type_of: HashMap<u64, u32> = HashMap::new();
+    for f in &frames {
+        for r in &f.rows {
+            type_of.entry(r.0).or_insert(r.1);
+        }
+    }
+    let known: Vec<(u64, f64)> = rows
+        .iter()
+        .copied()
+        .filter(|r| type_of.contains_key(&r.0))
+        .collect();
+    assert_eq!(ds.exits.len(), known.len());
+    assert_eq!(ds.campaigns[0].n_exits as usize, known.len());
+    for m in 1..=2u32 {
+        let n_rows = known.iter().filter(|r| type_of[&r.0] == m).count();
+        let n_exits = ds.exits.iter().filter(|e| e.material == m).count();
+        let n_samples: u32 = ds
+            .samples
+            .iter()
+            .map(|s| s.outlet.unwrap().count[(m - 1) as usize])
+            .sum();
+        assert_eq!(n_exits, n_rows);
+        assert_eq!(n_samples as usize, n_rows);
+    }
+    assert!(ds
+        .exits
+        .iter()
+        .all(|e| e.exit_s >= e.entry_s && e.exit_s <= 0.5));
+    let prov = &ds.campaigns[0].provenance;
+    assert_eq!(prov.engine, "LIGGGHTS-PUBLIC");
+    assert_eq!(prov.dt_s, 5e-5);
+    assert_eq!(prov.seed, Some(32452867));
+    assert_eq!(
+        prov.n_particles as usize,
+        frames.iter().map(|f| f.rows.len()).max().unwrap()
+    );
+    // The outlet-stream measures run on the real data.
+    let rtd = rom::dem::ingest::rtd_per_segment(&ds);
+    assert_eq!(rtd.len(), 2);
+    assert_eq!(
+        rtd.iter().map(|r| r.n_exits).sum::<u64>() as usize,
+        known.len()
+    );
+    assert!(rom::dem::ingest::outlet_stream_rsd(&ds, 0.05).is_ok());
+}
