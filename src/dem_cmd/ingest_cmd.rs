@@ -39,6 +39,7 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         .as_deref()
         .map(binning::parse_dims)
         .transpose()
+        .map_err(one_line)
         .context("--mesh")?;
     let name = a.name.clone().unwrap_or_else(|| {
         a.output
@@ -50,7 +51,8 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         .manifests
         .iter()
         .map(|m| Source::open(m))
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(one_line)?;
     let opts = IngestOptions {
         name,
         mesh_dims: dims,
@@ -83,8 +85,8 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let (ds, report) = result?;
-    ds.write(&a.output)?;
+    let (ds, report) = result.map_err(one_line)?;
+    ds.write(&a.output).map_err(one_line)?;
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
@@ -120,4 +122,10 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         ds.campaigns.len()
     );
     Ok(())
+}
+
+/// A [`rom::RomError`] as one message: its text already names the file and the cause, so the
+/// source chain is not repeated.
+fn one_line(e: rom::RomError) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
 }

@@ -110,8 +110,13 @@ pub struct Manifest {
 impl Manifest {
     /// Parse and check manifest text; `path` names it in errors.
     pub fn from_toml(text: &str, path: &Path) -> Result<Manifest> {
-        let m: Manifest =
-            toml::from_str(text).map_err(|e| RomError::format(path, "manifest", e.to_string()))?;
+        let m: Manifest = toml::from_str(text).map_err(|e| {
+            let line = e
+                .span()
+                .map(|sp| text[..sp.start.min(text.len())].matches('\n').count() + 1);
+            let field = line.map_or_else(|| "manifest".to_string(), |l| format!("line {l}"));
+            RomError::format(path, field, e.message().trim().replace('\n', " "))
+        })?;
         let bad = |field: &str, msg: &str| Err(RomError::format(path, field, msg));
         if m.name.trim().is_empty() {
             return bad("name", "must not be empty");
@@ -342,9 +347,6 @@ pub fn ingest(
             msg: "too many campaigns".into(),
         })?;
         let mut run = CampaignRun::new(src, ci32, &ds.mesh)?;
-        if let Some(w) = &run.resolution_warning {
-            report.warnings.push(w.clone());
-        }
         for batch in batches(&src.dump_files) {
             if batch.len() == 1 {
                 let mut r = DumpReader::open(&batch[0])?;
@@ -370,7 +372,11 @@ pub fn ingest(
                 t_s: run.t_prev.unwrap_or(0.0),
             });
         }
+        let last_outflow_s = run.last_outflow_s;
         let (campaign, rep) = run.finish(&mut ds);
+        if let Some(w) = resolution_warning(src, last_outflow_s, &ds, ci32) {
+            report.warnings.push(w);
+        }
         ds.campaigns.push(campaign);
         report.campaigns.push(rep);
     }
@@ -437,6 +443,36 @@ fn nominal_interval(ds: &Dataset) -> Option<f64> {
     }
     d.sort_by(f64::total_cmp);
     Some(d[d.len() / 2])
+}
+
+/// A warning when the four significant digits of the outflow times are coarser than half
+/// the campaign's sampling interval, so that outlet counts near sample boundaries can land
+/// in the neighbouring sample.
+fn resolution_warning(
+    src: &Source,
+    last_outflow_s: Option<f64>,
+    ds: &Dataset,
+    campaign: u32,
+) -> Option<String> {
+    let t = last_outflow_s.filter(|t| *t > 0.0)?;
+    // `%4.4g`: resolution 10^(floor(log10 t) − 3).
+    let res = 10f64.powf(t.log10().floor() - 3.0);
+    let times: Vec<f64> = ds
+        .samples
+        .iter()
+        .filter(|s| s.campaign == campaign)
+        .map(|s| s.t_s)
+        .collect();
+    let mut d: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    d.sort_by(f64::total_cmp);
+    let interval = *d.get(d.len() / 2)?;
+    (res > 0.5 * interval).then(|| {
+        format!(
+            "{}: outflow times carry four significant digits ({res} s at {t} s, samples {interval} s apart): \
+             outlet counts near sample boundaries are approximate",
+            src.outflow.as_deref().unwrap_or(Path::new("outflow")).display()
+        )
+    })
 }
 
 /// Warnings about the deck hash, the log and the engine version; nothing here is fatal.
@@ -511,7 +547,8 @@ struct CampaignRun<'a> {
     t_prev: Option<f64>,
     exits: Vec<ExitRecord>,
     rep: CampaignReport,
-    resolution_warning: Option<String>,
+    /// Latest outflow time (s).
+    last_outflow_s: Option<f64>,
 }
 
 impl<'a> CampaignRun<'a> {
@@ -524,26 +561,7 @@ impl<'a> CampaignRun<'a> {
             }
             None => None,
         };
-        let mut resolution_warning = None;
-        if let (Some(rows), Some(p)) = (&outflow, &src.outflow) {
-            if let Some(last) = rows.last() {
-                // %4.4g: resolution 10^(floor(log10 t) − 3).
-                let res = if last.time_s > 0.0 {
-                    10f64.powf(last.time_s.log10().floor() - 3.0)
-                } else {
-                    0.0
-                };
-                let ts = src.manifest.dt_s;
-                if res > 1000.0 * ts {
-                    resolution_warning = Some(format!(
-                        "{}: outflow times carry four significant digits ({res} s resolution at {} s): \
-                         outlet counts near sample boundaries are approximate",
-                        p.display(),
-                        last.time_s
-                    ));
-                }
-            }
-        }
+        let last_outflow_s = outflow.as_ref().and_then(|r| r.last()).map(|r| r.time_s);
         Ok(CampaignRun {
             src,
             campaign,
@@ -559,7 +577,7 @@ impl<'a> CampaignRun<'a> {
                 name: src.manifest.name.clone(),
                 ..CampaignReport::default()
             },
-            resolution_warning,
+            last_outflow_s,
         })
     }
 
@@ -977,7 +995,8 @@ mod tests {
         let t = tmp("keys");
         let p = manifest(&t.0, "colour = 1");
         let e = Manifest::read(&p).unwrap_err().to_string();
-        assert!(e.contains("colour"), "{e}");
+        assert!(e.contains("colour") && e.contains("line 15"), "{e}");
+        assert!(!e.contains('\n'), "{e}");
         let text = std::fs::read_to_string(manifest(&t.0, "")).unwrap();
         let m = Manifest::from_toml(&text, Path::new("m.toml")).unwrap();
         assert_eq!(m.seed, Some(3));
