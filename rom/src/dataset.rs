@@ -745,3 +745,150 @@ pub fn history_from_rpm(times_s: &[f64], rpm: &[f64]) -> Vec<(f64, f64)> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{dataset, SyntheticSpec};
+
+    fn small() -> Dataset {
+        let mut ds = dataset(&SyntheticSpec {
+            mesh: (2, 3, 3),
+            samples_per_level: 5,
+            levels: vec![50.0, 100.0, 70.0],
+            ..Default::default()
+        });
+        ds.campaigns[0].n_exits = 2;
+        ds.exits = vec![
+            ExitRecord {
+                entry_s: 0.1,
+                exit_s: 0.9,
+                material: 1,
+                campaign: 0,
+            },
+            ExitRecord {
+                entry_s: 0.2,
+                exit_s: 1.3,
+                material: 2,
+                campaign: 0,
+            },
+        ];
+        ds.samples[3].outlet = Some(OutletSample { count: [4, 5] });
+        ds
+    }
+
+    fn bytes(ds: &Dataset) -> Vec<u8> {
+        let mut v = Vec::new();
+        ds.write_to(&mut v).unwrap();
+        v
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let ds = small();
+        let b = bytes(&ds);
+        let back = Dataset::read_from(&b[..], Path::new("mem")).unwrap();
+        assert_eq!(back, ds);
+        assert_eq!(bytes(&back), b);
+        let dir = std::env::temp_dir().join(format!("derom-ds-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("a.drds");
+        ds.write(&p).unwrap();
+        assert_eq!(Dataset::read(&p).unwrap(), ds);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn segments_follow_rpm_changes() {
+        let ds = small();
+        let s = ds.segments();
+        assert_eq!(s.len(), 3);
+        assert_eq!((s[1].start, s[1].end, s[1].prev_rpm), (5, 10, 50.0));
+    }
+
+    #[test]
+    fn rsd_matches_equation_8_by_hand() {
+        // Fractions 0.2, 0.4, 0.6 (cells of 50 particles); a 10-particle cell is excluded.
+        let c = |n1: u32, n: u32| CellStats {
+            count: [n1, n - n1],
+            ..Default::default()
+        };
+        let cells = [c(10, 50), c(20, 50), c(30, 50), c(10, 10)];
+        let rsd = Dataset::rsd_of(&cells, 30).unwrap();
+        // mean 0.4, sample std 0.2 → RSD 0.5.
+        assert!((rsd - 0.5).abs() < 1e-12);
+        assert!(Dataset::rsd_of(&cells[..1], 30).is_none());
+    }
+
+    #[test]
+    fn malformed_files_give_clear_errors() {
+        let ds = small();
+        let b = bytes(&ds);
+        let err = |v: &[u8]| {
+            Dataset::read_from(v, Path::new("f.drds"))
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err(b"NOTADATASET!").contains("bad magic"));
+        let mut v = b.clone();
+        v[8] = 9;
+        assert!(err(&v).contains("format version 9"));
+        assert!(err(&b[..b.len() / 2]).contains("f.drds"));
+        assert!(err(&b[..5]).contains("preamble"));
+        // NaN in a velocity, cell count off, times not increasing: refused on write and read.
+        let mut bad = ds.clone();
+        bad.cells[4].mean_u[1] = f32::NAN;
+        assert!(bad
+            .validate(Path::new("x"))
+            .unwrap_err()
+            .to_string()
+            .contains("non-finite"));
+        let mut bad = ds.clone();
+        bad.cells.pop();
+        assert!(bad
+            .validate(Path::new("x"))
+            .unwrap_err()
+            .to_string()
+            .contains("cell records"));
+        let mut bad = ds.clone();
+        bad.samples[2].t_s = bad.samples[1].t_s;
+        assert!(bad
+            .validate(Path::new("x"))
+            .unwrap_err()
+            .to_string()
+            .contains("samples[2].t_s"));
+        let mut bytes_bad = Vec::new();
+        bad.write_to(&mut bytes_bad).unwrap();
+        assert!(err(&bytes_bad).contains("samples[2].t_s"));
+    }
+
+    #[test]
+    fn huge_claimed_header_is_refused_without_allocating() {
+        let mut v = MAGIC.to_vec();
+        v.extend(FORMAT_VERSION.to_le_bytes());
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        gz.write_all(&(1u64 << 40).to_le_bytes()).unwrap();
+        v.extend(gz.finish().unwrap());
+        let e = Dataset::read_from(&v[..], Path::new("h"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exceeds"), "{e}");
+    }
+
+    #[test]
+    fn mesh_locate_wraps_periodic_x_and_rejects_outside() {
+        let m = Mesh {
+            geometry: "t".into(),
+            nx: 4,
+            ny: 2,
+            nz: 2,
+            lo: [0.0, -1.0, -1.0],
+            hi: [0.04, 1.0, 1.0],
+            periodic_x: true,
+        };
+        assert_eq!(m.locate([0.04 + 1e-6, 0.5, 0.5]), Some(m.index(0, 1, 1)));
+        assert_eq!(m.locate([-1e-6, -0.5, 0.5]), Some(m.index(3, 0, 1)));
+        assert_eq!(m.locate([0.01, 1.5, 0.0]), None);
+        assert_eq!(m.locate([0.01, 1.0, 1.0]), Some(m.index(1, 1, 1)));
+    }
+}

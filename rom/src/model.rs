@@ -816,3 +816,122 @@ impl VelocityField for Predictor<'_> {
         self.predict_into(q, out)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{dataset, SyntheticSpec};
+
+    fn fitted() -> (Dataset, Rom) {
+        let ds = dataset(&SyntheticSpec {
+            mesh: (2, 4, 4),
+            samples_per_level: 20,
+            ..Default::default()
+        });
+        let rom = RomParams::default().fit(&ds, None).unwrap();
+        (ds, rom)
+    }
+
+    #[test]
+    fn save_load_round_trip_predicts_identically() {
+        let (ds, rom) = fitted();
+        let dir = std::env::temp_dir().join(format!("derom-model-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("m.drom");
+        rom.save(&p).unwrap();
+        let back = Rom::load(&p).unwrap();
+        let q = Query {
+            prev_rpm: 60.0,
+            rpm: 130.0,
+            t_since_change_s: 0.75,
+        };
+        let n = 3 * ds.n_cells();
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        rom.predictor().predict_into(q, &mut a).unwrap();
+        back.predictor().predict_into(q, &mut b).unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() <= 1e-12 * (1.0 + x.abs()));
+        }
+        std::fs::write(dir.join("bad"), b"DEROMMD\n\x07\0\0\0").unwrap();
+        let e = Rom::load(&dir.join("bad")).unwrap_err().to_string();
+        assert!(
+            e.contains("format version 7") && e.contains("reads version 1"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn out_of_range_rpm_is_refused_and_late_times_hold_the_settled_field() {
+        let (ds, rom) = fitted();
+        let mut pr = rom.predictor();
+        let mut out = vec![0.0; 3 * ds.n_cells()];
+        let e = pr
+            .predict_into(
+                Query {
+                    prev_rpm: 100.0,
+                    rpm: 300.0,
+                    t_since_change_s: 1.0,
+                },
+                &mut out,
+            )
+            .unwrap_err();
+        assert!(matches!(e, RomError::OutOfRange { name: "rpm", .. }), "{e}");
+        let late = pr
+            .predict_into(
+                Query {
+                    prev_rpm: 100.0,
+                    rpm: 120.0,
+                    t_since_change_s: 1e3,
+                },
+                &mut out,
+            )
+            .unwrap();
+        assert!(late.settled_hold);
+        let held = out.clone();
+        let t_max = pr.settling_horizon_s();
+        pr.predict_into(
+            Query {
+                prev_rpm: 100.0,
+                rpm: 120.0,
+                t_since_change_s: t_max,
+            },
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(held, out);
+        assert!(pr
+            .predict_into(
+                Query {
+                    prev_rpm: 100.0,
+                    rpm: f64::NAN,
+                    t_since_change_s: 1.0
+                },
+                &mut out
+            )
+            .is_err());
+    }
+
+    #[test]
+    fn reconstruction_of_predicted_scores_is_the_field() {
+        // Eq. 7: Z = T P' + z̄ for the predicted scores T.
+        let (ds, rom) = fitted();
+        let q = Query {
+            prev_rpm: 44.0,
+            rpm: 200.0,
+            t_since_change_s: 0.3,
+        };
+        let mut pr = rom.predictor();
+        let mut out = vec![0.0; 3 * ds.n_cells()];
+        pr.predict_into(q, &mut out).unwrap();
+        let (t, _) = rom.predict_scores_with_variance(q).unwrap();
+        let n = ds.n_cells();
+        for c in 0..3 {
+            let mut z = vec![0.0; rom.active.len()];
+            rom.pca[c].reconstruct_into(&t[c], &mut z);
+            for (j, &cell) in rom.active.iter().enumerate() {
+                assert!((z[j] - out[c * n + cell]).abs() < 1e-12);
+            }
+        }
+    }
+}

@@ -136,7 +136,7 @@ pub struct OrdinaryKriging {
     k1: Vec<f64>,
     /// `1' K⁻¹ 1`.
     one_k_one: f64,
-    /// `α`, `n × n_out` row-major.
+    /// `α`, `n_out × n` (output-major).
     alpha: Vec<f64>,
     mean: Vec<f64>,
     sill: Vec<f64>,
@@ -262,14 +262,29 @@ impl OrdinaryKriging {
             })
             .collect();
         let mut eta = nugget_ratio.max(0.0);
+        // Per-axis tables of ρ_m between distinct values: K_ij is then a product of table
+        // look-ups, Σ_d n_d² kernel evaluations instead of N² · d.
+        let tables: Vec<Vec<f64>> = axes
+            .iter()
+            .enumerate()
+            .map(|(k, ax)| {
+                let m = ax.values.len();
+                let a = variogram.ranges[k];
+                (0..m * m)
+                    .map(|ab| {
+                        variogram
+                            .model
+                            .rho((ax.values[ab / m] - ax.values[ab % m]).abs() / a)
+                    })
+                    .collect()
+            })
+            .collect();
         let llt = loop {
             let kmat = Mat::from_fn(n, n, |i, j| {
                 let mut r = 1.0;
-                for (k, ax) in axes.iter().enumerate() {
-                    let (a, b) = (ax.index[i] as usize, ax.index[j] as usize);
-                    r *= variogram
-                        .model
-                        .rho((ax.values[a] - ax.values[b]).abs() / variogram.ranges[k]);
+                for (ax, tab) in axes.iter().zip(&tables) {
+                    let m = ax.values.len();
+                    r *= tab[ax.index[i] as usize * m + ax.index[j] as usize];
                 }
                 if i == j {
                     r + eta
@@ -312,6 +327,8 @@ impl OrdinaryKriging {
         let fmat = Mat::from_fn(n, n_out, |i, s| y[s][i]);
         let kf = llt.solve(&fmat);
         let mut alpha = vec![0.0; n * n_out];
+        // α is stored output-major (`alpha[s·N + i]`) so that a prediction is one dot
+        // product per output.
         let mut mean = vec![0.0; n_out];
         let mut sill = vec![0.0; n_out];
         for s in 0..n_out {
@@ -320,7 +337,7 @@ impl OrdinaryKriging {
             let mut quad = 0.0;
             for i in 0..n {
                 let a = kf[(i, s)] - mu * k1[i];
-                alpha[i * n_out + s] = a;
+                alpha[s * n + i] = a;
                 quad += (y[s][i] - mu) * a;
             }
             sill[s] = (quad / n as f64).max(0.0);
@@ -396,13 +413,13 @@ impl OrdinaryKriging {
     }
 
     /// Fill `r` (length N) with `ρ(x_i − x_k)` for a raw query point (scratch: `g`, length
-    /// `Σ_d n_d`). No allocation.
+    /// `Σ_d n_d`). No allocation after the first call.
     fn correlations(&self, query: &[f64], r: &mut [f64], g: &mut Vec<f64>) {
         g.clear();
-        let mut offsets = [0usize; 8];
+        let mut offsets = [0usize; 3];
         for (k, ax) in self.axes.iter().enumerate() {
-            if k < offsets.len() {
-                offsets[k] = g.len();
+            if let Some(o) = offsets.get_mut(k) {
+                *o = g.len();
             }
             let q = (query[k] - self.scaler.lo[k]) / self.scaler.span[k];
             let a = self.variogram.ranges[k];
@@ -412,11 +429,31 @@ impl OrdinaryKriging {
                     .map(|v| self.variogram.model.rho((v - q).abs() / a)),
             );
         }
-        r.fill(1.0);
-        for (k, ax) in self.axes.iter().enumerate() {
-            let off = offsets[k.min(offsets.len() - 1)];
-            for (ri, &ix) in r.iter_mut().zip(&ax.index) {
-                *ri *= g[off + ix as usize];
+        match self.axes.as_slice() {
+            [a0, a1] => {
+                let (g0, g1) = g.split_at(offsets[1]);
+                for ((ri, &i0), &i1) in r.iter_mut().zip(&a0.index).zip(&a1.index) {
+                    *ri = g0[i0 as usize] * g1[i1 as usize];
+                }
+            }
+            [a0, a1, a2] => {
+                let (g0, rest) = g.split_at(offsets[1]);
+                let (g1, g2) = rest.split_at(offsets[2] - offsets[1]);
+                for (((ri, &i0), &i1), &i2) in
+                    r.iter_mut().zip(&a0.index).zip(&a1.index).zip(&a2.index)
+                {
+                    *ri = g0[i0 as usize] * g1[i1 as usize] * g2[i2 as usize];
+                }
+            }
+            axes => {
+                r.fill(1.0);
+                let mut off = 0;
+                for ax in axes {
+                    for (ri, &ix) in r.iter_mut().zip(&ax.index) {
+                        *ri *= g[off + ix as usize];
+                    }
+                    off += ax.values.len();
+                }
             }
         }
     }
@@ -425,15 +462,10 @@ impl OrdinaryKriging {
     /// scratch `ws` (no allocation after the first call).
     pub fn predict_into(&self, query: &[f64], ws: &mut Workspace, out: &mut [f64]) {
         let n = self.n_samples();
-        let n_out = self.n_outputs();
         ws.r.resize(n, 0.0);
         self.correlations(query, &mut ws.r, &mut ws.g);
-        out[..n_out].copy_from_slice(&self.mean);
-        for (i, ri) in ws.r.iter().enumerate() {
-            let row = &self.alpha[i * n_out..(i + 1) * n_out];
-            for (o, a) in out[..n_out].iter_mut().zip(row) {
-                *o += ri * a;
-            }
+        for (s, o) in out[..self.n_outputs()].iter_mut().enumerate() {
+            *o = self.mean[s] + dot(&ws.r, &self.alpha[s * n..(s + 1) * n]);
         }
     }
 
@@ -476,6 +508,20 @@ impl OrdinaryKriging {
         let gap = 1.0 - q.iter().sum::<f64>();
         (1.0 - rq + gap * gap / self.one_k_one).max(0.0)
     }
+}
+
+/// Dot product with four independent accumulators (lets the compiler vectorise).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ca, ra) = a.split_at(a.len() - a.len() % 4);
+    let (cb, rb) = b.split_at(ca.len());
+    for (x, y) in ca.chunks_exact(4).zip(cb.chunks_exact(4)) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// Scratch space for allocation-free prediction.

@@ -1,0 +1,260 @@
+//! `derom fit` and `derom validate`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use rom::cv::{cross_validate, paper_reference, CvReport, Folds};
+use rom::model::{InputSet, RomParams};
+use rom::Dataset;
+
+/// Which Kriging inputs to use.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum InputsArg {
+    /// Whichever of `paper` and `history` validates better leaving whole segments out.
+    Auto,
+    /// (rpm, time since change), as in the seed paper.
+    Paper,
+    /// (previous rpm, rpm, time since change).
+    History,
+}
+
+/// Arguments of `derom fit`.
+#[derive(Args)]
+pub struct FitArgs {
+    /// Dataset file (`.drds`) written by `derom dem ingest`.
+    pub dataset: PathBuf,
+    /// Output model file.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Kriging inputs.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub inputs: InputsArg,
+    /// Retained variance per velocity component (0–1].
+    #[arg(long, default_value_t = 0.95)]
+    pub variance: f64,
+    /// Print a machine-readable summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `derom validate`.
+#[derive(Args)]
+pub struct ValidateArgs {
+    /// Dataset file (`.drds`).
+    pub dataset: PathBuf,
+    /// Number of folds for k-fold cross-validation.
+    #[arg(long, default_value_t = 10)]
+    pub folds: usize,
+    /// Leave one constant-rpm segment out instead of k-fold.
+    #[arg(long)]
+    pub by_segment: bool,
+    /// Kriging inputs (`auto` validates both and marks the default).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub inputs: InputsArg,
+    /// Retained variance per velocity component (0–1].
+    #[arg(long, default_value_t = 0.95)]
+    pub variance: f64,
+    /// Shuffle seed of the k-fold split.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print one machine-readable JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn params(inputs: InputSet, variance: f64) -> RomParams {
+    RomParams {
+        inputs,
+        pca: rom::pca::PcaParams::variance(variance),
+        ..RomParams::default()
+    }
+}
+
+/// Mean PMSE (about the mean) of the three velocity components.
+fn velocity_score(r: &CvReport) -> f64 {
+    r.errors
+        .iter()
+        .take(3)
+        .map(|e| e.pmse_mean_pct)
+        .sum::<f64>()
+        / 3.0
+}
+
+/// Pick the input set that validates better leaving whole segments out.
+pub fn choose_inputs(ds: &Dataset, variance: f64) -> anyhow::Result<(InputSet, Vec<CvReport>)> {
+    let mut reports = Vec::new();
+    for inputs in [InputSet::Paper, InputSet::History] {
+        reports.push(cross_validate(
+            ds,
+            &params(inputs, variance),
+            Folds::BySegment,
+        )?);
+    }
+    let best = if velocity_score(&reports[1]) < velocity_score(&reports[0]) {
+        InputSet::History
+    } else {
+        InputSet::Paper
+    };
+    Ok((best, reports))
+}
+
+fn read(path: &PathBuf) -> anyhow::Result<Dataset> {
+    Dataset::read(path).with_context(|| format!("reading dataset {}", path.display()))
+}
+
+/// Run `derom fit`.
+pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
+    let ds = read(&a.dataset)?;
+    let inputs = match a.inputs {
+        InputsArg::Paper => InputSet::Paper,
+        InputsArg::History => InputSet::History,
+        InputsArg::Auto => choose_inputs(&ds, a.variance)?.0,
+    };
+    let t0 = std::time::Instant::now();
+    let rom = params(inputs, a.variance).fit(&ds, None)?;
+    let fit_s = t0.elapsed().as_secs_f64();
+    rom.save(&a.output)?;
+    let summary = serde_json::json!({
+        "dataset": ds.name,
+        "model": a.output,
+        "inputs": inputs.name(),
+        "samples": ds.n_samples(),
+        "active_cells": rom.active.len(),
+        "components": rom.n_scores(),
+        "explained": rom.pca.iter().map(|p| p.explained_kept()).collect::<Vec<_>>(),
+        "variograms": rom.groups.iter().map(|g| serde_json::json!({
+            "component": ["u_x", "u_y", "u_z"][g.comp],
+            "model": g.kriging.variogram().model,
+            "ranges_scaled": g.kriging.variogram().ranges,
+            "nugget_ratio": g.kriging.nugget_ratio(),
+        })).collect::<Vec<_>>(),
+        "fit_s": fit_s,
+    });
+    if a.json {
+        println!("{summary}");
+    } else {
+        println!(
+            "fitted {} on {} samples ({} inputs) in {:.2} s: components u_x/u_y/u_z = {:?}; wrote {}",
+            ds.name,
+            ds.n_samples(),
+            inputs.name(),
+            fit_s,
+            rom.n_scores(),
+            a.output.display()
+        );
+    }
+    Ok(())
+}
+
+/// Run `derom validate`.
+pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
+    let ds = read(&a.dataset)?;
+    let folds = if a.by_segment {
+        Folds::BySegment
+    } else {
+        Folds::KFold {
+            k: a.folds,
+            seed: a.seed,
+        }
+    };
+    let (chosen, loso) = match a.inputs {
+        InputsArg::Auto => {
+            let (c, r) = choose_inputs(&ds, a.variance)?;
+            (c, Some(r))
+        }
+        InputsArg::Paper => (InputSet::Paper, None),
+        InputsArg::History => (InputSet::History, None),
+    };
+    let input_sets: Vec<InputSet> = match a.inputs {
+        InputsArg::Auto => vec![InputSet::Paper, InputSet::History],
+        _ => vec![chosen],
+    };
+    let mut reports = Vec::new();
+    for inputs in input_sets {
+        let r = match (&loso, a.by_segment) {
+            (Some(l), true) => l[usize::from(inputs == InputSet::History)].clone(),
+            _ => cross_validate(&ds, &params(inputs, a.variance), folds)?,
+        };
+        reports.push(r);
+    }
+    let case = ds.name.clone();
+    let paper = paper_reference(&case);
+    if a.json {
+        let obj = serde_json::json!({
+            "dataset": ds.name,
+            "default_inputs": chosen.name(),
+            "default_rule": "lower mean velocity PMSE (about the mean) in leave-one-segment-out",
+            "leave_one_segment_out": loso.as_ref().map(|l| l.iter().map(|r| serde_json::json!({"inputs": r.inputs, "mean_velocity_pmse_pct": velocity_score(r)})).collect::<Vec<_>>()),
+            "reports": reports.iter().map(|r| {
+                let mut v = serde_json::to_value(r).unwrap_or_default();
+                if let Some(o) = v.as_object_mut() { o.remove("assignment"); }
+                v
+            }).collect::<Vec<_>>(),
+            "paper": paper.as_ref().map(|(rows, comps)| serde_json::json!({
+                "pmse_pct": rows.iter().map(|(n, v)| (n.to_string(), *v)).collect::<std::collections::BTreeMap<_, _>>(),
+                "components": comps,
+                "source": "Rogers et al., AIChE J. 60 (2014) 3184, Tables 2-4",
+            })),
+        });
+        println!("{obj}");
+        return Ok(());
+    }
+    println!(
+        "dataset {} ({} samples, {} segments)",
+        ds.name,
+        ds.n_samples(),
+        ds.segments().len()
+    );
+    if let Some(l) = &loso {
+        println!(
+            "default inputs: {} (leave-one-segment-out mean velocity PMSE: paper {:.2} %, history {:.2} %)",
+            chosen.name(),
+            velocity_score(&l[0]),
+            velocity_score(&l[1])
+        );
+    }
+    for r in &reports {
+        println!(
+            "\n{} CV, inputs {}{}: components u_x/u_y/u_z = {:?}{}, {:.1} s",
+            r.scheme,
+            r.inputs,
+            if r.inputs == chosen.name() {
+                " (default)"
+            } else {
+                ""
+            },
+            r.n_components,
+            paper
+                .as_ref()
+                .map(|p| format!(" (paper {:?})", p.1))
+                .unwrap_or_default(),
+            r.wall_s
+        );
+        println!(
+            "{:<12} {:>12} {:>12} {:>12} {:>14} {:>8}",
+            "quantity", "PMSE-mean %", "PMSE-raw %", "RMSE", "paper PMSE %", "n"
+        );
+        for e in &r.errors {
+            let p = paper
+                .as_ref()
+                .and_then(|(rows, _)| {
+                    rows.iter()
+                        .find(|(n, _)| *n == e.name)
+                        .map(|(_, v)| format!("{v:.2}"))
+                })
+                .unwrap_or_else(|| "-".into());
+            println!(
+                "{:<12} {:>12.3} {:>12.3} {:>12.4e} {:>14} {:>8}",
+                e.name, e.pmse_mean_pct, e.pmse_raw_pct, e.rmse, p, e.n
+            );
+        }
+        if r.extrapolated_queries > 0 {
+            println!(
+                "({} held-out queries extrapolated in rpm)",
+                r.extrapolated_queries
+            );
+        }
+    }
+    Ok(())
+}
