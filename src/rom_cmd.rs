@@ -124,7 +124,7 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
         "components": rom.n_scores(),
         "explained": rom.pca.iter().map(|p| p.explained_kept()).collect::<Vec<_>>(),
         "variograms": rom.groups.iter().map(|g| serde_json::json!({
-            "component": ["u_x", "u_y", "u_z"][g.comp],
+            "component": rom::Component::ALL[g.comp].name(),
             "model": g.kriging.variogram().model,
             "ranges_scaled": g.kriging.variogram().ranges,
             "nugget_ratio": g.kriging.nugget_ratio(),
