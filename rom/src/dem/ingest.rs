@@ -1136,6 +1136,88 @@ mod tests {
         assert!(e.contains("one geometry"), "{e}");
     }
 
+    fn write_frame(dir: &Path, ts: u64, atoms: &[(u64, u32)]) {
+        let mut t = format!(
+            "ITEM: TIMESTEP\n{ts}\nITEM: NUMBER OF ATOMS\n{}\nITEM: BOX BOUNDS ff ff ff\n\
+             0 0.33\n-0.05 0.05\n-0.05 0.05\nITEM: ATOMS id type x y z vx vy vz radius\n",
+            atoms.len()
+        );
+        for (id, ty) in atoms {
+            t.push_str(&format!("{id} {ty} 0.1 0 -0.04 0.1 0 0 0.002\n"));
+        }
+        std::fs::write(dir.join(format!("d_{ts}.dump")), t).unwrap();
+    }
+
+    #[test]
+    fn outflow_bookkeeping_full_blender() {
+        let t = tmp("fb");
+        let d = &t.0;
+        // dt = 1e-3 s: frames at 0.1, 0.2, 0.3 s.
+        write_frame(d, 100, &[(1, 1), (2, 2), (3, 1)]);
+        // 2 was counted at 0.2 but is still listed; 5 left at 0.19, first listed here.
+        write_frame(d, 200, &[(2, 2), (3, 1), (5, 1), (6, 2)]);
+        write_frame(d, 300, &[(3, 1), (6, 2)]);
+        std::fs::write(
+            d.join("out.txt"),
+            "# ID time  diameter x y z u v w  (ex ey ez, color)\n\
+             1  0.15  0.004 0.33 0 0 0.1 0 0\n\
+             4  0.16  0.004 0.33 0 0 0.1 0 0\n\
+             5  0.19  0.004 0.33 0 0 0.1 0 0\n\
+             2  0.2  0.004 0.33 0 0 0.1 0 0\n\
+             3  0.35  0.004 0.33 0 0 0.1 0 0\n",
+        )
+        .unwrap();
+        std::fs::write(
+            d.join("s.toml"),
+            "t_end_s = 0.4\n[[step]]\nt_s = 0.0\nrpm = 60.0\n",
+        )
+        .unwrap();
+        std::fs::write(
+            d.join("m.toml"),
+            "name = \"fb\"\ngeometry = \"full-blender\"\ndeck = \"x.in\"\n\
+             deck_sha256 = \"0\"\nschedule = \"s.toml\"\ndt_s = 1e-3\ndump = \"d_*.dump\"\n\
+             log = \"log\"\noutflow = \"out.txt\"\nwall_time_s = 2.0\n\
+             engine_version = \"LIGGGHTS-PUBLIC 3.8.0\"\ncommand = \"c\"\n\
+             [feed]\nrate_per_s = 250.0\nmaterial1_fraction = 0.5\n",
+        )
+        .unwrap();
+        let (ds, rep) = ingest_manifests(&[d.join("m.toml")], &IngestOptions::new("fb")).unwrap();
+        assert_eq!((ds.mesh.nx, ds.mesh.ny, ds.mesh.nz), (6, 6, 6));
+        let outlet: Vec<[u32; 2]> = ds.samples.iter().map(|s| s.outlet.unwrap().count).collect();
+        assert_eq!(outlet, [[0, 0], [2, 1], [0, 0]]);
+        let r = &rep.campaigns[0];
+        assert_eq!(r.outflow_rows, 5);
+        assert_eq!(r.outflow_unknown, 1);
+        assert_eq!(r.outflow_in_samples, 3);
+        assert_eq!(r.exits_clamped, 1);
+        assert_eq!(r.max_particles, 4);
+        let ex: Vec<(f64, f64, u32)> = ds
+            .exits
+            .iter()
+            .map(|e| (e.entry_s, e.exit_s, e.material))
+            .collect();
+        assert_eq!(
+            ex,
+            [(0.1, 0.15, 1), (0.2, 0.2, 1), (0.1, 0.2, 2), (0.1, 0.35, 1)]
+        );
+        // Particle 2 lingering in frame 0.2 is binned there, and is not a new particle.
+        assert_eq!(ds.sample_cells(1).iter().map(|c| c.total()).sum::<u32>(), 4);
+        assert_eq!(ds.campaigns[0].feed.as_ref().unwrap().rate_per_s, 250.0);
+        // One segment, span (0.0, 0.3]: exits of 1, 5 and 2 (0.05, 0 and 0.1 s).
+        let rtd = rtd_per_segment(&ds);
+        assert_eq!(rtd.len(), 1);
+        assert_eq!(rtd[0].n_exits, 3);
+        assert!((rtd[0].mean_residence_s.unwrap() - 0.05).abs() < 1e-12);
+        assert!((rtd[0].mean_residence_by_material_s[0].unwrap() - 0.025).abs() < 1e-12);
+        // Outlet windows of 0.1 s over (0.1, 0.3]: [2, 1] then nothing.
+        let w = outlet_windows(&ds, 0.1).unwrap();
+        assert_eq!(
+            w.iter().map(|w| w.count).collect::<Vec<_>>(),
+            [[2, 1], [0, 0]]
+        );
+        assert!(outlet_stream_rsd(&ds, 0.1).unwrap()[0].rsd.is_none());
+    }
+
     #[test]
     fn window_rsd_closed_form() {
         let w = |c: [u64; 2]| OutletWindow {
