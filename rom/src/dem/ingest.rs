@@ -377,6 +377,34 @@ pub fn ingest(
         if let Some(w) = resolution_warning(src, last_outflow_s, &ds, ci32) {
             report.warnings.push(w);
         }
+        let mp = src.manifest_path.display();
+        if rep.frames_kept == 0 {
+            return Err(RomError::format(
+                &src.manifest_path,
+                "dump",
+                format!(
+                    "none of the {} frames lies in the schedule's [{}, {}] s at dt_s = {} s",
+                    rep.frames_read,
+                    src.schedule.steps[0].t_s,
+                    src.schedule.t_end_s,
+                    src.manifest.dt_s
+                ),
+            ));
+        }
+        let last_t = ds.samples.last().map_or(0.0, |s| s.t_s);
+        if rep.skipped_after == 0 && last_t < src.schedule.t_end_s - 1.5 * nominal_step(&ds, ci32) {
+            report.warnings.push(format!(
+                "{mp}: the dumps end at t = {last_t} s, before the schedule's end {} s",
+                src.schedule.t_end_s
+            ));
+        }
+        if rep.bins.outside > 0 {
+            report.warnings.push(format!(
+                "{mp}: {} particle positions over the stored frames were outside the mesh \
+                 (at most {} in one frame)",
+                rep.bins.outside, rep.max_outside
+            ));
+        }
         ds.campaigns.push(campaign);
         report.campaigns.push(rep);
     }
@@ -429,6 +457,19 @@ fn batches(files: &[PathBuf]) -> Vec<Vec<PathBuf>> {
     out
 }
 
+/// Median spacing of the samples of one campaign (s); 0 with fewer than two.
+fn nominal_step(ds: &Dataset, campaign: u32) -> f64 {
+    let t: Vec<f64> = ds
+        .samples
+        .iter()
+        .filter(|s| s.campaign == campaign)
+        .map(|s| s.t_s)
+        .collect();
+    let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    d.sort_by(f64::total_cmp);
+    d.get(d.len() / 2).copied().unwrap_or(0.0)
+}
+
 /// Median spacing of consecutive samples within campaigns (s).
 fn nominal_interval(ds: &Dataset) -> Option<f64> {
     let mut d: Vec<f64> = ds
@@ -457,16 +498,8 @@ fn resolution_warning(
     let t = last_outflow_s.filter(|t| *t > 0.0)?;
     // `%4.4g`: resolution 10^(floor(log10 t) − 3).
     let res = 10f64.powf(t.log10().floor() - 3.0);
-    let times: Vec<f64> = ds
-        .samples
-        .iter()
-        .filter(|s| s.campaign == campaign)
-        .map(|s| s.t_s)
-        .collect();
-    let mut d: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-    d.sort_by(f64::total_cmp);
-    let interval = *d.get(d.len() / 2)?;
-    (res > 0.5 * interval).then(|| {
+    let interval = nominal_step(ds, campaign);
+    (interval > 0.0 && res > 0.5 * interval).then(|| {
         format!(
             "{}: outflow times carry four significant digits ({res} s at {t} s, samples {interval} s apart): \
              outlet counts near sample boundaries are approximate",
@@ -1134,6 +1167,21 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("one geometry"), "{e}");
+    }
+
+    #[test]
+    fn wrong_time_step_leaves_no_frame_and_is_an_error() {
+        let t = tmp("dt");
+        let p = manifest(&t.0, "");
+        let text = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&p, text.replace("dt_s = 5e-5", "dt_s = 1.0")).unwrap();
+        let e = ingest_manifests(&[p], &IngestOptions::new("x"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("none of the 3 frames") && e.contains("dt_s"),
+            "{e}"
+        );
     }
 
     fn write_frame(dir: &Path, ts: u64, atoms: &[(u64, u32)]) {
