@@ -323,12 +323,15 @@ fn stats(name: &str, a: &Acc, ss_mean: f64, velocity: bool) -> ErrorStats {
     }
 }
 
+/// Published PMSE per quantity (%) and components kept per velocity component.
+pub type PaperTable = (Vec<(&'static str, f64)>, [usize; 3]);
+
 /// The seed paper's published percent MSE of prediction (10-fold CV).
 ///
 /// Rogers, Hashemi & Ierapetritou, AIChE J. 60 (2014): Table 2 (periodic velocities),
 /// Table 3 (periodic RSD, Kriging and PLS), Table 4 (full blender); components kept for
 /// 95 %: periodic 18 / 3 / 3 (u_x / u_y / u_z), full blender 23 / 8 / 8.
-pub fn paper_reference(case: &str) -> Option<(Vec<(&'static str, f64)>, [usize; 3])> {
+pub fn paper_reference(case: &str) -> Option<PaperTable> {
     match case {
         "periodic-case1" => Some((
             vec![

@@ -475,6 +475,9 @@ impl RomParams {
     }
 }
 
+/// Predicted scores per component and their Kriging variances.
+pub type ScoresWithVariance = (Vec<Vec<f64>>, Vec<Vec<f64>>);
+
 /// File magic of a fitted model.
 pub const MODEL_MAGIC: &[u8; 8] = b"DEROMMD\n";
 /// Fitted-model format version.
@@ -590,7 +593,7 @@ impl Rom {
     }
 
     /// Predicted scores of every component with their Kriging variances.
-    pub fn predict_scores_with_variance(&self, q: Query) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>)> {
+    pub fn predict_scores_with_variance(&self, q: Query) -> Result<ScoresWithVariance> {
         let (q, _) = self.check_query(q)?;
         let mut x = vec![0.0; self.params.inputs.dims()];
         self.params.inputs.fill(q, &mut x);

@@ -181,7 +181,7 @@ impl Default for EmpiricalParams {
 /// Pooled empirical semivariogram of `outputs` (each of length `n`, already divided by its
 /// standard deviation) at scaled inputs `x` (`n × dims`, row-major).
 pub fn empirical(x: &[f64], dims: usize, outputs: &[Vec<f64>], p: &EmpiricalParams) -> Empirical {
-    let n = if dims == 0 { 0 } else { x.len() / dims };
+    let n = x.len().checked_div(dims).unwrap_or(0);
     let total_pairs = n * n.saturating_sub(1) / 2;
     let pairs: Vec<(usize, usize)> = if total_pairs <= p.max_pairs {
         (0..n)
