@@ -2,6 +2,8 @@
 //! binning onto the mesh, and ingest into a [`crate::Dataset`].
 pub mod binning;
 pub mod dump;
+pub mod geometry;
 pub mod ingest;
+pub mod liggghts;
 pub mod outflow;
 pub mod schedule;

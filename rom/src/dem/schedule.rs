@@ -119,3 +119,98 @@ impl Schedule {
         }
     }
 }
+
+/// Settings of a random step schedule: `levels` holds of `hold_s` each, rpm drawn uniformly
+/// from `[min_rpm, max_rpm]` by a ChaCha8 generator seeded with `seed`, starting at
+/// `start_s`, optionally after a fill step of `fill_s` at `fill_rpm`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomScheduleParams {
+    /// Seed of the generator.
+    pub seed: u64,
+    /// Number of random levels.
+    pub levels: usize,
+    /// Duration of each level (s).
+    pub hold_s: f64,
+    /// Lowest rpm.
+    pub min_rpm: f64,
+    /// Highest rpm.
+    pub max_rpm: f64,
+    /// Time of the first step (s).
+    pub start_s: f64,
+    /// Optional fill step before the levels: `(rpm, duration in s)`.
+    pub fill: Option<(f64, f64)>,
+}
+
+impl RandomScheduleParams {
+    /// Draw the schedule. Levels are rounded to 0.01 rpm.
+    pub fn generate(&self) -> Result<Schedule> {
+        use rand::{Rng, SeedableRng};
+        let bad = |name: &'static str, msg: String| RomError::InvalidParameter { name, msg };
+        if self.levels == 0 {
+            return Err(bad("levels", "need at least one level".into()));
+        }
+        if !(self.hold_s.is_finite() && self.hold_s > 0.0) {
+            return Err(bad("hold_s", format!("must be > 0, got {}", self.hold_s)));
+        }
+        if !(self.min_rpm.is_finite()
+            && self.max_rpm.is_finite()
+            && self.min_rpm >= 0.0
+            && self.max_rpm >= self.min_rpm)
+        {
+            return Err(bad(
+                "min_rpm/max_rpm",
+                format!(
+                    "need 0 <= min <= max, got [{}, {}]",
+                    self.min_rpm, self.max_rpm
+                ),
+            ));
+        }
+        if !(self.start_s.is_finite() && self.start_s >= 0.0) {
+            return Err(bad(
+                "start_s",
+                format!("must be >= 0, got {}", self.start_s),
+            ));
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let mut t = self.start_s;
+        let mut steps = Vec::new();
+        if let Some((rpm, dur)) = self.fill {
+            if !(rpm.is_finite() && rpm >= 0.0 && dur.is_finite() && dur > 0.0) {
+                return Err(bad(
+                    "fill",
+                    format!("need rpm >= 0 and duration > 0, got ({rpm}, {dur})"),
+                ));
+            }
+            steps.push(ScheduleStep {
+                t_s: t,
+                rpm,
+                ramp: false,
+            });
+            t += dur;
+        }
+        for _ in 0..self.levels {
+            let u: f64 = rng.gen();
+            let rpm = ((self.min_rpm + u * (self.max_rpm - self.min_rpm)) * 100.0).round() / 100.0;
+            steps.push(ScheduleStep {
+                t_s: t,
+                rpm,
+                ramp: false,
+            });
+            t += self.hold_s;
+        }
+        let s = Schedule { t_end_s: t, steps };
+        s.validate(Path::new("<generated>"))?;
+        Ok(s)
+    }
+}
+
+impl Schedule {
+    /// The schedule as TOML text (the format [`Schedule::from_toml`] reads).
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string(self).map_err(|e| RomError::InvalidParameter {
+            name: "schedule",
+            msg: e.to_string(),
+        })
+    }
+}

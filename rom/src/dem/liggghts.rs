@@ -1,0 +1,192 @@
+//! LIGGGHTS include files that run an rpm [`Schedule`] without editing the deck.
+//!
+//! The deck defines the blade motion once,
+//!
+//! ```text
+//! variable rpm   equal 0
+//! variable omega equal 2*PI*v_rpm/60
+//! fix rot all move/mesh mesh blades rotate/variable origin 0 0 0 axis 1 0 0 omega v_omega
+//! ```
+//!
+//! and then `include`s the file written here, which redefines `rpm` for every step and runs up
+//! to the step's end with `run N upto post no`. Step boundaries are absolute time steps
+//! `S_k = t_k / dt` counted from the deck's step 0, so simulated time is `step · dt` and a
+//! deck that is already past a boundary stops with an error rather than shifting the
+//! schedule. A ramp from `r_k` to `r_{k+1}` is the formula
+//! `r_k + (r_{k+1} − r_k) (step − S_k) / (S_{k+1} − S_k)`. Before the first step the blades
+//! rest (`rpm = 0`).
+//!
+//! ```
+//! use rom::dem::{liggghts::schedule_include, schedule::Schedule};
+//! let s = Schedule::from_toml("t_end_s = 2.0\n[[step]]\nt_s = 0.0\nrpm = 60.0\n",
+//!                             std::path::Path::new("s.toml")).unwrap();
+//! let inc = schedule_include(&s, 1e-4).unwrap();
+//! assert!(inc.contains("variable rpm equal 60"));
+//! assert!(inc.contains("run 20000 upto post no"));
+//! ```
+
+use std::fmt::Write as _;
+
+use crate::dem::schedule::Schedule;
+use crate::error::{Result, RomError};
+
+/// Time steps in `t` seconds at step `dt`; `t` must be a whole number of steps (to 1e-6).
+pub fn steps_of(t: f64, dt: f64) -> Result<u64> {
+    let n = t / dt;
+    let r = n.round();
+    if !(n.is_finite() && r >= 0.0 && (n - r).abs() <= 1e-6 * r.max(1.0)) {
+        return Err(RomError::InvalidParameter {
+            name: "schedule time",
+            msg: format!("{t} s is not a whole number of {dt} s steps"),
+        });
+    }
+    Ok(r as u64)
+}
+
+fn num(x: f64) -> String {
+    // Shortest text that reads back exactly; integers without a decimal point.
+    format!("{x}")
+}
+
+/// The include text for `schedule` at time step `dt` (s).
+pub fn schedule_include(schedule: &Schedule, dt: f64) -> Result<String> {
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(RomError::InvalidParameter {
+            name: "dt",
+            msg: format!("must be finite and > 0, got {dt}"),
+        });
+    }
+    let n = schedule.steps.len();
+    let mut bounds = Vec::with_capacity(n + 1);
+    for s in &schedule.steps {
+        bounds.push(steps_of(s.t_s, dt)?);
+    }
+    bounds.push(steps_of(schedule.t_end_s, dt)?);
+    for k in 0..n {
+        if bounds[k + 1] <= bounds[k] {
+            return Err(RomError::InvalidParameter {
+                name: "schedule",
+                msg: format!("step {k} is shorter than one time step of {dt} s"),
+            });
+        }
+    }
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "# rpm schedule: {n} steps, t = {} .. {} s, dt = {} s (steps {} .. {})",
+        num(schedule.steps[0].t_s),
+        num(schedule.t_end_s),
+        num(dt),
+        bounds[0],
+        bounds[n]
+    );
+    let _ = writeln!(out, "variable schedule_end_step equal {}", bounds[n]);
+    if bounds[0] > 0 {
+        let _ = writeln!(out, "# blades at rest until the first step");
+        let _ = writeln!(out, "variable rpm equal 0");
+        let _ = writeln!(out, "run {} upto post no", bounds[0]);
+    }
+    for (k, s) in schedule.steps.iter().enumerate() {
+        let (s0, s1) = (bounds[k], bounds[k + 1]);
+        let next = schedule.steps.get(k + 1);
+        match next {
+            Some(nx) if s.ramp => {
+                let _ = writeln!(
+                    out,
+                    "# step {k}: t = {} s, ramp {} -> {} rpm",
+                    num(s.t_s),
+                    num(s.rpm),
+                    num(nx.rpm)
+                );
+                let _ = writeln!(
+                    out,
+                    "variable rpm equal {}+({})*(step-{s0})/{}",
+                    num(s.rpm),
+                    num(nx.rpm - s.rpm),
+                    s1 - s0
+                );
+            }
+            _ => {
+                let _ = writeln!(out, "# step {k}: t = {} s, {} rpm", num(s.t_s), num(s.rpm));
+                let _ = writeln!(out, "variable rpm equal {}", num(s.rpm));
+            }
+        }
+        let _ = writeln!(out, "run {s1} upto post no");
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::schedule::RandomScheduleParams;
+    use std::path::Path;
+
+    #[test]
+    fn steps_and_ramps() {
+        let text = "t_end_s = 3.0\n[[step]]\nt_s = 1.0\nrpm = 40.0\nramp = true\n\
+                    [[step]]\nt_s = 2.0\nrpm = 100.5\n";
+        let s = Schedule::from_toml(text, Path::new("s")).unwrap();
+        let inc = schedule_include(&s, 5e-5).unwrap();
+        let lines: Vec<&str> = inc.lines().filter(|l| !l.starts_with('#')).collect();
+        assert_eq!(
+            lines,
+            [
+                "variable schedule_end_step equal 60000",
+                "variable rpm equal 0",
+                "run 20000 upto post no",
+                "variable rpm equal 40+(60.5)*(step-20000)/20000",
+                "run 40000 upto post no",
+                "variable rpm equal 100.5",
+                "run 60000 upto post no",
+            ]
+        );
+    }
+
+    #[test]
+    fn off_grid_times_are_refused() {
+        let s = Schedule::from_toml(
+            "t_end_s = 1.00003\n[[step]]\nt_s = 0.0\nrpm = 40.0\n",
+            Path::new("s"),
+        )
+        .unwrap();
+        assert!(schedule_include(&s, 1e-4).is_err());
+        assert!(schedule_include(&s, 0.0).is_err());
+    }
+
+    #[test]
+    fn random_schedule_is_seeded_in_range_and_round_trips() {
+        let p = RandomScheduleParams {
+            seed: 7,
+            levels: 19,
+            hold_s: 4.0,
+            min_rpm: 40.0,
+            max_rpm: 250.0,
+            start_s: 1.0,
+            fill: None,
+        };
+        let a = p.generate().unwrap();
+        assert_eq!(a, p.generate().unwrap());
+        assert_eq!(a.steps.len(), 19);
+        assert!((a.t_end_s - 77.0).abs() < 1e-12);
+        assert!(a.steps.iter().all(|s| (40.0..=250.0).contains(&s.rpm)));
+        let b = RandomScheduleParams {
+            seed: 8,
+            ..p.clone()
+        }
+        .generate()
+        .unwrap();
+        assert_ne!(a, b);
+        let back = Schedule::from_toml(&a.to_toml().unwrap(), Path::new("s")).unwrap();
+        assert_eq!(a, back);
+        let f = RandomScheduleParams {
+            fill: Some((250.0, 20.0)),
+            ..p
+        }
+        .generate()
+        .unwrap();
+        assert_eq!(f.steps.len(), 20);
+        assert!((f.steps[1].t_s - 21.0).abs() < 1e-12);
+        assert!(schedule_include(&f, 8e-5).is_ok());
+    }
+}

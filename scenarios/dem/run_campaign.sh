@@ -1,0 +1,152 @@
+#!/usr/bin/env bash
+# Run one DEM campaign and write its manifest.
+#
+#   scenarios/dem/run_campaign.sh NAME DECK SCHEDULE.toml [-var KEY VALUE ...]
+#
+# - turns SCHEDULE.toml into a LIGGGHTS include with target/release/derom (at the deck's dt,
+#   or the one given with -var dt);
+# - runs LIGGGHTS in /work/dem_runs/NAME (override the parent folder with DEM_RUNS=...),
+#   one rank unless NP=N is set (then mpirun -np N);
+# - writes /work/dem_runs/NAME/campaign.toml: name, geometry, deck, deck_sha256, schedule,
+#   dt_s, dump, log, outflow, wall_time_s, seed, engine_version, command, notes,
+#   [parameters] (every numeric index variable of the deck, defaults overridden by -var),
+#   [feed] (full blender: rate_per_s, material1_fraction).
+# Refuses to reuse a run folder that already holds a log unless FORCE=1.
+set -euo pipefail
+
+if [ $# -lt 3 ]; then
+    sed -n '2,15p' "$0" >&2
+    exit 2
+fi
+NAME=$1
+DECK=$2
+SCHEDULE_TOML=$3
+shift 3
+EXTRA=("$@")
+
+REPO=$(cd "$(dirname "$0")/../.." && pwd)
+cd "$REPO"
+DEROM=${DEROM:-$REPO/target/release/derom}
+RUNS=${DEM_RUNS:-/work/dem_runs}
+RUN=$RUNS/$NAME
+NP=${NP:-1}
+
+[ -f "$DECK" ] || { echo "no deck $DECK" >&2; exit 2; }
+[ -f "$SCHEDULE_TOML" ] || { echo "no schedule $SCHEDULE_TOML" >&2; exit 2; }
+[ -x "$DEROM" ] || { echo "no $DEROM: run 'nice cargo build --release'" >&2; exit 2; }
+DECK_REL=$(realpath --relative-to="$REPO" "$DECK")
+SCHEDULE_ABS=$(realpath "$SCHEDULE_TOML")
+
+if [ -e "$RUN/log.liggghts" ] && [ "${FORCE:-0}" != 1 ]; then
+    echo "$RUN already holds a run (FORCE=1 to overwrite)" >&2
+    exit 2
+fi
+mkdir -p "$RUN/dump"
+
+# Deck variables: index-style defaults, then -var overrides.
+declare -A VARS
+while read -r _ key _ val _; do
+    VARS[$key]=$val
+done < <(grep -E '^variable[[:space:]]+[A-Za-z_0-9]+[[:space:]]+index[[:space:]]' "$DECK")
+i=0
+while [ $i -lt ${#EXTRA[@]} ]; do
+    if [ "${EXTRA[$i]}" = "-var" ] && [ $((i + 2)) -lt $((${#EXTRA[@]} + 1)) ]; then
+        VARS[${EXTRA[$((i + 1))]}]=${EXTRA[$((i + 2))]}
+        i=$((i + 3))
+    else
+        echo "extra arguments must be '-var KEY VALUE' triples, got '${EXTRA[$i]}'" >&2
+        exit 2
+    fi
+done
+DT=${VARS[dt]:?deck has no dt variable}
+SEED=${VARS[seed]:-}
+
+case "$(basename "$DECK")" in
+    periodic*) GEOMETRY=periodic-section ;;
+    full_blender*) GEOMETRY=full-blender ;;
+    *) GEOMETRY=${GEOMETRY:?set GEOMETRY for deck $DECK} ;;
+esac
+
+cp "$SCHEDULE_ABS" "$RUN/schedule.toml"
+"$DEROM" dem schedule --liggghts "$SCHEDULE_ABS" --dt "$DT" -o "$RUN/schedule.in"
+
+CMD=(liggghts -in "$DECK_REL" -var out "$RUN" -var schedule "$RUN/schedule.in" "${EXTRA[@]}" -log "$RUN/log.liggghts")
+if [ "$NP" -gt 1 ]; then
+    CMD=(mpirun --allow-run-as-root -np "$NP" "${CMD[@]}")
+fi
+printf '%q ' "${CMD[@]}" > "$RUN/command.txt"
+echo >> "$RUN/command.txt"
+echo "campaign $NAME: $(cat "$RUN/command.txt")"
+date -u +%Y-%m-%dT%H:%M:%SZ > "$RUN/started_utc"
+
+T0=$(date +%s.%N)
+set +e
+"${CMD[@]}" > "$RUN/stdout.txt" 2> "$RUN/stderr.txt"
+RC=$?
+set -e
+T1=$(date +%s.%N)
+WALL=$(awk -v a="$T0" -v b="$T1" 'BEGIN{printf "%.1f", b - a}')
+date -u +%Y-%m-%dT%H:%M:%SZ > "$RUN/finished_utc"
+echo "$RC" > "$RUN/exit_code"
+
+ENGINE=$(head -n 1 "$RUN/log.liggghts" 2>/dev/null | sed -e 's/^LIGGGHTS (Version //' -e 's/)$//' || true)
+NFRAMES=$(find "$RUN/dump" -name '*.dump' | wc -l)
+MAXATOMS=$(awk '/^ *Step +Time +Atoms/{h=1; next} h && $1 ~ /^[0-9]+$/ && NF > 3 {if ($3 > m) m = $3} /^Loop time/{h=0} END{print m + 0}' "$RUN/log.liggghts" 2>/dev/null || echo 0)
+
+toml_str() { # TOML basic string
+    local s=$1
+    s=${s//\\/\\\\}
+    s=${s//\"/\\\"}
+    printf '"%s"' "$s"
+}
+fnum() { # a TOML float
+    awk -v x="$1" 'BEGIN{s = sprintf("%.15g", x); if (s ~ /^-?[0-9]+$/) s = s ".0"; print s}'
+}
+is_num() { [[ $1 =~ ^[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][-+]?[0-9]+)?$ ]]; }
+
+NOTES="exit code $RC; $NFRAMES dump frames; max particles $MAXATOMS"
+if [ "$GEOMETRY" = periodic-section ]; then
+    NOTES="$NOTES; periodic section: no weir, feed or net throughput (Table 1 weir ratio not modelled); material 1 loaded in y<0, material 2 in y>0 with a divider removed at the first schedule step"
+else
+    NOTES="$NOTES; full blender: fill from empty with continuous feed through two inlets (material 1 at y<0, material 2 at y>0), outflow recorded and deleted at the outlet plane behind the weir"
+fi
+[ "$RC" = 0 ] || NOTES="$NOTES; RUN FAILED: see stderr.txt / log.liggghts"
+
+M=$RUN/campaign.toml
+{
+    echo "name = $(toml_str "$NAME")"
+    echo "geometry = $(toml_str "$GEOMETRY")"
+    echo "deck = $(toml_str "$DECK_REL")"
+    echo "deck_sha256 = $(toml_str "$(sha256sum "$DECK" | cut -d' ' -f1)")"
+    echo "schedule = $(toml_str "$SCHEDULE_ABS")"
+    echo "dt_s = $(fnum "$DT")"
+    echo "dump = $(toml_str "$RUN/dump/*.dump")"
+    echo "log = $(toml_str "$RUN/log.liggghts")"
+    if [ -f "$RUN/outflow.txt" ]; then
+        echo "outflow = $(toml_str "$RUN/outflow.txt")"
+    fi
+    echo "wall_time_s = $WALL"
+    if [ -n "$SEED" ] && is_num "$SEED"; then
+        echo "seed = $SEED"
+    fi
+    echo "engine_version = $(toml_str "$ENGINE")"
+    echo "command = $(toml_str "$(cat "$RUN/command.txt" | sed 's/ *$//')")"
+    echo "notes = $(toml_str "$NOTES")"
+    echo
+    echo "[parameters]"
+    for k in $(printf '%s\n' "${!VARS[@]}" | sort); do
+        v=${VARS[$k]}
+        if [ "$k" != seed ] && is_num "$v"; then
+            echo "$k = $(fnum "$v")"
+        fi
+    done
+    if [ -n "${VARS[feed_rate]:-}" ]; then
+        echo
+        echo "[feed]"
+        echo "rate_per_s = $(fnum "${VARS[feed_rate]}")"
+        echo "material1_fraction = $(fnum "${VARS[feed_frac1]:-0.5}")"
+    fi
+} > "$M.tmp"
+mv "$M.tmp" "$M"
+echo "campaign $NAME finished: rc $RC, wall ${WALL} s, manifest $M"
+exit "$RC"
