@@ -32,7 +32,17 @@
 //! or after `t_end_s` are read (for the exit bookkeeping) but not stored. A frame whose
 //! timestep repeats the previous one is skipped; a timestep that goes backwards is an
 //! error. Frames are read one file at a time (a few per-frame files at once in parallel),
-//! never all at once.
+//! never all at once. `dt_s` must be the step of the whole run: a deck that changes
+//! `timestep` between runs does not have `t = timestep · dt_s`.
+//!
+//! # Checks
+//! Errors: unknown or missing manifest keys, campaigns of different geometries or equal
+//! names, no frame inside the schedule (a wrong `dt_s`), a periodic-section dump whose x box
+//! is not periodic or not the mesh's [0, 0.04] m, any malformed dump or outflow line.
+//! Warnings ([`IngestReport::warnings`]): a deck found (from the manifest's folder upward)
+//! whose SHA-256 differs from `deck_sha256`, or no deck found; a missing log, or a log
+//! whose first line does not name `engine_version`; dumps ending before the schedule does;
+//! particles outside the mesh; outflow times coarser than half the sampling interval.
 //!
 //! # Outflow
 //! With an outflow file, each sample's [`OutletSample`] counts the particles of each
