@@ -129,6 +129,12 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
             "ranges_scaled": g.kriging.variogram().ranges,
             "nugget_ratio": g.kriging.nugget_ratio(),
         })).collect::<Vec<_>>(),
+        "pls": rom.pls.as_ref().map(|(pls, cols)| serde_json::json!({
+            "regressors": cols.iter().map(|&(c, a)| format!("t_{}{}", ["x", "y", "z"][c], a + 1)).collect::<Vec<_>>(),
+            "weights": (0..pls.weights.ncols()).map(|a| (0..pls.weights.nrows()).map(|j| pls.weights[(j, a)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            "coefficients": (0..pls.coef.nrows()).map(|j| pls.coef[(j, 0)]).collect::<Vec<_>>(),
+            "vip": pls.vip,
+        })),
         "fit_s": fit_s,
     });
     if a.json {
