@@ -727,12 +727,11 @@ mod tests {
                     r_max = r_max.max(r);
                 }
             }
-            // Tip corners lie at sqrt(r_tip² + (tangential offset)²) at most.
-            let row = &b.rows[0];
-            let a = row.pitch_deg.to_radians();
-            let off = (0.5 * b.width_m * a.sin()).hypot(0.5 * b.thickness_m * a.cos());
+            // Tip corners lie at sqrt(r_tip² + (tangential offset)²): w and n have no radial
+            // component, and the largest tangential offset is the half-extent.
+            let off = b.tangential_half_extent(&b.rows[0]);
             let expect = b.tip_radius_m.hypot(off);
-            assert!(r_max <= expect + 1e-12 && r_max >= b.tip_radius_m);
+            assert!((r_max - expect).abs() < 1e-12);
             // The centre of each tip face is exactly at the tip radius.
             for f in m.facets.chunks(12) {
                 let tip = &f[10..12];
