@@ -176,14 +176,31 @@ radius_type2_m = 0.0025
         assert!(cells
             .iter()
             .all(|c| c.mean_u.iter().chain(&c.var_u).all(|v| v.is_finite())));
-        // Total momentum per axis matches the dump's (mean x count summed over cells).
-        for k in 0..3 {
-            let sum_dump: f64 = f.rows.iter().map(|r| r.3[k]).sum();
-            let sum_ds: f64 = cells
-                .iter()
-                .map(|c| f64::from(c.mean_u[k]) * f64::from(c.total()))
-                .sum();
-            assert!((sum_dump - sum_ds).abs() < 1e-4 * (1.0 + sum_dump.abs()));
+        // Mean and population variance of each velocity component per cell.
+        let mut per_cell: Vec<Vec<[f64; 3]>> = vec![Vec::new(); mesh.n_cells()];
+        for &(_, _, x, v) in &f.rows {
+            let xr = (x[0] - mesh.lo[0]).rem_euclid(len);
+            let ix = ((xr / 0.01).floor() as usize).min(3);
+            let iy = ((x[1] + 0.04) / 0.01).floor() as usize;
+            let iz = ((x[2] + 0.04) / 0.01).floor() as usize;
+            per_cell[mesh.index(ix, iy, iz)].push(v);
+        }
+        for (c, vs) in per_cell.iter().enumerate() {
+            for k in 0..3 {
+                let n = vs.len() as f64;
+                let (mean, var) = if vs.is_empty() {
+                    (0.0, 0.0)
+                } else {
+                    let m = vs.iter().map(|v| v[k]).sum::<f64>() / n;
+                    (m, vs.iter().map(|v| (v[k] - m).powi(2)).sum::<f64>() / n)
+                };
+                let (gm, gv) = (f64::from(cells[c].mean_u[k]), f64::from(cells[c].var_u[k]));
+                assert!(
+                    (gm - mean).abs() <= 1e-6 * (1.0 + mean.abs()),
+                    "mean {gm} vs {mean}"
+                );
+                assert!((gv - var).abs() <= 1e-6 * (1e-6 + var), "var {gv} vs {var}");
+            }
         }
     }
     eprintln!("dem_e2e: {wrapped} dumped positions outside [0, L) were wrapped");
