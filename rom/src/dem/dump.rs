@@ -460,9 +460,9 @@ fn clip(s: &str) -> String {
 /// The files a dump name stands for, in timestep order.
 ///
 /// A name without `*` is that one file. A `*` in the file-name part (not in the folders)
-/// matches any run of characters; the matches are sorted numerically by what the `*` stood
-/// for when that is an integer (the timestep, as LIGGGHTS writes it), and by name after all
-/// numeric ones otherwise. No match is an error.
+/// matches any run of characters; the matches are sorted in natural order (runs of digits
+/// compare as numbers, so `dump_*.txt`, `*.dump` over `full_200.dump`, `full_1000.dump`,
+/// ... all come in timestep order). No match is an error.
 pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
     let name = pattern
         .file_name()
@@ -489,16 +489,15 @@ pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
         _ => PathBuf::from("."),
     };
     let rd = std::fs::read_dir(&dir).map_err(|e| RomError::io(&dir, e))?;
-    let mut found: Vec<(Option<u64>, String, PathBuf)> = Vec::new();
+    let mut found: Vec<(String, PathBuf)> = Vec::new();
     for entry in rd {
         let entry = entry.map_err(|e| RomError::io(&dir, e))?;
         let fname = entry.file_name();
         let Some(f) = fname.to_str() else { continue };
         if f.len() >= prefix.len() + suffix.len() && f.starts_with(prefix) && f.ends_with(suffix) {
-            let mid = &f[prefix.len()..f.len() - suffix.len()];
             let is_file = entry.file_type().map(|t| !t.is_dir()).unwrap_or(false);
             if is_file {
-                found.push((mid.parse::<u64>().ok(), f.to_string(), dir.join(f)));
+                found.push((f.to_string(), dir.join(f)));
             }
         }
     }
@@ -509,13 +508,46 @@ pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
             "no file matches this pattern",
         ));
     }
-    found.sort_by(|a, b| match (a.0, b.0) {
-        (Some(x), Some(y)) => x.cmp(&y).then_with(|| a.1.cmp(&b.1)),
-        (Some(_), None) => std::cmp::Ordering::Less,
-        (None, Some(_)) => std::cmp::Ordering::Greater,
-        (None, None) => a.1.cmp(&b.1),
-    });
-    Ok(found.into_iter().map(|f| f.2).collect())
+    found.sort_by(|a, b| natural_cmp(&a.0, &b.0).then_with(|| a.0.cmp(&b.0)));
+    Ok(found.into_iter().map(|f| f.1).collect())
+}
+
+/// Natural order: digit runs compare as numbers (of any length), other text bytewise.
+fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    use std::cmp::Ordering;
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        if a[i].is_ascii_digit() && b[j].is_ascii_digit() {
+            let si = i;
+            while i < a.len() && a[i].is_ascii_digit() {
+                i += 1;
+            }
+            let sj = j;
+            while j < b.len() && b[j].is_ascii_digit() {
+                j += 1;
+            }
+            let da = trim_zeros(&a[si..i]);
+            let db = trim_zeros(&b[sj..j]);
+            let o = da.len().cmp(&db.len()).then_with(|| da.cmp(db));
+            if o != Ordering::Equal {
+                return o;
+            }
+        } else {
+            let o = a[i].cmp(&b[j]);
+            if o != Ordering::Equal {
+                return o;
+            }
+            i += 1;
+            j += 1;
+        }
+    }
+    (a.len() - i).cmp(&(b.len() - j))
+}
+
+fn trim_zeros(d: &[u8]) -> &[u8] {
+    let k = d.iter().position(|&c| c != b'0').unwrap_or(d.len());
+    &d[k..]
 }
 
 /// Frames of several dump files in sequence, one file open at a time.
@@ -675,6 +707,35 @@ mod tests {
             .collect();
         assert_eq!(steps, [2000, 4000, 10000]);
         assert!(dump_files(&data("nothing_*.dump")).is_err());
+        // The `*` may cover a prefix too: the timestep still sorts numerically.
+        let files = dump_files(&data("*.dump")).unwrap();
+        let names: Vec<String> = files
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "all.dump",
+                "frame_2000.dump",
+                "frame_4000.dump",
+                "frame_10000.dump"
+            ]
+        );
+    }
+
+    #[test]
+    fn natural_order() {
+        use std::cmp::Ordering::*;
+        assert_eq!(natural_cmp("full_200.dump", "full_1000.dump"), Less);
+        assert_eq!(natural_cmp("full_1000.dump", "full_1000.dump"), Equal);
+        assert_eq!(natural_cmp("a_010", "a_9"), Greater);
+        assert_eq!(
+            natural_cmp("a_99999999999999999999999", "a_100000000000000000000000"),
+            Less
+        );
+        assert_eq!(natural_cmp("b_1", "a_2"), Greater);
+        assert_eq!(natural_cmp("a_1", "a_1.gz"), Less);
     }
 
     #[test]

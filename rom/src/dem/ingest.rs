@@ -39,10 +39,11 @@
 //! Errors: unknown or missing manifest keys, campaigns of different geometries or equal
 //! names, no frame inside the schedule (a wrong `dt_s`), a periodic-section dump whose x box
 //! is not periodic or not the mesh's [0, 0.04] m, any malformed dump or outflow line.
-//! Warnings ([`IngestReport::warnings`]): a deck found (from the manifest's folder upward)
-//! whose SHA-256 differs from `deck_sha256`, or no deck found; a missing log, or a log
-//! whose first line does not name `engine_version`; dumps ending before the schedule does;
-//! particles outside the mesh; outflow times coarser than half the sampling interval.
+//! Warnings ([`IngestReport::warnings`]): a deck found (from the working folder or the
+//! manifest's folder upward) whose SHA-256 differs from `deck_sha256`, or no deck found; a
+//! missing log, or a log whose first line does not contain `engine_version`; dumps ending
+//! before the schedule does; particles outside the mesh; outflow times coarser than half
+//! the sampling interval.
 //!
 //! # Outflow
 //! With an outflow file, each sample's [`OutletSample`] counts the particles of each
@@ -526,29 +527,35 @@ fn check_side_files(src: &Source, warnings: &mut Vec<String>) {
         warnings.push(format!("{mp}: log {} not found", src.log.display()));
     } else if let Ok(text) = read_head(&src.log, 4096) {
         let first = text.lines().next().unwrap_or("");
-        let ver = m.engine_version.trim();
-        let tail = ver.rsplit(' ').next().unwrap_or(ver);
-        if !first.contains(tail) {
+        if !first.contains(m.engine_version.trim()) {
             warnings.push(format!(
                 "{mp}: engine_version {:?} not found in the log's first line {:?}",
                 m.engine_version, first
             ));
         }
     }
-    // The deck is repository-relative: look for it from the manifest's folder upward.
-    let start = src
+    // The deck is repository-relative: look for it from the working folder and from the
+    // manifest's folder upward.
+    let mut starts = Vec::new();
+    if let Ok(cwd) = std::env::current_dir() {
+        starts.push(cwd);
+    }
+    let mdir = src
         .manifest_path
         .parent()
+        .filter(|d| !d.as_os_str().is_empty())
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."));
-    let start = std::fs::canonicalize(&start).unwrap_or(start);
-    let found = start
-        .ancestors()
+    starts.push(std::fs::canonicalize(&mdir).unwrap_or(mdir));
+    let found = starts
+        .iter()
+        .flat_map(|s| s.ancestors())
         .map(|a| a.join(&m.deck))
         .find(|p| p.is_file());
     match found {
         None => warnings.push(format!(
-            "{mp}: deck {:?} not found from the manifest's folder upward; hash not checked",
+            "{mp}: deck {:?} not found from the working folder or the manifest's folder \
+             upward; hash not checked",
             m.deck
         )),
         Some(p) => match std::fs::read(&p) {
