@@ -1,0 +1,234 @@
+//! The generator `A` of the compartment model: `dN/dt = A N + b` within a step.
+//!
+//! For a face between compartments `p` and `q` (`q` above `p` along the face axis) with
+//! face-normal velocity `v` (m/s) and centre distance `Δx` (m), the rate coefficients are
+//!
+//! ```text
+//! k_pq = max(v, 0) / Δx,   k_qp = max(−v, 0) / Δx          (1/s)
+//! ```
+//!
+//! the same for every material. `v` is the face average `½ (u_p + u_q)` of the two cells'
+//! velocity component along the axis ([`FaceVelocity::Average`], the default), or each
+//! side's own velocity ([`FaceVelocity::Upwind`]: `k_pq = max(u_p, 0)/Δx`,
+//! `k_qp = max(−u_q, 0)/Δx`, which lets two opposed streams exchange). Walls (inactive cells,
+//! cells outside the housing, box faces) carry no flux. An outlet compartment (last axial
+//! slice) discharges at `k_out = max(u_x, 0) / Δx` through the face `x = hi_x`.
+//!
+//! The generator is stored with extra rows after the `n` compartments:
+//!
+//! * row `n`, the **outlet bin** `W`: `dW/dt = Σ_i k_out,i N_i`, the cumulative discharge;
+//! * optionally rows `n + 1`, `n + 2`: `dW₂/dt = W`, `dW₃/dt = W₂`, from which the first two
+//!   moments of the exit time follow exactly (see [`crate::rtd`]).
+//!
+//! Off-diagonal entries are `≥ 0` and `A_ii = −Σ_j k_ij − k_out,i`, so `A` is a Metzler
+//! matrix whose columns over compartments and outlet bin sum to zero: the augmented system
+//! conserves particles exactly.
+
+use crate::mesh::Compartments;
+
+/// Which velocity sets a face's rate coefficient.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FaceVelocity {
+    /// `v = ½ (u_p + u_q)` along the face normal (default).
+    #[default]
+    Average,
+    /// Each side's own normal velocity: `k_pq = max(u_p,0)/Δx`, `k_qp = max(−u_q,0)/Δx`.
+    Upwind,
+}
+
+/// Sparse Metzler generator in compressed rows: row `i` gathers in-flows from columns.
+#[derive(Debug, Clone)]
+pub struct Generator {
+    n_comp: usize,
+    n_rows: usize,
+    row_ptr: Vec<usize>,
+    col: Vec<u32>,
+    val: Vec<f64>,
+    diag: Vec<f64>,
+    face_slots: Vec<(usize, usize)>,
+    outlet_slots: Vec<usize>,
+    outlet_rate: Vec<f64>,
+}
+
+impl Generator {
+    /// The sparsity pattern for `comp`, all rates zero; `with_moments` adds the two
+    /// exit-time moment rows.
+    pub fn new(comp: &Compartments, with_moments: bool) -> Self {
+        let n = comp.len();
+        let n_rows = n + 1 + if with_moments { 2 } else { 0 };
+        // Count entries per row.
+        let mut count = vec![0usize; n_rows];
+        for f in comp.faces() {
+            count[f.q as usize] += 1;
+            count[f.p as usize] += 1;
+        }
+        count[n] += comp.outlet().len();
+        if with_moments {
+            count[n + 1] += 1;
+            count[n + 2] += 1;
+        }
+        let mut row_ptr = vec![0usize; n_rows + 1];
+        for i in 0..n_rows {
+            row_ptr[i + 1] = row_ptr[i] + count[i];
+        }
+        let nnz = row_ptr[n_rows];
+        let mut fill = row_ptr.clone();
+        let mut col = vec![0u32; nnz];
+        let val = vec![0.0; nnz];
+        let mut push = |row: usize, c: u32| {
+            let s = fill[row];
+            col[s] = c;
+            fill[row] += 1;
+            s
+        };
+        let mut face_slots = Vec::with_capacity(comp.faces().len());
+        for f in comp.faces() {
+            let into_q = push(f.q as usize, f.p);
+            let into_p = push(f.p as usize, f.q);
+            face_slots.push((into_q, into_p));
+        }
+        let outlet_slots = comp.outlet().iter().map(|&i| push(n, i)).collect();
+        let moment_slots = if with_moments {
+            vec![push(n + 1, n as u32), push(n + 2, n as u32 + 1)]
+        } else {
+            Vec::new()
+        };
+        let mut g = Self {
+            n_comp: n,
+            n_rows,
+            row_ptr,
+            col,
+            val,
+            diag: vec![0.0; n_rows],
+            face_slots,
+            outlet_slots,
+            outlet_rate: vec![0.0; n],
+        };
+        for s in moment_slots {
+            g.val[s] = 1.0;
+        }
+        g
+    }
+
+    /// Set the rates from compartment velocities `u` (`u[c · n + i]`, m/s).
+    pub fn fill(&mut self, comp: &Compartments, u: &[f64], rule: FaceVelocity) {
+        let n = self.n_comp;
+        self.diag.iter_mut().for_each(|d| *d = 0.0);
+        for (f, &(into_q, into_p)) in comp.faces().iter().zip(&self.face_slots) {
+            let a = f.axis as usize;
+            let up = u[a * n + f.p as usize];
+            let uq = u[a * n + f.q as usize];
+            let (k_pq, k_qp) = match rule {
+                FaceVelocity::Average => {
+                    let v = 0.5 * (up + uq);
+                    (v.max(0.0) / f.dist_m, (-v).max(0.0) / f.dist_m)
+                }
+                FaceVelocity::Upwind => (up.max(0.0) / f.dist_m, (-uq).max(0.0) / f.dist_m),
+            };
+            self.val[into_q] = k_pq;
+            self.val[into_p] = k_qp;
+            self.diag[f.p as usize] -= k_pq;
+            self.diag[f.q as usize] -= k_qp;
+        }
+        let dx = comp.mesh().spacing()[0];
+        for (&i, &s) in comp.outlet().iter().zip(&self.outlet_slots) {
+            let k = u[i as usize].max(0.0) / dx;
+            self.val[s] = k;
+            self.outlet_rate[i as usize] = k;
+            self.diag[i as usize] -= k;
+        }
+    }
+
+    /// Number of compartments `n`.
+    pub fn n_compartments(&self) -> usize {
+        self.n_comp
+    }
+
+    /// Number of rows: compartments, outlet bin, moment rows.
+    pub fn n_rows(&self) -> usize {
+        self.n_rows
+    }
+
+    /// Whether the exit-time moment rows are present.
+    pub fn has_moments(&self) -> bool {
+        self.n_rows > self.n_comp + 1
+    }
+
+    /// Diagonal `A_ii` (1/s).
+    pub fn diag(&self) -> &[f64] {
+        &self.diag
+    }
+
+    /// Off-diagonal entries of row `i`: `(column, rate)` pairs.
+    pub fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let r = self.row_ptr[i]..self.row_ptr[i + 1];
+        self.col[r.clone()]
+            .iter()
+            .zip(&self.val[r])
+            .map(|(&c, &v)| (c as usize, v))
+    }
+
+    /// Raw compressed-row arrays `(row_ptr, col, val)` of the off-diagonal part.
+    pub fn csr(&self) -> (&[usize], &[u32], &[f64]) {
+        (&self.row_ptr, &self.col, &self.val)
+    }
+
+    /// Outlet rate `k_out,i` of every compartment (1/s; zero off the outlet slice).
+    pub fn outlet_rate(&self) -> &[f64] {
+        &self.outlet_rate
+    }
+
+    /// `Λ = max_i |A_ii|` (1/s), the uniformization rate.
+    pub fn max_exit_rate(&self) -> f64 {
+        self.diag.iter().fold(0.0f64, |m, d| m.max(d.abs()))
+    }
+
+    /// `y = A x` for one species (`x`, `y` of length [`Self::n_rows`]).
+    pub fn apply(&self, x: &[f64], y: &mut [f64]) {
+        for i in 0..self.n_rows {
+            let mut s = self.diag[i] * x[i];
+            for k in self.row_ptr[i]..self.row_ptr[i + 1] {
+                s += self.val[k] * x[self.col[k] as usize];
+            }
+            y[i] = s;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::CompartmentParams;
+    use crate::test_field::TestField;
+
+    #[test]
+    fn columns_over_compartments_and_outlet_sum_to_zero() {
+        let f = TestField::cube(5, 0.1)
+            .with_swirl(0.02)
+            .with_transverse(0.003);
+        let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let mut g = Generator::new(&comp, false);
+        let n = comp.len();
+        let mut u = vec![0.0; 3 * n];
+        let mut state = 12345u64;
+        for v in &mut u {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            *v = ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.2;
+        }
+        g.fill(&comp, &u, FaceVelocity::Average);
+        let mut colsum = vec![0.0; g.n_rows()];
+        for i in 0..g.n_rows() {
+            colsum[i] += g.diag()[i];
+            for (c, v) in g.row(i) {
+                assert!(v >= 0.0);
+                colsum[c] += v;
+            }
+        }
+        let scale = g.max_exit_rate();
+        for s in &colsum[..=n] {
+            assert!(s.abs() <= 1e-13 * scale, "{s}");
+        }
+    }
+}

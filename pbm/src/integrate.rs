@@ -1,0 +1,491 @@
+//! Integrators for one step of `dN/dt = A N + b`, `A` a sparse Metzler generator
+//! ([`crate::flux::Generator`]) and `b ≥ 0` the constant feed of the step, applied to every
+//! species column of the state.
+//!
+//! # Uniformization (default, [`Integrator::Uniformization`])
+//! With `Λ ≥ max_i |A_ii|` (here `Λ = max(max_i |A_ii|, 1/h)`), `P = I + A/Λ` is
+//! non-negative, and the feed enters as a source variable `σ ≡ 1` of the augmented system
+//! `d(N, σ)/dt = [[A, b], [0, 0]] (N, σ)`, whose uniformized matrix keeps `σ = 1`. Then
+//!
+//! ```text
+//! N(t + h) = Σ_{k≥0} π_k(Λh) v_k,   v_0 = N(t),   v_{k+1} = P v_k + b/Λ,
+//! π_k(λ) = e^{−λ} λ^k / k!
+//! ```
+//!
+//! exactly (Jensen 1953). The Poisson weights are computed in log space,
+//! `ln π_k = −λ + k ln λ − ln k!`, so a large `λ = Λh` does not underflow and no step needs
+//! splitting; the series is cut after the first `K > λ − 2` with the rigorous tail bound
+//! `Σ_{j>K} π_j ≤ π_{K+1} / (1 − λ/(K+2)) < 10⁻¹⁴`, and the kept weights are renormalised to
+//! sum to one. Every operation adds non-negative numbers (the diagonal of `P` is clamped at
+//! `0` against round-off), so counts never go negative; each `P` column over compartments
+//! and outlet bin sums to one, so particles are conserved to round-off; the result differs
+//! from `exp(Ah)` by at most twice the tail bound, relative. Cost: about `λ + 8 √λ + 10`
+//! sparse products per step.
+//!
+//! # Backward Euler ([`Integrator::BackwardEuler`])
+//! `(I − h A) N₁ = N₀ + h b`, solved by faer's sparse LU with partial pivoting; `I − hA` is
+//! an M-matrix (column diagonally dominant), so in exact arithmetic `N₁ ≥ 0` and
+//! `1ᵀ N₁ = 1ᵀ N₀ + h 1ᵀ b`. First-order accurate; the factorisation is reused while the
+//! generator and the step do not change. Optional sub-steps of at most `max_step_s`.
+//!
+//! # Dopri5 ([`Integrator::Dopri5`])
+//! The explicit Dormand–Prince 5(4) pair of `ode_solvers` with the given `rtol`/`atol`
+//! (state as a nalgebra `DVector`). Its stability region bounds the step near
+//! `3.3 / ρ(A)`, so stiff fields (fast swirl on fine meshes) cost many steps; it may stop
+//! with a stiffness error.
+//!
+//! # Explicit Euler ([`Integrator::ExplicitEuler`])
+//! `N₁ = N₀ + h (A N₀ + b)` with fixed sub-steps of at most `max_step_s`; stable only for
+//! `h Λ ≤ 1` (there it also stays non-negative), it goes negative and blows up beyond.
+//!
+//! # References
+//! A. Jensen (1953), Skand. Aktuarietidskr. 36, 87 ("Markoff chains as an aid in the study
+//! of Markoff processes"); C. Moler & C. Van Loan (2003), SIAM Rev. 45, 3 (method 9 and the
+//! uniformization discussion); J. R. Dormand & P. J. Prince (1980), J. Comput. Appl. Math. 6, 19.
+
+use faer::linalg::solvers::Solve;
+use faer::sparse::linalg::solvers::Lu;
+use faer::sparse::{SparseColMat, Triplet};
+use nalgebra::DVector;
+use ode_solvers::{Dopri5, System};
+
+use crate::error::{PbmError, Result};
+use crate::flux::Generator;
+
+pub use crate::sim::{work_precision, WorkPrecisionRow};
+
+/// Right tail of the Poisson series left out by the uniformization.
+pub const POISSON_TAIL: f64 = 1e-14;
+
+/// The time integrator of one coupling step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Integrator {
+    /// Exact exponential by uniformization (default).
+    Uniformization,
+    /// Backward Euler on a sparse LU; `max_step_s`: sub-step bound (`None`: one step).
+    BackwardEuler {
+        /// Largest sub-step (s).
+        max_step_s: Option<f64>,
+    },
+    /// Dormand–Prince 5(4) (explicit, adaptive).
+    Dopri5 {
+        /// Relative tolerance.
+        rtol: f64,
+        /// Absolute tolerance (particles).
+        atol: f64,
+    },
+    /// Fixed-step explicit Euler.
+    ExplicitEuler {
+        /// Largest sub-step (s).
+        max_step_s: f64,
+    },
+}
+
+impl Default for Integrator {
+    fn default() -> Self {
+        Self::Uniformization
+    }
+}
+
+impl Integrator {
+    /// Short label for tables: name and step or tolerance.
+    pub fn label(&self) -> (String, String) {
+        match *self {
+            Self::Uniformization => ("uniformization".into(), "exact".into()),
+            Self::BackwardEuler { max_step_s } => (
+                "backward-euler".into(),
+                max_step_s.map_or("h = dt".into(), |h| format!("h <= {h} s")),
+            ),
+            Self::Dopri5 { rtol, atol } => {
+                ("dopri5".into(), format!("rtol {rtol:e}, atol {atol:e}"))
+            }
+            Self::ExplicitEuler { max_step_s } => {
+                ("explicit-euler".into(), format!("h <= {max_step_s} s"))
+            }
+        }
+    }
+
+    pub(crate) fn validate(&self) -> Result<()> {
+        let pos = |name: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(PbmError::InvalidParameter {
+                    name,
+                    msg: format!("{v}: must be finite and > 0"),
+                })
+            }
+        };
+        match *self {
+            Self::Uniformization => Ok(()),
+            Self::BackwardEuler { max_step_s } => {
+                max_step_s.map_or(Ok(()), |h| pos("max_step_s", h))
+            }
+            Self::Dopri5 { rtol, atol } => {
+                pos("rtol", rtol)?;
+                pos("atol", atol)
+            }
+            Self::ExplicitEuler { max_step_s } => pos("max_step_s", max_step_s),
+        }
+    }
+}
+
+/// Work done by one [`Stepper::advance`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StepStats {
+    /// Internal steps (accepted) taken.
+    pub substeps: u64,
+    /// Rejected internal steps (Dopri5).
+    pub rejected: u64,
+    /// Sparse products `A x` (or `P x`) evaluated.
+    pub matvecs: u64,
+    /// Sparse LU factorisations.
+    pub factorisations: u64,
+}
+
+impl std::ops::AddAssign for StepStats {
+    fn add_assign(&mut self, o: Self) {
+        self.substeps += o.substeps;
+        self.rejected += o.rejected;
+        self.matvecs += o.matvecs;
+        self.factorisations += o.factorisations;
+    }
+}
+
+/// The constant feed of a step: `b_s,i = rates[s] · share` on each inlet row.
+#[derive(Debug, Clone, Copy)]
+pub struct Source<'a> {
+    /// Inlet rows.
+    pub inlet: &'a [u32],
+    /// Per-species feed rate (particles/s).
+    pub rates: &'a [f64],
+}
+
+impl Source<'_> {
+    fn share(&self) -> f64 {
+        if self.inlet.is_empty() {
+            0.0
+        } else {
+            1.0 / self.inlet.len() as f64
+        }
+    }
+}
+
+/// An integrator with its caches (uniformized matrix, LU factors) and work buffers.
+pub struct Stepper {
+    integrator: Integrator,
+    uni_key: Option<u64>,
+    lambda: f64,
+    pdiag: Vec<f64>,
+    pval: Vec<f64>,
+    lu_key: Option<(u64, u64)>,
+    lu: Option<Lu<usize, f64>>,
+    v: Vec<f64>,
+    w: Vec<f64>,
+    acc: Vec<f64>,
+}
+
+impl std::fmt::Debug for Stepper {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Stepper")
+            .field("integrator", &self.integrator)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Stepper {
+    /// A stepper for `integrator`.
+    pub fn new(integrator: Integrator) -> Self {
+        Self {
+            integrator,
+            uni_key: None,
+            lambda: 0.0,
+            pdiag: Vec::new(),
+            pval: Vec::new(),
+            lu_key: None,
+            lu: None,
+            v: Vec::new(),
+            w: Vec::new(),
+            acc: Vec::new(),
+        }
+    }
+
+    /// The integrator.
+    pub fn integrator(&self) -> Integrator {
+        self.integrator
+    }
+
+    /// Advance `state` (species-major, `state[s · n_rows + i]`) by `h` seconds under
+    /// generator `gen` (identified by `gen_id` for the caches: a new id whenever its values
+    /// change) and the constant feed `src`. `t_s` only labels errors.
+    pub fn advance(
+        &mut self,
+        gen: &Generator,
+        gen_id: u64,
+        src: Source<'_>,
+        state: &mut [f64],
+        h: f64,
+        t_s: f64,
+    ) -> Result<StepStats> {
+        let n = gen.n_rows();
+        if state.len() != n * src.rates.len() {
+            return Err(PbmError::DimensionMismatch {
+                what: "state length (rows x species)",
+                expected: n * src.rates.len(),
+                found: state.len(),
+            });
+        }
+        if !(h.is_finite() && h > 0.0) {
+            return Err(PbmError::InvalidParameter {
+                name: "step (s)",
+                msg: format!("{h}: must be finite and > 0"),
+            });
+        }
+        match self.integrator {
+            Integrator::Uniformization => Ok(self.uniformization(gen, gen_id, src, state, h)),
+            Integrator::BackwardEuler { max_step_s } => {
+                let m = max_step_s.map_or(1, |hm| (h / hm - 1e-9).ceil().max(1.0) as u64);
+                self.backward_euler(gen, gen_id, src, state, h / m as f64, m, t_s)
+            }
+            Integrator::ExplicitEuler { max_step_s } => {
+                let m = (h / max_step_s - 1e-9).ceil().max(1.0) as u64;
+                Ok(self.explicit_euler(gen, src, state, h / m as f64, m))
+            }
+            Integrator::Dopri5 { rtol, atol } => dopri5(gen, src, state, h, rtol, atol, t_s),
+        }
+    }
+
+    fn uniformization(
+        &mut self,
+        gen: &Generator,
+        gen_id: u64,
+        src: Source<'_>,
+        state: &mut [f64],
+        h: f64,
+    ) -> StepStats {
+        let n = gen.n_rows();
+        let ns = src.rates.len();
+        let lambda_rate = gen.max_exit_rate().max(1.0 / h);
+        if self.uni_key != Some(gen_id) || self.lambda.to_bits() != lambda_rate.to_bits() {
+            let (_, _, val) = gen.csr();
+            self.lambda = lambda_rate;
+            self.pdiag = gen
+                .diag()
+                .iter()
+                .map(|d| (1.0 + d / lambda_rate).max(0.0))
+                .collect();
+            self.pval = val.iter().map(|v| v / lambda_rate).collect();
+            self.uni_key = Some(gen_id);
+        }
+        let lam = lambda_rate * h;
+        let ln_lam = lam.ln();
+        let share = src.share() / lambda_rate;
+        self.v.clear();
+        self.v.extend_from_slice(state);
+        self.w.resize(n * ns, 0.0);
+        self.acc.clear();
+        self.acc.resize(n * ns, 0.0);
+        let mut lw = -lam;
+        let mut wsum = 0.0;
+        let mut k: u64 = 0;
+        let k_cap = (lam + 50.0 * lam.sqrt() + 100.0) as u64;
+        loop {
+            let wk = lw.exp();
+            if wk > 0.0 {
+                for (a, &x) in self.acc.iter_mut().zip(&self.v) {
+                    *a += wk * x;
+                }
+                wsum += wk;
+            }
+            let lw_next = lw + ln_lam - ((k + 1) as f64).ln();
+            let kk = (k + 2) as f64;
+            if (kk > lam && lw_next.exp() / (1.0 - lam / kk) < POISSON_TAIL) || k >= k_cap {
+                break;
+            }
+            // v ← P v + b/Λ
+            let (row_ptr, col, _) = gen.csr();
+            for s in 0..ns {
+                let vin = &self.v[s * n..(s + 1) * n];
+                let vout = &mut self.w[s * n..(s + 1) * n];
+                for i in 0..n {
+                    let mut y = self.pdiag[i] * vin[i];
+                    for j in row_ptr[i]..row_ptr[i + 1] {
+                        y += self.pval[j] * vin[col[j] as usize];
+                    }
+                    vout[i] = y;
+                }
+                let b = src.rates[s] * share;
+                for &i in src.inlet {
+                    vout[i as usize] += b;
+                }
+            }
+            std::mem::swap(&mut self.v, &mut self.w);
+            lw = lw_next;
+            k += 1;
+        }
+        let inv = 1.0 / wsum;
+        for (x, a) in state.iter_mut().zip(&self.acc) {
+            *x = a * inv;
+        }
+        StepStats {
+            substeps: 1,
+            rejected: 0,
+            matvecs: k,
+            factorisations: 0,
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_euler(
+        &mut self,
+        gen: &Generator,
+        gen_id: u64,
+        src: Source<'_>,
+        state: &mut [f64],
+        h: f64,
+        m: u64,
+        t_s: f64,
+    ) -> Result<StepStats> {
+        let n = gen.n_rows();
+        let ns = src.rates.len();
+        let mut stats = StepStats::default();
+        let key = (gen_id, h.to_bits());
+        if self.lu_key != Some(key) || self.lu.is_none() {
+            let mut trip = Vec::with_capacity(n + gen.csr().1.len());
+            for i in 0..n {
+                trip.push(Triplet::new(i, i, 1.0 - h * gen.diag()[i]));
+                for (c, v) in gen.row(i) {
+                    trip.push(Triplet::new(i, c, -h * v));
+                }
+            }
+            let mat =
+                SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trip).map_err(|e| {
+                    PbmError::Singular {
+                        t_s,
+                        msg: format!("{e:?}"),
+                    }
+                })?;
+            let lu = mat.sp_lu().map_err(|e| PbmError::Singular {
+                t_s,
+                msg: format!("{e:?}"),
+            })?;
+            self.lu = Some(lu);
+            self.lu_key = Some(key);
+            stats.factorisations += 1;
+        }
+        let Some(lu) = self.lu.as_ref() else {
+            return Err(PbmError::Singular {
+                t_s,
+                msg: "no factorisation".into(),
+            });
+        };
+        let share = src.share();
+        for _ in 0..m {
+            for s in 0..ns {
+                let b = h * src.rates[s] * share;
+                for &i in src.inlet {
+                    state[s * n + i as usize] += b;
+                }
+            }
+            let rhs = faer::MatMut::from_column_major_slice_mut(state, n, ns);
+            lu.solve_in_place(rhs);
+            stats.substeps += 1;
+        }
+        if state.iter().any(|x| !x.is_finite()) {
+            return Err(PbmError::Singular {
+                t_s,
+                msg: "non-finite solution".into(),
+            });
+        }
+        Ok(stats)
+    }
+
+    fn explicit_euler(
+        &mut self,
+        gen: &Generator,
+        src: Source<'_>,
+        state: &mut [f64],
+        h: f64,
+        m: u64,
+    ) -> StepStats {
+        let n = gen.n_rows();
+        let ns = src.rates.len();
+        self.w.resize(n, 0.0);
+        let share = src.share();
+        for _ in 0..m {
+            for s in 0..ns {
+                let x = &mut state[s * n..(s + 1) * n];
+                gen.apply(x, &mut self.w);
+                for &i in src.inlet {
+                    self.w[i as usize] += src.rates[s] * share;
+                }
+                for (xi, &d) in x.iter_mut().zip(&self.w) {
+                    *xi += h * d;
+                }
+            }
+        }
+        StepStats {
+            substeps: m,
+            rejected: 0,
+            matvecs: m * ns as u64,
+            factorisations: 0,
+        }
+    }
+}
+
+struct Rhs<'a> {
+    gen: &'a Generator,
+    inlet: &'a [u32],
+    b: Vec<f64>,
+}
+
+impl System<f64, DVector<f64>> for Rhs<'_> {
+    fn system(&self, _t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) {
+        let n = self.gen.n_rows();
+        let ys = y.as_slice();
+        let dys = dy.as_mut_slice();
+        for (s, &b) in self.b.iter().enumerate() {
+            self.gen
+                .apply(&ys[s * n..(s + 1) * n], &mut dys[s * n..(s + 1) * n]);
+            for &i in self.inlet {
+                dys[s * n + i as usize] += b;
+            }
+        }
+    }
+}
+
+fn dopri5(
+    gen: &Generator,
+    src: Source<'_>,
+    state: &mut [f64],
+    h: f64,
+    rtol: f64,
+    atol: f64,
+    t_s: f64,
+) -> Result<StepStats> {
+    let share = src.share();
+    let rhs = Rhs {
+        gen,
+        inlet: src.inlet,
+        b: src.rates.iter().map(|r| r * share).collect(),
+    };
+    let y0 = DVector::from_column_slice(state);
+    let mut solver = Dopri5::new(rhs, 0.0, h, h, y0, rtol, atol);
+    let stats = solver.integrate().map_err(|e| PbmError::ExplicitFailed {
+        t_s,
+        msg: e.to_string(),
+    })?;
+    let Some(y) = solver.y_out().last() else {
+        return Err(PbmError::ExplicitFailed {
+            t_s,
+            msg: "no output".into(),
+        });
+    };
+    state.copy_from_slice(y.as_slice());
+    Ok(StepStats {
+        substeps: u64::from(stats.accepted_steps),
+        rejected: u64::from(stats.rejected_steps),
+        matvecs: u64::from(stats.num_eval),
+        factorisations: 0,
+    })
+}

@@ -1,0 +1,226 @@
+//! What a run reports: time series at every step end and the numerical health.
+//!
+//! At every record time `t` (the start and every step end):
+//! * hold-up `H_m = Σ_i N_m,i` of each material `m`;
+//! * outlet flow `Q_m = Σ_{i ∈ outlet} k_out,i N_m,i` (particles/s), with the rates of the
+//!   step just taken, and the outlet material-1 fraction `c = Q_1 / (Q_1 + Q_2)`;
+//! * when asked, the outlet RSD of Eq. 8 over the outlet-slice compartments holding more than
+//!   the threshold,
+//!   `RSD = σ / C̄,  σ² = Σ_i (C_i − C̄)² / (N − 1),  C_i = N_1,i / (N_1,i + N_2,i)`,
+//!   and the RSD of the outlet stream, `sd / mean` of `c` over the records in the trailing
+//!   window `(t − W, t]` (sample standard deviation);
+//! * with a tracer, its hold-up, outlet flow and cumulative discharge.
+//!
+//! Health: the relative mass-balance defect of the two materials
+//! `|H(0) + fed − discharged − H(t_end)| / (H(0) + fed)`, where `fed` is the feed the steps
+//! applied and `discharged` the outlet bin of the state; the smallest compartment count
+//! ever recorded; steps, internal steps, products, factorisations, field evaluations and
+//! reuses.
+
+use crate::flux::Generator;
+use crate::mesh::Compartments;
+use crate::rtd::Rtd;
+use crate::sim::ReportRequest;
+
+/// One record of a run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Record {
+    /// Time (s).
+    pub t_s: f64,
+    /// Blade speed of the step that ended here (rpm).
+    pub rpm: f64,
+    /// Feed material-1 fraction of that step.
+    pub feed_fraction: f64,
+    /// Hold-up of material 1 and 2 (particles).
+    pub holdup: [f64; 2],
+    /// Outlet flow of material 1 and 2 (particles/s).
+    pub outlet_flow_per_s: [f64; 2],
+    /// Outlet material-1 fraction; `None` when nothing flows out.
+    pub outlet_fraction: Option<f64>,
+    /// Cumulative discharge of material 1 and 2 (particles).
+    pub discharged: [f64; 2],
+    /// Eq. 8 RSD over the outlet slice (when asked; `None` if fewer than two cells qualify).
+    pub outlet_rsd: Option<f64>,
+    /// RSD of the outlet fraction over the trailing window (when asked).
+    pub outlet_window_rsd: Option<f64>,
+    /// Tracer hold-up, outlet flow (1/s · particles) and cumulative discharge, when traced.
+    pub tracer: Option<[f64; 3]>,
+    /// Smallest compartment count of any species at this time.
+    pub min_count: f64,
+}
+
+/// Numerical health of a run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Health {
+    /// Initial hold-up (particles, both materials).
+    pub initial: f64,
+    /// Particles fed (both materials).
+    pub fed: f64,
+    /// Particles discharged (both materials).
+    pub discharged: f64,
+    /// Final hold-up (both materials).
+    pub holdup: f64,
+    /// `|initial + fed − discharged − holdup| / (initial + fed)`.
+    pub mass_balance_rel_error: f64,
+    /// Smallest compartment count of any species at any record.
+    pub min_count: f64,
+    /// Coupling steps.
+    pub steps: u64,
+    /// Internal integrator steps.
+    pub substeps: u64,
+    /// Rejected internal steps (Dopri5).
+    pub rejected: u64,
+    /// Sparse products.
+    pub matvecs: u64,
+    /// Sparse LU factorisations.
+    pub factorisations: u64,
+    /// Field evaluations.
+    pub field_evaluations: u64,
+    /// Steps that reused the last field (past the settling horizon).
+    pub field_reuses: u64,
+    /// Whether any evaluation extrapolated in rpm.
+    pub extrapolated: bool,
+    /// Largest Hotelling T² ratio the field reported.
+    pub max_t2_ratio: f64,
+    /// Wall time (s).
+    pub wall_s: f64,
+}
+
+/// The result of [`crate::simulate`].
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// Records at `t = 0` and every step end.
+    pub records: Vec<Record>,
+    /// Numerical health.
+    pub health: Health,
+    /// Residence-time distribution, when a tracer was carried.
+    pub rtd: Option<Rtd>,
+    /// Final state, species-major: `[s · rows + i]`, rows = compartments, outlet bin,
+    /// moment rows.
+    pub final_state: Vec<f64>,
+    /// Number of compartments.
+    pub n_compartments: usize,
+}
+
+/// Eq. 8 RSD over `(n1, n2)` pairs holding more than `min_particles`; `None` when fewer than
+/// two qualify or the mean fraction is zero.
+pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
+    let mut n = 0usize;
+    let mut sum = 0.0;
+    let mut sum2 = 0.0;
+    for (a, b) in cells {
+        let t = a + b;
+        if t > min_particles && t > 0.0 {
+            let c = a / t;
+            n += 1;
+            sum += c;
+            sum2 += c * c;
+        }
+    }
+    sample_rsd(n, sum, sum2)
+}
+
+fn sample_rsd(n: usize, sum: f64, sum2: f64) -> Option<f64> {
+    if n < 2 {
+        return None;
+    }
+    let mean = sum / n as f64;
+    if mean <= 0.0 {
+        return None;
+    }
+    let var = ((sum2 - n as f64 * mean * mean) / (n as f64 - 1.0)).max(0.0);
+    Some(var.sqrt() / mean)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn record(
+    t_s: f64,
+    rpm: f64,
+    feed_fraction: f64,
+    state: &[f64],
+    gen: &Generator,
+    comp: &Compartments,
+    ns: usize,
+    rq: &ReportRequest,
+) -> Record {
+    let n = comp.len();
+    let nr = gen.n_rows();
+    let kout = gen.outlet_rate();
+    let flow = |s: usize| -> f64 {
+        comp.outlet()
+            .iter()
+            .map(|&i| kout[i as usize] * state[s * nr + i as usize])
+            .sum()
+    };
+    let q = [flow(0), flow(1)];
+    let outlet_fraction = (q[0] + q[1] > 0.0).then(|| q[0] / (q[0] + q[1]));
+    let outlet_rsd = rq.outlet_rsd.then(|| {
+        rsd_eq8(
+            comp.outlet()
+                .iter()
+                .map(|&i| (state[i as usize], state[nr + i as usize])),
+            rq.rsd_min_particles,
+        )
+    });
+    let min_count = (0..ns)
+        .flat_map(|s| state[s * nr..s * nr + n].iter().copied())
+        .fold(f64::INFINITY, f64::min);
+    Record {
+        t_s,
+        rpm,
+        feed_fraction,
+        holdup: [state[..n].iter().sum(), state[nr..nr + n].iter().sum()],
+        outlet_flow_per_s: q,
+        outlet_fraction,
+        discharged: [state[n], state[nr + n]],
+        outlet_rsd: outlet_rsd.flatten(),
+        outlet_window_rsd: None,
+        tracer: (ns > 2).then(|| {
+            let tr = &state[2 * nr..3 * nr];
+            [tr[..n].iter().sum(), flow(2), tr[n]]
+        }),
+        min_count,
+    }
+}
+
+/// Fill [`Record::outlet_window_rsd`] over the trailing window `(t − window_s, t]`.
+pub fn fill_window_rsd(records: &mut [Record], window_s: f64) {
+    let mut lo = 0;
+    for j in 0..records.len() {
+        let t = records[j].t_s;
+        while records[lo].t_s <= t - window_s {
+            lo += 1;
+        }
+        let (mut n, mut s, mut s2) = (0usize, 0.0, 0.0);
+        for r in &records[lo..=j] {
+            if let Some(c) = r.outlet_fraction {
+                n += 1;
+                s += c;
+                s2 += c * c;
+            }
+        }
+        records[j].outlet_window_rsd = sample_rsd(n, s, s2);
+    }
+}
+
+/// Variance reduction ratio from direct simulation: the variance of the feed fraction over
+/// the records after `burn_in_s` divided by that of the outlet fraction over the same
+/// records. `None` with fewer than two usable records or a constant outlet.
+pub fn variance_reduction_direct(run: &Run, burn_in_s: f64) -> Option<f64> {
+    let rs: Vec<&Record> = run
+        .records
+        .iter()
+        .filter(|r| r.t_s > burn_in_s && r.outlet_fraction.is_some())
+        .collect();
+    let var = |xs: &mut dyn Iterator<Item = f64>| -> Option<f64> {
+        let v: Vec<f64> = xs.collect();
+        if v.len() < 2 {
+            return None;
+        }
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        Some(v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64)
+    };
+    let vin = var(&mut rs.iter().map(|r| r.feed_fraction))?;
+    let vout = var(&mut rs.iter().filter_map(|r| r.outlet_fraction))?;
+    (vout > 0.0).then(|| vin / vout)
+}

@@ -1,0 +1,193 @@
+//! An analytic test field: a [`VelocityField`] with a closed form, for tests, benches and
+//! work-precision tables where no fitted ROM is at hand.
+//!
+//! With the effective speed `r(t) = rpm + (prev_rpm − rpm) e^{−t/τ}` (a first-order
+//! transient after a change, `τ` = [`TestField::with_transient`], none by default):
+//!
+//! ```text
+//! u_x = a · r,                         a: axial velocity per rpm (m/s/rpm)
+//! u_y = −ω (z − z_c),  u_z = ω (y − y_c) − c · r,   ω = s · r (rad/s)
+//! ```
+//!
+//! a plug flow along the axis, a solid-body swirl about it (`s`, rad/s per rpm) and an
+//! optional downward drift (`c`, m/s per rpm). Cells outside an optional housing radius are
+//! inactive.
+//!
+//! ```
+//! use pbm::test_field::TestField;
+//! use rom::field::{Query, VelocityField};
+//! let mut f = TestField::line(3, 0.3).with_axial(1e-3);
+//! let mut u = vec![0.0; 9];
+//! f.velocity_into(Query { prev_rpm: 100.0, rpm: 100.0, t_since_change_s: 1.0 }, &mut u).unwrap();
+//! assert!((u[0] - 0.1).abs() < 1e-15);
+//! ```
+
+use rom::field::{FieldStatus, Query, VelocityField};
+use rom::Mesh;
+
+/// The analytic test field (see the module docs).
+#[derive(Debug, Clone)]
+pub struct TestField {
+    mesh: Mesh,
+    axial_m_per_s_per_rpm: f64,
+    swirl_rad_per_s_per_rpm: f64,
+    drift_m_per_s_per_rpm: f64,
+    transient_s: f64,
+    rpm_range: (f64, f64),
+    horizon_s: f64,
+    active: Vec<bool>,
+    /// Number of `velocity_into` calls so far.
+    pub evaluations: usize,
+}
+
+impl TestField {
+    /// A field on `mesh`: axial 2·10⁻⁵ m/s per rpm, no swirl, rpm range 30–300, settling
+    /// horizon 5 s, every cell active.
+    pub fn on_mesh(mesh: Mesh) -> Self {
+        let n = mesh.n_cells();
+        Self {
+            mesh,
+            axial_m_per_s_per_rpm: 2e-5,
+            swirl_rad_per_s_per_rpm: 0.0,
+            drift_m_per_s_per_rpm: 0.0,
+            transient_s: 0.0,
+            rpm_range: (30.0, 300.0),
+            horizon_s: 5.0,
+            active: vec![true; n],
+            evaluations: 0,
+        }
+    }
+
+    /// An `n × n × n` mesh on the box `[0, side_m]³`.
+    pub fn cube(n: usize, side_m: f64) -> Self {
+        Self::on_mesh(Mesh {
+            geometry: "test-field".into(),
+            nx: n,
+            ny: n,
+            nz: n,
+            lo: [0.0; 3],
+            hi: [side_m; 3],
+            periodic_x: false,
+        })
+    }
+
+    /// A one-dimensional mesh of `n` cells along x on `[0, length_m]` (tanks in series).
+    pub fn line(n: usize, length_m: f64) -> Self {
+        Self::on_mesh(Mesh {
+            geometry: "test-field".into(),
+            nx: n,
+            ny: 1,
+            nz: 1,
+            lo: [0.0; 3],
+            hi: [length_m, 1.0, 1.0],
+            periodic_x: false,
+        })
+    }
+
+    /// Axial velocity per rpm (m/s/rpm).
+    pub fn with_axial(mut self, m_per_s_per_rpm: f64) -> Self {
+        self.axial_m_per_s_per_rpm = m_per_s_per_rpm;
+        self
+    }
+
+    /// Swirl rate per rpm (rad/s/rpm).
+    pub fn with_swirl(mut self, rad_per_s_per_rpm: f64) -> Self {
+        self.swirl_rad_per_s_per_rpm = rad_per_s_per_rpm;
+        self
+    }
+
+    /// Downward drift per rpm (m/s/rpm).
+    pub fn with_transverse(mut self, m_per_s_per_rpm: f64) -> Self {
+        self.drift_m_per_s_per_rpm = m_per_s_per_rpm;
+        self
+    }
+
+    /// First-order transient time constant after an rpm change (s).
+    pub fn with_transient(mut self, tau_s: f64) -> Self {
+        self.transient_s = tau_s;
+        self
+    }
+
+    /// Fitted rpm range.
+    pub fn with_rpm_range(mut self, min: f64, max: f64) -> Self {
+        self.rpm_range = (min, max);
+        self
+    }
+
+    /// Settling horizon (s).
+    pub fn with_horizon(mut self, horizon_s: f64) -> Self {
+        self.horizon_s = horizon_s;
+        self
+    }
+
+    /// Mark cells whose centre lies outside the cylinder of `radius_m` about the x axis
+    /// through the box centre inactive.
+    pub fn with_housing(mut self, radius_m: f64) -> Self {
+        let m = &self.mesh;
+        let yc = 0.5 * (m.lo[1] + m.hi[1]);
+        let zc = 0.5 * (m.lo[2] + m.hi[2]);
+        for c in 0..m.n_cells() {
+            let (ix, iy, iz) = m.coords(c);
+            let x = crate::mesh::cell_centre(m, ix, iy, iz);
+            self.active[c] = (x[1] - yc).powi(2) + (x[2] - zc).powi(2) <= radius_m * radius_m;
+        }
+        self
+    }
+}
+
+impl VelocityField for TestField {
+    fn mesh(&self) -> &Mesh {
+        &self.mesh
+    }
+
+    fn rpm_range(&self) -> (f64, f64) {
+        self.rpm_range
+    }
+
+    fn settling_horizon_s(&self) -> f64 {
+        self.horizon_s
+    }
+
+    fn is_active(&self, cell: usize) -> bool {
+        self.active.get(cell).copied().unwrap_or(false)
+    }
+
+    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> rom::Result<FieldStatus> {
+        let n = self.mesh.n_cells();
+        if out.len() != 3 * n {
+            return Err(rom::RomError::DimensionMismatch {
+                what: "velocity buffer",
+                expected: 3 * n,
+                found: out.len(),
+            });
+        }
+        self.evaluations += 1;
+        let r = if self.transient_s > 0.0 {
+            q.rpm + (q.prev_rpm - q.rpm) * (-q.t_since_change_s / self.transient_s).exp()
+        } else {
+            q.rpm
+        };
+        let m = &self.mesh;
+        let yc = 0.5 * (m.lo[1] + m.hi[1]);
+        let zc = 0.5 * (m.lo[2] + m.hi[2]);
+        let w = self.swirl_rad_per_s_per_rpm * r;
+        for c in 0..n {
+            if !self.active[c] {
+                out[c] = 0.0;
+                out[n + c] = 0.0;
+                out[2 * n + c] = 0.0;
+                continue;
+            }
+            let (ix, iy, iz) = m.coords(c);
+            let x = crate::mesh::cell_centre(m, ix, iy, iz);
+            out[c] = self.axial_m_per_s_per_rpm * r;
+            out[n + c] = -w * (x[2] - zc);
+            out[2 * n + c] = w * (x[1] - yc) - self.drift_m_per_s_per_rpm * r;
+        }
+        Ok(FieldStatus {
+            settled_hold: q.t_since_change_s > self.horizon_s,
+            extrapolated: q.rpm < self.rpm_range.0 || q.rpm > self.rpm_range.1,
+            t2_ratio: 0.0,
+        })
+    }
+}
