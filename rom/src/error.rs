@@ -7,12 +7,12 @@ use std::path::PathBuf;
 #[non_exhaustive]
 pub enum RomError {
     /// An operating-system error while reading or writing a file.
-    #[error("{path}: {source}")]
+    #[error("{path}: {err}")]
     Io {
         /// The file.
         path: PathBuf,
-        /// The underlying error.
-        source: std::io::Error,
+        /// The underlying error (in the message, so not chained again).
+        err: std::io::Error,
     },
     /// A file whose content is malformed or inconsistent.
     #[error("{path}: {field}: {msg}")]
@@ -116,10 +116,10 @@ impl RomError {
     }
 
     /// Shorthand for a [`RomError::Io`] error.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+    pub fn io(path: impl Into<PathBuf>, err: std::io::Error) -> Self {
         RomError::Io {
             path: path.into(),
-            source,
+            err,
         }
     }
 }

@@ -34,8 +34,13 @@ pub struct Schedule {
 impl Schedule {
     /// Parse and validate TOML text; `path` names the source in errors.
     pub fn from_toml(text: &str, path: &Path) -> Result<Schedule> {
-        let s: Schedule =
-            toml::from_str(text).map_err(|e| RomError::format(path, "schedule", e.to_string()))?;
+        let s: Schedule = toml::from_str(text).map_err(|e| {
+            let line = e
+                .span()
+                .map(|r| 1 + text[..r.start.min(text.len())].matches('\n').count());
+            let field = line.map_or_else(|| "schedule".to_string(), |l| format!("line {l}"));
+            RomError::format(path, field, e.message().replace('\n', " "))
+        })?;
         s.validate(path)?;
         Ok(s)
     }
@@ -212,5 +217,49 @@ impl Schedule {
             name: "schedule",
             msg: e.to_string(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_are_one_line_and_name_the_place() {
+        let p = Path::new("s.toml");
+        let e = Schedule::from_toml("t_end_s = 10.0\n[[step]]\nt_s = 0.0\nrpm = \"fast\"\n", p)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("s.toml: line 4") && !e.contains('\n'), "{e}");
+        let e = Schedule::from_toml(
+            "t_end_s = 10.0\n[[step]]\nt_s = 1.0\nrpm = 50.0\n[[step]]\nt_s = 0.5\nrpm = 60.0\n",
+            p,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("step[1].t_s"), "{e}");
+    }
+
+    #[test]
+    fn ramps_interpolate_and_history_counts_from_the_step_start() {
+        let s = Schedule {
+            t_end_s: 10.0,
+            steps: vec![
+                ScheduleStep {
+                    t_s: 0.0,
+                    rpm: 40.0,
+                    ramp: true,
+                },
+                ScheduleStep {
+                    t_s: 4.0,
+                    rpm: 240.0,
+                    ramp: false,
+                },
+            ],
+        };
+        assert!((s.rpm_at(1.0) - 90.0).abs() < 1e-12);
+        assert!((s.rpm_at(5.0) - 240.0).abs() < 1e-12);
+        let (prev, t) = s.history_at(6.5);
+        assert!((prev - 240.0).abs() < 1e-12 && (t - 2.5).abs() < 1e-12);
     }
 }
