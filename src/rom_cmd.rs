@@ -30,6 +30,9 @@ pub struct FitArgs {
     /// Kriging inputs.
     #[arg(long, value_enum, default_value = "auto")]
     pub inputs: InputsArg,
+    /// Savitzky–Golay window and order, `W,O` (odd W > O), or `off`.
+    #[arg(long, default_value = "7,2", value_parser = parse_savgol)]
+    pub savgol: Smoothing,
     /// Retained variance per velocity component (0–1].
     #[arg(long, default_value_t = 0.95)]
     pub variance: f64,
@@ -52,6 +55,9 @@ pub struct ValidateArgs {
     /// Kriging inputs (`auto` validates both and marks the default).
     #[arg(long, value_enum, default_value = "auto")]
     pub inputs: InputsArg,
+    /// Savitzky–Golay window and order, `W,O` (odd W > O), or `off`.
+    #[arg(long, default_value = "7,2", value_parser = parse_savgol)]
+    pub savgol: Smoothing,
     /// Retained variance per velocity component (0–1].
     #[arg(long, default_value_t = 0.95)]
     pub variance: f64,
@@ -63,9 +69,30 @@ pub struct ValidateArgs {
     pub json: bool,
 }
 
-fn params(inputs: InputSet, variance: f64) -> RomParams {
+/// Savitzky–Golay setting from the command line (`None`: off).
+#[derive(Clone, Copy)]
+pub struct Smoothing(pub Option<rom::savgol::SavGol>);
+
+/// Parse `W,O` or `off`.
+fn parse_savgol(s: &str) -> Result<Smoothing, String> {
+    if s == "off" {
+        return Ok(Smoothing(None));
+    }
+    let (w, o) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected W,O or off, got {s:?}"))?;
+    let sg = rom::savgol::SavGol {
+        window: w.trim().parse().map_err(|e| format!("window {w:?}: {e}"))?,
+        order: o.trim().parse().map_err(|e| format!("order {o:?}: {e}"))?,
+    };
+    sg.validate().map_err(|e| e.to_string())?;
+    Ok(Smoothing(Some(sg)))
+}
+
+fn params(inputs: InputSet, variance: f64, savgol: Option<rom::savgol::SavGol>) -> RomParams {
     RomParams {
         inputs,
+        savgol,
         pca: rom::pca::PcaParams::variance(variance),
         ..RomParams::default()
     }
@@ -82,12 +109,16 @@ fn velocity_score(r: &CvReport) -> f64 {
 }
 
 /// Pick the input set that validates better leaving whole segments out.
-pub fn choose_inputs(ds: &Dataset, variance: f64) -> anyhow::Result<(InputSet, Vec<CvReport>)> {
+pub fn choose_inputs(
+    ds: &Dataset,
+    variance: f64,
+    savgol: Option<rom::savgol::SavGol>,
+) -> anyhow::Result<(InputSet, Vec<CvReport>)> {
     let mut reports = Vec::new();
     for inputs in [InputSet::Paper, InputSet::History] {
         reports.push(cross_validate(
             ds,
-            &params(inputs, variance),
+            &params(inputs, variance, savgol),
             Folds::BySegment,
         )?);
     }
@@ -109,10 +140,10 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
     let inputs = match a.inputs {
         InputsArg::Paper => InputSet::Paper,
         InputsArg::History => InputSet::History,
-        InputsArg::Auto => choose_inputs(&ds, a.variance)?.0,
+        InputsArg::Auto => choose_inputs(&ds, a.variance, a.savgol.0)?.0,
     };
     let t0 = std::time::Instant::now();
-    let rom = params(inputs, a.variance).fit(&ds, None)?;
+    let rom = params(inputs, a.variance, a.savgol.0).fit(&ds, None)?;
     let fit_s = t0.elapsed().as_secs_f64();
     rom.save(&a.output)?;
     let summary = serde_json::json!({
@@ -166,7 +197,7 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     };
     let (chosen, loso) = match a.inputs {
         InputsArg::Auto => {
-            let (c, r) = choose_inputs(&ds, a.variance)?;
+            let (c, r) = choose_inputs(&ds, a.variance, a.savgol.0)?;
             (c, Some(r))
         }
         InputsArg::Paper => (InputSet::Paper, None),
@@ -180,7 +211,7 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     for inputs in input_sets {
         let r = match (&loso, a.by_segment) {
             (Some(l), true) => l[usize::from(inputs == InputSet::History)].clone(),
-            _ => cross_validate(&ds, &params(inputs, a.variance), folds)?,
+            _ => cross_validate(&ds, &params(inputs, a.variance, a.savgol.0), folds)?,
         };
         reports.push(r);
     }
@@ -206,8 +237,12 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
         println!("{obj}");
         return Ok(());
     }
+    let smoothing = a.savgol.0.map_or_else(
+        || "no smoothing".to_string(),
+        |s| format!("Savitzky-Golay {} points, order {}", s.window, s.order),
+    );
     println!(
-        "dataset {} ({} samples, {} segments)",
+        "dataset {} ({} samples, {} segments); velocity RMSE in m/s; targets: {smoothing}",
         ds.name,
         ds.n_samples(),
         ds.segments().len()
@@ -238,8 +273,8 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
             r.wall_s
         );
         println!(
-            "{:<12} {:>12} {:>12} {:>12} {:>14} {:>8}",
-            "quantity", "PMSE-mean %", "PMSE-raw %", "RMSE", "paper PMSE %", "n"
+            "{:<12} {:>12} {:>12} {:>11} {:>13} {:>13} {:>8}",
+            "quantity", "PMSE-mean %", "PMSE-raw %", "RMSE", "RMSE-unsm.", "paper PMSE %", "n"
         );
         for e in &r.errors {
             let p = paper
@@ -251,8 +286,15 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
                 })
                 .unwrap_or_else(|| "-".into());
             println!(
-                "{:<12} {:>12.3} {:>12.3} {:>12.4e} {:>14} {:>8}",
-                e.name, e.pmse_mean_pct, e.pmse_raw_pct, e.rmse, p, e.n
+                "{:<12} {:>12.3} {:>12.3} {:>11.3e} {:>13} {:>13} {:>8}",
+                e.name,
+                e.pmse_mean_pct,
+                e.pmse_raw_pct,
+                e.rmse,
+                e.rmse_unsmoothed
+                    .map_or_else(|| "-".into(), |v| format!("{v:.3e}")),
+                p,
+                e.n
             );
         }
         if r.extrapolated_queries > 0 {

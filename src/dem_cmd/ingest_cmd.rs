@@ -27,6 +27,11 @@ pub struct IngestArgs {
     /// Cells with fewer than this many particles are masked in the state space.
     #[arg(long, default_value_t = rom::dataset::DEFAULT_MASK_MIN_PARTICLES)]
     pub mask_min_particles: u32,
+    /// Re-segregate the material labels at every rpm change (y < 0: material 1, else 2), so
+    /// that each segment's RSD measures mixing from a segregated start; the materials are
+    /// identical, so this is the same as a run reloaded segregated at every change.
+    #[arg(long)]
+    pub relabel_at_change: bool,
     /// Show a progress bar (dump files read).
     #[arg(long)]
     pub progress: bool,
@@ -58,6 +63,7 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         mesh_dims: dims,
         rsd_min_particles: a.rsd_min_particles,
         mask_min_particles: a.mask_min_particles,
+        relabel_at_change: a.relabel_at_change,
     };
     let total: usize = sources.iter().map(|s| s.dump_files.len()).sum();
     let bar = if a.progress {

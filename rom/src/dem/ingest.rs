@@ -217,6 +217,8 @@ pub struct IngestOptions {
     pub rsd_min_particles: u32,
     /// State-space mask threshold stored in the dataset.
     pub mask_min_particles: u32,
+    /// Re-segregate the material labels at every rpm change (periodic section).
+    pub relabel_at_change: bool,
 }
 
 impl IngestOptions {
@@ -227,6 +229,7 @@ impl IngestOptions {
             mesh_dims: None,
             rsd_min_particles: DEFAULT_RSD_MIN_PARTICLES,
             mask_min_particles: DEFAULT_MASK_MIN_PARTICLES,
+            relabel_at_change: false,
         }
     }
 }
@@ -358,6 +361,7 @@ pub fn ingest(
             msg: "too many campaigns".into(),
         })?;
         let mut run = CampaignRun::new(src, ci32, &ds.mesh)?;
+        run.relabel = opts.relabel_at_change.then(Relabel::default);
         for batch in batches(&src.dump_files) {
             if batch.len() == 1 {
                 let mut r = DumpReader::open(&batch[0])?;
@@ -599,6 +603,20 @@ struct CampaignRun<'a> {
     rep: CampaignReport,
     /// Latest outflow time (s).
     last_outflow_s: Option<f64>,
+    /// Material labels re-segregated at every rpm change, if asked.
+    relabel: Option<Relabel>,
+}
+
+/// Re-segregated material labels: at the first stored frame of every schedule step, each
+/// particle is labelled material 1 if `y < 0` and material 2 otherwise, and keeps that
+/// label until the next step. The two DEM materials have identical properties, so labels
+/// do not affect the trajectories: this is exactly a run reloaded segregated side by side
+/// at every rpm change, and the RSD of each segment measures mixing from a segregated start
+/// at that rpm instead of the sampling noise of an already mixed bed.
+#[derive(Debug, Default)]
+struct Relabel {
+    step: Option<usize>,
+    labels: HashMap<u64, u32>,
 }
 
 impl<'a> CampaignRun<'a> {
@@ -628,6 +646,7 @@ impl<'a> CampaignRun<'a> {
                 ..CampaignReport::default()
             },
             last_outflow_s,
+            relabel: None,
         })
     }
 
@@ -739,7 +758,31 @@ impl<'a> CampaignRun<'a> {
             since = 0.0;
         }
         let (prev_rpm, _) = sched.history_at(tl);
-        let b = binning::bin_frame(&ds.mesh, &f.particles);
+        let b = match &mut self.relabel {
+            None => binning::bin_frame(&ds.mesh, &f.particles),
+            Some(rl) => {
+                if rl.step != Some(k) {
+                    rl.step = Some(k);
+                    rl.labels = f
+                        .particles
+                        .iter()
+                        .map(|p| (p.id, if p.pos[1] < 0.0 { 1 } else { 2 }))
+                        .collect();
+                }
+                let relabelled: Vec<_> = f
+                    .particles
+                    .iter()
+                    .map(|p| {
+                        let mut q = p.clone();
+                        if let Some(&l) = rl.labels.get(&p.id) {
+                            q.atom_type = l;
+                        }
+                        q
+                    })
+                    .collect();
+                binning::bin_frame(&ds.mesh, &relabelled)
+            }
+        };
         self.rep.bins.add(&b.counts);
         self.rep.max_outside = self.rep.max_outside.max(b.counts.outside);
         self.rep.frames_kept += 1;
@@ -780,7 +823,16 @@ impl<'a> CampaignRun<'a> {
                 n_particles: self.rep.max_particles,
                 wall_time_s: m.wall_time_s,
                 command: m.command.clone(),
-                notes: m.notes.clone(),
+                notes: if self.relabel.is_some() {
+                    format!(
+                        "{}; material labels re-segregated at every rpm change at ingest \
+                         (y < 0: material 1), equivalent to reloading segregated since the \
+                         materials are identical",
+                        m.notes
+                    )
+                } else {
+                    m.notes.clone()
+                },
             },
             feed: m.feed.clone(),
             n_exits: self.exits.len() as u64,
