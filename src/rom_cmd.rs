@@ -33,6 +33,9 @@ pub struct FitArgs {
     /// Savitzky–Golay window and order, `W,O` (odd W > O), or `off`.
     #[arg(long, default_value = "7,2", value_parser = parse_savgol)]
     pub savgol: Smoothing,
+    /// Whether the scores of a component share one fitted correlation model.
+    #[arg(long, value_enum, default_value = "per-component")]
+    pub grouping: GroupingArg,
     /// Retained variance per velocity component (0–1].
     #[arg(long, default_value_t = 0.95)]
     pub variance: f64,
@@ -58,6 +61,9 @@ pub struct ValidateArgs {
     /// Savitzky–Golay window and order, `W,O` (odd W > O), or `off`.
     #[arg(long, default_value = "7,2", value_parser = parse_savgol)]
     pub savgol: Smoothing,
+    /// Whether the scores of a component share one fitted correlation model.
+    #[arg(long, value_enum, default_value = "per-component")]
+    pub grouping: GroupingArg,
     /// Retained variance per velocity component (0–1].
     #[arg(long, default_value_t = 0.95)]
     pub variance: f64,
@@ -67,6 +73,15 @@ pub struct ValidateArgs {
     /// Print one machine-readable JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Correlation sharing among PC scores.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum GroupingArg {
+    /// The scores of one velocity component share family, ranges and nugget ratio.
+    PerComponent,
+    /// Every score has its own variogram (one factorisation per score: slower).
+    PerScore,
 }
 
 /// Savitzky–Golay setting from the command line (`None`: off).
@@ -89,10 +104,19 @@ fn parse_savgol(s: &str) -> Result<Smoothing, String> {
     Ok(Smoothing(Some(sg)))
 }
 
-fn params(inputs: InputSet, variance: f64, savgol: Option<rom::savgol::SavGol>) -> RomParams {
+fn params(
+    inputs: InputSet,
+    variance: f64,
+    savgol: Option<rom::savgol::SavGol>,
+    grouping: GroupingArg,
+) -> RomParams {
     RomParams {
         inputs,
         savgol,
+        grouping: match grouping {
+            GroupingArg::PerComponent => rom::model::Grouping::PerComponent,
+            GroupingArg::PerScore => rom::model::Grouping::PerScore,
+        },
         pca: rom::pca::PcaParams::variance(variance),
         ..RomParams::default()
     }
@@ -113,12 +137,13 @@ pub fn choose_inputs(
     ds: &Dataset,
     variance: f64,
     savgol: Option<rom::savgol::SavGol>,
+    grouping: GroupingArg,
 ) -> anyhow::Result<(InputSet, Vec<CvReport>)> {
     let mut reports = Vec::new();
     for inputs in [InputSet::Paper, InputSet::History] {
         reports.push(cross_validate(
             ds,
-            &params(inputs, variance, savgol),
+            &params(inputs, variance, savgol, grouping),
             Folds::BySegment,
         )?);
     }
@@ -140,10 +165,10 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
     let inputs = match a.inputs {
         InputsArg::Paper => InputSet::Paper,
         InputsArg::History => InputSet::History,
-        InputsArg::Auto => choose_inputs(&ds, a.variance, a.savgol.0)?.0,
+        InputsArg::Auto => choose_inputs(&ds, a.variance, a.savgol.0, a.grouping)?.0,
     };
     let t0 = std::time::Instant::now();
-    let rom = params(inputs, a.variance, a.savgol.0).fit(&ds, None)?;
+    let rom = params(inputs, a.variance, a.savgol.0, a.grouping).fit(&ds, None)?;
     let fit_s = t0.elapsed().as_secs_f64();
     rom.save(&a.output)?;
     let summary = serde_json::json!({
@@ -197,7 +222,7 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     };
     let (chosen, loso) = match a.inputs {
         InputsArg::Auto => {
-            let (c, r) = choose_inputs(&ds, a.variance, a.savgol.0)?;
+            let (c, r) = choose_inputs(&ds, a.variance, a.savgol.0, a.grouping)?;
             (c, Some(r))
         }
         InputsArg::Paper => (InputSet::Paper, None),
@@ -211,7 +236,11 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     for inputs in input_sets {
         let r = match (&loso, a.by_segment) {
             (Some(l), true) => l[usize::from(inputs == InputSet::History)].clone(),
-            _ => cross_validate(&ds, &params(inputs, a.variance, a.savgol.0), folds)?,
+            _ => cross_validate(
+                &ds,
+                &params(inputs, a.variance, a.savgol.0, a.grouping),
+                folds,
+            )?,
         };
         reports.push(r);
     }
