@@ -19,15 +19,10 @@ pub enum InputsArg {
     History,
 }
 
-/// Arguments of `derom fit`.
+/// ROM settings shared by `fit` and `validate`.
 #[derive(Args)]
-pub struct FitArgs {
-    /// Dataset file (`.drds`) written by `derom dem ingest`.
-    pub dataset: PathBuf,
-    /// Output model file.
-    #[arg(short, long)]
-    pub output: PathBuf,
-    /// Kriging inputs.
+pub struct RomOptions {
+    /// Kriging inputs (`auto`: the set that validates better leaving whole segments out).
     #[arg(long, value_enum, default_value = "auto")]
     pub inputs: InputsArg,
     /// Savitzky–Golay window and order, `W,O` (odd W > O), or `off`.
@@ -39,6 +34,18 @@ pub struct FitArgs {
     /// Retained variance per velocity component (0–1].
     #[arg(long, default_value_t = 0.95)]
     pub variance: f64,
+}
+
+/// Arguments of `derom fit`.
+#[derive(Args)]
+pub struct FitArgs {
+    /// Dataset file (`.drds`) written by `derom dem ingest`.
+    pub dataset: PathBuf,
+    /// Output model file.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub rom: RomOptions,
     /// Print a machine-readable summary.
     #[arg(long)]
     pub json: bool,
@@ -55,18 +62,8 @@ pub struct ValidateArgs {
     /// Leave one constant-rpm segment out instead of k-fold.
     #[arg(long)]
     pub by_segment: bool,
-    /// Kriging inputs (`auto` validates both and marks the default).
-    #[arg(long, value_enum, default_value = "auto")]
-    pub inputs: InputsArg,
-    /// Savitzky–Golay window and order, `W,O` (odd W > O), or `off`.
-    #[arg(long, default_value = "7,2", value_parser = parse_savgol)]
-    pub savgol: Smoothing,
-    /// Whether the scores of a component share one fitted correlation model.
-    #[arg(long, value_enum, default_value = "per-component")]
-    pub grouping: GroupingArg,
-    /// Retained variance per velocity component (0–1].
-    #[arg(long, default_value_t = 0.95)]
-    pub variance: f64,
+    #[command(flatten)]
+    pub rom: RomOptions,
     /// Shuffle seed of the k-fold split.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -104,21 +101,19 @@ fn parse_savgol(s: &str) -> Result<Smoothing, String> {
     Ok(Smoothing(Some(sg)))
 }
 
-fn params(
-    inputs: InputSet,
-    variance: f64,
-    savgol: Option<rom::savgol::SavGol>,
-    grouping: GroupingArg,
-) -> RomParams {
-    RomParams {
-        inputs,
-        savgol,
-        grouping: match grouping {
-            GroupingArg::PerComponent => rom::model::Grouping::PerComponent,
-            GroupingArg::PerScore => rom::model::Grouping::PerScore,
-        },
-        pca: rom::pca::PcaParams::variance(variance),
-        ..RomParams::default()
+impl RomOptions {
+    /// The pipeline settings for the given input set.
+    fn params(&self, inputs: InputSet) -> RomParams {
+        RomParams {
+            inputs,
+            savgol: self.savgol.0,
+            grouping: match self.grouping {
+                GroupingArg::PerComponent => rom::model::Grouping::PerComponent,
+                GroupingArg::PerScore => rom::model::Grouping::PerScore,
+            },
+            pca: rom::pca::PcaParams::variance(self.variance),
+            ..RomParams::default()
+        }
     }
 }
 
@@ -133,19 +128,10 @@ fn velocity_score(r: &CvReport) -> f64 {
 }
 
 /// Pick the input set that validates better leaving whole segments out.
-pub fn choose_inputs(
-    ds: &Dataset,
-    variance: f64,
-    savgol: Option<rom::savgol::SavGol>,
-    grouping: GroupingArg,
-) -> anyhow::Result<(InputSet, Vec<CvReport>)> {
+pub fn choose_inputs(ds: &Dataset, o: &RomOptions) -> anyhow::Result<(InputSet, Vec<CvReport>)> {
     let mut reports = Vec::new();
     for inputs in [InputSet::Paper, InputSet::History] {
-        reports.push(cross_validate(
-            ds,
-            &params(inputs, variance, savgol, grouping),
-            Folds::BySegment,
-        )?);
+        reports.push(cross_validate(ds, &o.params(inputs), Folds::BySegment)?);
     }
     let best = if velocity_score(&reports[1]) < velocity_score(&reports[0]) {
         InputSet::History
@@ -162,13 +148,13 @@ fn read(path: &PathBuf) -> anyhow::Result<Dataset> {
 /// Run `derom fit`.
 pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
     let ds = read(&a.dataset)?;
-    let inputs = match a.inputs {
+    let inputs = match a.rom.inputs {
         InputsArg::Paper => InputSet::Paper,
         InputsArg::History => InputSet::History,
-        InputsArg::Auto => choose_inputs(&ds, a.variance, a.savgol.0, a.grouping)?.0,
+        InputsArg::Auto => choose_inputs(&ds, &a.rom)?.0,
     };
     let t0 = std::time::Instant::now();
-    let rom = params(inputs, a.variance, a.savgol.0, a.grouping).fit(&ds, None)?;
+    let rom = a.rom.params(inputs).fit(&ds, None)?;
     let fit_s = t0.elapsed().as_secs_f64();
     rom.save(&a.output)?;
     let summary = serde_json::json!({
@@ -220,15 +206,15 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
             seed: a.seed,
         }
     };
-    let (chosen, loso) = match a.inputs {
+    let (chosen, loso) = match a.rom.inputs {
         InputsArg::Auto => {
-            let (c, r) = choose_inputs(&ds, a.variance, a.savgol.0, a.grouping)?;
+            let (c, r) = choose_inputs(&ds, &a.rom)?;
             (c, Some(r))
         }
         InputsArg::Paper => (InputSet::Paper, None),
         InputsArg::History => (InputSet::History, None),
     };
-    let input_sets: Vec<InputSet> = match a.inputs {
+    let input_sets: Vec<InputSet> = match a.rom.inputs {
         InputsArg::Auto => vec![InputSet::Paper, InputSet::History],
         _ => vec![chosen],
     };
@@ -236,11 +222,7 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     for inputs in input_sets {
         let r = match (&loso, a.by_segment) {
             (Some(l), true) => l[usize::from(inputs == InputSet::History)].clone(),
-            _ => cross_validate(
-                &ds,
-                &params(inputs, a.variance, a.savgol.0, a.grouping),
-                folds,
-            )?,
+            _ => cross_validate(&ds, &a.rom.params(inputs), folds)?,
         };
         reports.push(r);
     }
@@ -266,7 +248,7 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
         println!("{obj}");
         return Ok(());
     }
-    let smoothing = a.savgol.0.map_or_else(
+    let smoothing = a.rom.savgol.0.map_or_else(
         || "no smoothing".to_string(),
         |s| format!("Savitzky-Golay {} points, order {}", s.window, s.order),
     );
