@@ -12,6 +12,10 @@
 #   [parameters] (every numeric index variable of the deck, defaults overridden by -var),
 #   [feed] (full blender: rate_per_s, material1_fraction).
 # Refuses to reuse a run folder that already holds a log unless FORCE=1.
+# With DEADLINE="13:37 UTC" (anything `date -d` reads), LIGGGHTS is stopped at that time if
+# still running; the campaign is then cut at its last complete dump frame: the last frame
+# file is dropped, outflow rows after the cut are dropped, schedule_cut.toml (the schedule
+# ending at the cut) replaces the schedule in the manifest and the notes say so.
 set -euo pipefail
 
 if [ $# -lt 3 ]; then
@@ -81,9 +85,46 @@ date -u +%Y-%m-%dT%H:%M:%SZ > "$RUN/started_utc"
 
 T0=$(date +%s.%N)
 set +e
-"${CMD[@]}" > "$RUN/stdout.txt" 2> "$RUN/stderr.txt"
+"${CMD[@]}" > "$RUN/stdout.txt" 2> "$RUN/stderr.txt" &
+LPID=$!
+WPID=
+if [ -n "${DEADLINE:-}" ]; then
+    DL=$(date -d "$DEADLINE" +%s)
+    ( while kill -0 "$LPID" 2>/dev/null; do
+          if [ "$(date +%s)" -ge "$DL" ]; then
+              echo "deadline $DEADLINE reached" > "$RUN/stopped_at_deadline"
+              kill "$LPID"
+              exit 0
+          fi
+          sleep 5
+      done ) &
+    WPID=$!
+fi
+wait "$LPID"
 RC=$?
+[ -n "$WPID" ] && wait "$WPID" 2>/dev/null
 set -e
+CUT=
+if [ -f "$RUN/stopped_at_deadline" ]; then
+    # Cut at the last complete frame: drop the newest frame file (it may be half written).
+    last=$(find "$RUN/dump" -name '*.dump' | sed 's/.*_\([0-9]*\)\.dump$/\1/' | sort -n | tail -n 1)
+    [ -n "$last" ] && rm -f "$RUN/dump/"*"_$last.dump"
+    step=$(find "$RUN/dump" -name '*.dump' | sed 's/.*_\([0-9]*\)\.dump$/\1/' | sort -n | tail -n 1)
+    CUT=$(awk -v s="${step:-0}" -v dt="$DT" 'BEGIN{printf "%.10g", s * dt}')
+    awk -v t="$CUT" '
+        /^t_end_s/ {next}
+        /^\[\[step\]\]/ {flush(); blk = $0 "\n"; ts = ""; next}
+        /^t_s/ {ts = $3}
+        {if (blk != "") blk = blk $0 "\n"; else if ($0 !~ /^#/ && $0 != "") head = head $0 "\n"}
+        function flush() {if (blk != "" && ts + 0 < t + 0) out = out "\n" blk; blk = ""}
+        END {flush(); printf "t_end_s = %s\n%s%s", (t ~ /[.e]/ ? t : t ".0"), head, out}
+    ' "$SCHEDULE_ABS" > "$RUN/schedule_cut.toml"
+    if [ -f "$RUN/outflow.txt" ]; then
+        awk -v t="$CUT" 'NR == 1 || (NF >= 9 && $2 + 0 <= t + 0)' "$RUN/outflow.txt" > "$RUN/outflow.cut" &&
+            mv "$RUN/outflow.cut" "$RUN/outflow.txt"
+    fi
+    SCHEDULE_ABS=$RUN/schedule_cut.toml
+fi
 T1=$(date +%s.%N)
 WALL=$(awk -v a="$T0" -v b="$T1" 'BEGIN{printf "%.1f", b - a}')
 date -u +%Y-%m-%dT%H:%M:%SZ > "$RUN/finished_utc"
@@ -110,7 +151,11 @@ if [ "$GEOMETRY" = periodic-section ]; then
 else
     NOTES="$NOTES; full blender: fill from empty with continuous feed through two inlets (material 1 at y<0, material 2 at y>0), outflow recorded and deleted at the outlet plane behind the weir"
 fi
-[ "$RC" = 0 ] || NOTES="$NOTES; RUN FAILED: see stderr.txt / log.liggghts"
+if [ -n "$CUT" ]; then
+    NOTES="$NOTES; stopped at the deadline ($DEADLINE): cut at t = $CUT s, the last complete frame; schedule_cut.toml is the schedule up to the cut"
+elif [ "$RC" != 0 ]; then
+    NOTES="$NOTES; RUN FAILED: see stderr.txt / log.liggghts"
+fi
 
 M=$RUN/campaign.toml
 {
@@ -148,5 +193,6 @@ M=$RUN/campaign.toml
     fi
 } > "$M.tmp"
 mv "$M.tmp" "$M"
-echo "campaign $NAME finished: rc $RC, wall ${WALL} s, manifest $M"
+echo "campaign $NAME finished: rc $RC${CUT:+ (cut at t = $CUT s)}, wall ${WALL} s, manifest $M"
+[ -n "$CUT" ] && exit 0
 exit "$RC"

@@ -13,6 +13,9 @@ pub struct GeometryArgs {
     /// Geometry preset: periodic-case1, periodic-case2 or full-blender.
     #[arg(long)]
     pub preset: String,
+    /// Weir height above the drum bottom (m), replacing the preset's (full blender only).
+    #[arg(long = "weir-height-m")]
+    pub weir_height_m: Option<f64>,
     /// Output folder for the STL files and geometry.json.
     #[arg(short = 'o', long = "out")]
     pub out: PathBuf,
@@ -61,7 +64,13 @@ pub struct ScheduleArgs {
 
 /// Run `derom dem geometry`.
 pub fn run_geometry(a: GeometryArgs) -> anyhow::Result<()> {
-    let g = BlenderGeometry::preset(&a.preset)?;
+    let mut g = BlenderGeometry::preset(&a.preset)?;
+    if let Some(h) = a.weir_height_m {
+        let Some(w) = g.weir.as_mut() else {
+            bail!("preset {} has no weir", a.preset);
+        };
+        w.height_m = h;
+    }
     let files = g
         .write_all(&a.out)
         .with_context(|| format!("writing geometry {} to {}", a.preset, a.out.display()))?;
