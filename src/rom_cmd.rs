@@ -271,7 +271,7 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
             "\n{} CV, inputs {}{}: components u_x/u_y/u_z = {:?}{}, {:.1} s",
             r.scheme,
             r.inputs,
-            if r.inputs == chosen.name() {
+            if loso.is_some() && r.inputs == chosen.name() {
                 " (default)"
             } else {
                 ""
