@@ -10,7 +10,11 @@ fn derom() -> Command {
 }
 
 fn write_dataset(dir: &std::path::Path) -> std::path::PathBuf {
-    let ds = dataset(&SyntheticSpec { mesh: (2, 4, 4), samples_per_level: 15, ..Default::default() });
+    let ds = dataset(&SyntheticSpec {
+        mesh: (2, 4, 4),
+        samples_per_level: 15,
+        ..Default::default()
+    });
     let p = dir.join("synthetic.drds");
     ds.write(&p).unwrap();
     p
@@ -20,8 +24,16 @@ fn write_dataset(dir: &std::path::Path) -> std::path::PathBuf {
 fn validate_prints_both_input_sets_and_a_default() {
     let dir = tempfile::tempdir().unwrap();
     let ds = write_dataset(dir.path());
-    let out = derom().args(["validate", "--json", "--folds", "5"]).arg(&ds).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = derom()
+        .args(["validate", "--json", "--folds", "5"])
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let reports = v["reports"].as_array().unwrap();
     assert_eq!(reports.len(), 2);
@@ -42,12 +54,24 @@ fn fit_writes_a_loadable_model() {
     let dir = tempfile::tempdir().unwrap();
     let ds = write_dataset(dir.path());
     let model = dir.path().join("m.drom");
-    let out = derom().args(["fit", "--inputs", "paper", "--json", "-o"]).arg(&model).arg(&ds).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = derom()
+        .args(["fit", "--inputs", "paper", "--json", "-o"])
+        .arg(&model)
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let rom = rom::model::Rom::load(&model).unwrap();
     assert_eq!(rom.params.inputs, rom::model::InputSet::Paper);
     // No temporary file is left behind.
-    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
     assert_eq!(names.len(), 2, "{names:?}");
 }
 
@@ -61,6 +85,10 @@ fn malformed_dataset_exits_2_with_one_line_naming_the_file() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("bad.drds"), "{err}");
-    let out = derom().arg("validate").arg(dir.path().join("missing.drds")).output().unwrap();
+    let out = derom()
+        .arg("validate")
+        .arg(dir.path().join("missing.drds"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
