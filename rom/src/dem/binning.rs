@@ -290,6 +290,8 @@ pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
 }
 
 #[cfg(test)]
+// Parsed values are compared exactly: the text "0.04" must parse to the f64 0.04.
+#[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
     use crate::dem::dump::DumpReader;

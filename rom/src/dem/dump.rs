@@ -606,6 +606,8 @@ impl Iterator for DumpFrames {
 }
 
 #[cfg(test)]
+// Parsed values are compared exactly: the text "0.04" must parse to the f64 0.04.
+#[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
 

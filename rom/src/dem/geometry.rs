@@ -669,6 +669,8 @@ impl BlenderGeometry {
 }
 
 #[cfg(test)]
+// Parsed values are compared exactly: the text "0.04" must parse to the f64 0.04.
+#[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
     use std::collections::HashMap;

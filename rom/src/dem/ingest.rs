@@ -773,7 +773,7 @@ impl<'a> CampaignRun<'a> {
                     .particles
                     .iter()
                     .map(|p| {
-                        let mut q = p.clone();
+                        let mut q = *p;
                         if let Some(&l) = rl.labels.get(&p.id) {
                             q.atom_type = l;
                         }
@@ -1048,6 +1048,8 @@ pub fn rtd_per_segment(ds: &Dataset) -> Vec<SegmentRtd> {
 }
 
 #[cfg(test)]
+// Parsed values are compared exactly: the text "0.04" must parse to the f64 0.04.
+#[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
 

@@ -117,6 +117,8 @@ pub fn schedule_include(schedule: &Schedule, dt: f64) -> Result<String> {
 }
 
 #[cfg(test)]
+// Parsed values are compared exactly: the text "0.04" must parse to the f64 0.04.
+#[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
     use crate::dem::schedule::RandomScheduleParams;

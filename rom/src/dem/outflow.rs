@@ -106,6 +106,8 @@ fn parse_row(line: &str) -> std::result::Result<OutflowRecord, String> {
 }
 
 #[cfg(test)]
+// Parsed values are compared exactly: the text "0.04" must parse to the f64 0.04.
+#[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
     use std::path::PathBuf;
