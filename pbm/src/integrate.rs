@@ -58,9 +58,10 @@ pub use crate::sim::{work_precision, WorkPrecisionRow};
 pub const POISSON_TAIL: f64 = 1e-14;
 
 /// The time integrator of one coupling step.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum Integrator {
     /// Exact exponential by uniformization (default).
+    #[default]
     Uniformization,
     /// Backward Euler on a sparse LU; `max_step_s`: sub-step bound (`None`: one step).
     BackwardEuler {
@@ -79,12 +80,6 @@ pub enum Integrator {
         /// Largest sub-step (s).
         max_step_s: f64,
     },
-}
-
-impl Default for Integrator {
-    fn default() -> Self {
-        Self::Uniformization
-    }
 }
 
 impl Integrator {
@@ -470,7 +465,24 @@ fn dopri5(
         b: src.rates.iter().map(|r| r * share).collect(),
     };
     let y0 = DVector::from_column_slice(state);
-    let mut solver = Dopri5::new(rhs, 0.0, h, h, y0, rtol, atol);
+    let mut solver = Dopri5::from_param(
+        rhs,
+        0.0,
+        h,
+        h,
+        y0,
+        rtol,
+        atol,
+        0.9,
+        0.04,
+        0.2,
+        10.0,
+        h,
+        0.0,
+        100_000,
+        1000,
+        ode_solvers::dop_shared::OutputType::Sparse,
+    );
     let stats = solver.integrate().map_err(|e| PbmError::ExplicitFailed {
         t_s,
         msg: e.to_string(),

@@ -142,7 +142,7 @@ impl Compartments {
         let n = mesh.n_cells();
         let mut compact_of = vec![NONE; n];
         let mut cell_of = Vec::new();
-        for c in 0..n {
+        for (c, slot) in compact_of.iter_mut().enumerate() {
             let (ix, iy, iz) = mesh.coords(c);
             let x = cell_centre(&mesh, ix, iy, iz);
             if let Some(r) = params.housing_radius_m {
@@ -152,7 +152,7 @@ impl Compartments {
             }
             let fcell = if identical { Some(c) } else { fmesh.locate(x) };
             if fcell.is_some_and(|f| field.is_active(f)) {
-                compact_of[c] = cell_of.len() as u32;
+                *slot = cell_of.len() as u32;
                 cell_of.push(c);
             }
         }

@@ -284,6 +284,19 @@ pub fn simulate(
                     }
                     fed[2] += p.particles;
                     pulse_done = true;
+                    // The record at the pulse time shows the state just after it.
+                    if let Some(last) = records.last_mut() {
+                        *last = report::record(
+                            last.t_s,
+                            last.rpm,
+                            last.feed_fraction,
+                            &state,
+                            &gen,
+                            &comp,
+                            ns,
+                            rq,
+                        );
+                    }
                 }
             }
             let rate = scenario.feed.rate_at(tm);
