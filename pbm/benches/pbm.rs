@@ -1,1 +1,117 @@
-fn main() {}
+//! Cost of the PBM on the analytic test field (`pbm::test_field::TestField`, a stand-in for
+//! a fitted ROM): one coupling step (field evaluation, interpolation, assembly, exact
+//! exponential) on 6³ and 24³, and one 90 s scenario at dt = 0.1 s with the field evaluated
+//! at every step.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use pbm::flux::Generator;
+use pbm::integrate::{Source, Stepper};
+use pbm::mesh::Compartments;
+use pbm::prelude::*;
+use rom::field::{Query, VelocityField};
+
+fn cube(n: usize) -> rom::Mesh {
+    rom::Mesh {
+        geometry: "full-blender".into(),
+        nx: n,
+        ny: n,
+        nz: n,
+        lo: [0.0; 3],
+        hi: [0.1; 3],
+        periodic_x: false,
+    }
+}
+
+fn field() -> TestField {
+    TestField::cube(6, 0.1)
+        .with_housing(0.05)
+        .with_axial(2e-5)
+        .with_swirl(0.05)
+        .with_transverse(1e-5)
+        .with_transient(1.0)
+        .with_horizon(1e9)
+}
+
+fn step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("pbm_step_test_field");
+    g.sample_size(20).measurement_time(Duration::from_secs(3));
+    for n in [6usize, 24] {
+        let mut f = field();
+        let params = CompartmentParams {
+            mesh: Some(cube(n)),
+            housing_radius_m: Some(0.05),
+        };
+        let comp = Compartments::new(&params, &f).unwrap();
+        let mut gen = Generator::new(&comp, false);
+        let nr = gen.n_rows();
+        let mut fu = vec![0.0; 3 * comp.field_n_cells()];
+        let mut cu = vec![0.0; 3 * comp.len()];
+        let mut state = vec![1.0; 2 * nr];
+        let mut stepper = Stepper::new(Integrator::Uniformization);
+        let rates = [995.0, 995.0];
+        let mut id = 0u64;
+        g.bench_with_input(
+            BenchmarkId::new("uniformization_dt0.1_250rpm", format!("{n}^3")),
+            &n,
+            |b, _| {
+                b.iter(|| {
+                    let q = Query {
+                        prev_rpm: 100.0,
+                        rpm: 250.0,
+                        t_since_change_s: 0.5,
+                    };
+                    f.velocity_into(black_box(q), &mut fu).unwrap();
+                    comp.velocity_from_field(&fu, &mut cu);
+                    gen.fill(&comp, &cu, FaceVelocity::Average);
+                    id += 1;
+                    let src = Source {
+                        inlet: comp.inlet(),
+                        rates: &rates,
+                    };
+                    stepper
+                        .advance(&gen, id, src, &mut state, 0.1, 0.0)
+                        .unwrap()
+                })
+            },
+        );
+    }
+    g.finish();
+}
+
+fn scenario(c: &mut Criterion) {
+    let mut g = c.benchmark_group("pbm_scenario_test_field");
+    g.sample_size(10).measurement_time(Duration::from_secs(5));
+    let pts: Vec<(f64, f64)> = (0..10)
+        .map(|k| (9.0 * k as f64, if k % 2 == 0 { 80.0 } else { 220.0 }))
+        .collect();
+    let sc = Scenario {
+        schedule: RpmSchedule::steps(&pts).unwrap(),
+        feed: Feed::constant(1990.0, 0.5),
+        t_end_s: 90.0,
+        initial_per_compartment: [0.0; 2],
+    };
+    let mut params = PbmParams::default();
+    params.compartments.housing_radius_m = Some(0.05);
+    for integrator in [
+        Integrator::Uniformization,
+        Integrator::BackwardEuler { max_step_s: None },
+    ] {
+        params.integrator = integrator;
+        let name = integrator.label().0;
+        g.bench_function(BenchmarkId::new(format!("90s_dt0.1_{name}"), "6^3"), |b| {
+            b.iter(|| {
+                let mut f = field();
+                let run = simulate(&mut f, black_box(&params), black_box(&sc)).unwrap();
+                assert_eq!(run.health.field_evaluations, 900);
+                run.health.holdup
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, step, scenario);
+criterion_main!(benches);

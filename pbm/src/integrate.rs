@@ -501,3 +501,124 @@ fn dopri5(
         factorisations: 0,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flux::FaceVelocity;
+    use crate::mesh::{CompartmentParams, Compartments};
+    use crate::test_field::TestField;
+
+    /// A generator on a `n³` test-field mesh with seeded random velocities (m/s).
+    fn random_generator(n: usize, seed: u64, scale_m_per_s: f64) -> (Compartments, Generator) {
+        let f = TestField::cube(n, 0.1);
+        let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let mut g = Generator::new(&comp, false);
+        let mut s = seed;
+        let u: Vec<f64> = (0..3 * comp.len())
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.3) * scale_m_per_s
+            })
+            .collect();
+        g.fill(&comp, &u, FaceVelocity::Average);
+        (comp, g)
+    }
+
+    #[test]
+    fn single_tank_matches_the_closed_form_at_any_lambda_h() {
+        // dN/dt = −k N + b:  N(h) = N₀ e^{−kh} + (b/k)(1 − e^{−kh}); W(h) = N₀ + bh − N(h).
+        for (u, h) in [(0.05, 0.1), (1.0, 1.0), (20.0, 2.0)] {
+            let f = TestField::line(1, 0.1).with_axial(u / 100.0);
+            let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+            let mut g = Generator::new(&comp, false);
+            g.fill(&comp, &[u, 0.0, 0.0], FaceVelocity::Average);
+            let k = u / 0.1;
+            let mut x = vec![7.0, 0.0];
+            let rates = [3.0];
+            let src = Source {
+                inlet: comp.inlet(),
+                rates: &rates,
+            };
+            let st = Stepper::new(Integrator::Uniformization)
+                .advance(&g, 1, src, &mut x, h, 0.0)
+                .unwrap();
+            let e = (-k * h).exp();
+            let exact = 7.0 * e + 3.0 / k * (1.0 - e);
+            assert!(
+                (x[0] - exact).abs() <= 1e-13 * exact.max(1e-300) + 1e-300,
+                "kh = {}: {} vs {exact}",
+                k * h,
+                x[0]
+            );
+            assert!((x[0] + x[1] - 7.0 - 3.0 * h).abs() < 1e-12 * (7.0 + 3.0 * h));
+            // About λ + 8√λ + 10 products.
+            let lam = k * h;
+            assert!(
+                (st.matvecs as f64) < lam + 10.0 * lam.sqrt() + 30.0,
+                "{}",
+                st.matvecs
+            );
+        }
+    }
+
+    #[test]
+    fn uniformization_is_a_positive_conservative_semigroup() {
+        // Seeded random fields on several meshes: exp(2hA) = exp(hA)², counts ≥ 0, and
+        // 1ᵀN over compartments and outlet bin conserved, to ~eps·sqrt(n)·λ.
+        for (n, seed) in [(2usize, 1u64), (3, 2), (5, 3)] {
+            let (comp, g) = random_generator(n, seed, 0.5);
+            let nr = g.n_rows();
+            let mut x0 = vec![0.0; nr];
+            for (i, v) in x0.iter_mut().take(comp.len()).enumerate() {
+                *v = (i % 5) as f64;
+            }
+            let rates = [0.0];
+            let src = Source {
+                inlet: comp.inlet(),
+                rates: &rates,
+            };
+            let h = 0.05;
+            let mut one = x0.clone();
+            let mut st = Stepper::new(Integrator::Uniformization);
+            st.advance(&g, 1, src, &mut one, 2.0 * h, 0.0).unwrap();
+            let mut two = x0.clone();
+            st.advance(&g, 1, src, &mut two, h, 0.0).unwrap();
+            st.advance(&g, 1, src, &mut two, h, 0.0).unwrap();
+            let m0: f64 = x0.iter().sum();
+            let lam = g.max_exit_rate() * 2.0 * h;
+            let tol = 1e-15 * (nr as f64).sqrt() * (1.0 + lam) * m0;
+            for (a, b) in one.iter().zip(&two) {
+                assert!(*a >= 0.0 && *b >= 0.0);
+                assert!((a - b).abs() <= 10.0 * tol, "{a} {b}");
+            }
+            assert!((one.iter().sum::<f64>() - m0).abs() <= tol);
+        }
+    }
+
+    #[test]
+    fn backward_euler_keeps_positivity_and_mass_on_random_fields() {
+        for (n, seed) in [(3usize, 4u64), (5, 5)] {
+            let (comp, g) = random_generator(n, seed, 2.0);
+            let nr = g.n_rows();
+            let mut x = vec![0.0; 2 * nr];
+            x[..comp.len()].fill(1.0);
+            let rates = [5.0, 0.0];
+            let src = Source {
+                inlet: comp.inlet(),
+                rates: &rates,
+            };
+            let mut st = Stepper::new(Integrator::BackwardEuler { max_step_s: None });
+            for _ in 0..5 {
+                st.advance(&g, 1, src, &mut x, 1.0, 0.0).unwrap();
+            }
+            let m: f64 = x[..nr].iter().sum();
+            let expect = comp.len() as f64 + 25.0;
+            assert!((m - expect).abs() < 1e-12 * expect, "{m} vs {expect}");
+            let min = x.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+            assert!(min >= -1e-12, "{min}");
+        }
+    }
+}

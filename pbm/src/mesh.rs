@@ -351,3 +351,96 @@ impl Compartments {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_field::TestField;
+    use rom::field::Query;
+
+    fn fine(n: usize) -> Mesh {
+        Mesh {
+            geometry: "test".into(),
+            nx: n,
+            ny: n,
+            nz: n,
+            lo: [0.0; 3],
+            hi: [0.1; 3],
+            periodic_x: false,
+        }
+    }
+
+    #[test]
+    fn the_field_mesh_is_used_as_is() {
+        let f = TestField::cube(6, 0.1).with_housing(0.05);
+        let c = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        assert!(!c.interpolated());
+        // 32 of 36 cells per slice lie inside the 0.05 m housing (the corners do not).
+        assert_eq!(c.len(), 6 * 32);
+        assert_eq!(c.inlet().len(), 32);
+        assert_eq!(c.outlet().len(), 32);
+        for (i, &cell) in c.cell_of.iter().enumerate() {
+            assert_eq!(c.compartment(cell), Some(i));
+        }
+    }
+
+    #[test]
+    fn trilinear_interpolation_reproduces_a_linear_field_inside() {
+        // The swirl of the test field is linear in y and z; trilinear interpolation is exact
+        // for it between the outermost field centres.
+        let mut f = TestField::cube(6, 0.1).with_swirl(0.1).with_axial(1e-4);
+        let p = CompartmentParams {
+            mesh: Some(fine(24)),
+            housing_radius_m: None,
+        };
+        let c = Compartments::new(&p, &f).unwrap();
+        assert!(c.interpolated() && c.len() == 24 * 24 * 24);
+        let mut fu = vec![0.0; 3 * 216];
+        let q = Query {
+            prev_rpm: 100.0,
+            rpm: 100.0,
+            t_since_change_s: 1.0,
+        };
+        rom::field::VelocityField::velocity_into(&mut f, q, &mut fu).unwrap();
+        let mut cu = vec![0.0; 3 * c.len()];
+        c.velocity_from_field(&fu, &mut cu);
+        let n = c.len();
+        let d = 0.1 / 6.0;
+        for i in 0..n {
+            let (ix, iy, iz) = c.mesh().coords(c.cell(i));
+            let x = cell_centre(c.mesh(), ix, iy, iz);
+            let inside = (1..3).all(|k| x[k] >= 0.5 * d && x[k] <= 0.1 - 0.5 * d);
+            if inside {
+                let (uy, uz) = (-10.0 * (x[2] - 0.05), 10.0 * (x[1] - 0.05));
+                assert!((cu[n + i] - uy).abs() < 1e-12, "{} vs {uy}", cu[n + i]);
+                assert!((cu[2 * n + i] - uz).abs() < 1e-12);
+            }
+            assert!((cu[i] - 0.01).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn inactive_field_cells_carry_nothing_into_the_interpolation() {
+        // The housing marks the field's corner cells inactive; a fine compartment next to
+        // them still sees the plug flow, not a value dragged towards zero.
+        let f = TestField::cube(6, 0.1).with_housing(0.05).with_axial(1e-4);
+        let mut f2 = f.clone();
+        let p = CompartmentParams {
+            mesh: Some(fine(12)),
+            housing_radius_m: Some(0.05),
+        };
+        let c = Compartments::new(&p, &f).unwrap();
+        let mut fu = vec![0.0; 3 * 216];
+        let q = Query {
+            prev_rpm: 100.0,
+            rpm: 100.0,
+            t_since_change_s: 1.0,
+        };
+        rom::field::VelocityField::velocity_into(&mut f2, q, &mut fu).unwrap();
+        let mut cu = vec![0.0; 3 * c.len()];
+        c.velocity_from_field(&fu, &mut cu);
+        for v in &cu[..c.len()] {
+            assert!((v - 0.01).abs() < 1e-14, "{v}");
+        }
+    }
+}
