@@ -10,7 +10,8 @@
 # - writes /work/dem_runs/NAME/campaign.toml: name, geometry, deck, deck_sha256, schedule,
 #   dt_s, dump, log, outflow, wall_time_s, seed, engine_version, command, notes,
 #   [parameters] (every numeric index variable of the deck, defaults overridden by -var),
-#   [feed] (full blender: rate_per_s, material1_fraction).
+#   [feed] (full blender: rate_per_s, material1_fraction); the manifest is written by
+#   write_manifest.sh (NOTES_EXTRA=TEXT adds to its notes).
 # Refuses to reuse a run folder that already holds a log unless FORCE=1.
 # With DEADLINE="13:37 UTC" (anything `date -d` reads), LIGGGHTS is stopped at that time if
 # still running; the campaign is then cut at its last complete dump frame: the last frame
@@ -46,6 +47,7 @@ if [ -e "$RUN/log.liggghts" ] && [ "${FORCE:-0}" != 1 ]; then
     exit 2
 fi
 mkdir -p "$RUN/dump"
+rm -f "$RUN/schedule_cut.toml" "$RUN/stopped_at_deadline" "$RUN/campaign.toml"
 
 # Deck variables: index-style defaults, then -var overrides.
 declare -A VARS
@@ -123,76 +125,13 @@ if [ -f "$RUN/stopped_at_deadline" ]; then
         awk -v t="$CUT" 'NR == 1 || (NF >= 9 && $2 + 0 <= t + 0)' "$RUN/outflow.txt" > "$RUN/outflow.cut" &&
             mv "$RUN/outflow.cut" "$RUN/outflow.txt"
     fi
-    SCHEDULE_ABS=$RUN/schedule_cut.toml
 fi
 T1=$(date +%s.%N)
 WALL=$(awk -v a="$T0" -v b="$T1" 'BEGIN{printf "%.1f", b - a}')
 date -u +%Y-%m-%dT%H:%M:%SZ > "$RUN/finished_utc"
 echo "$RC" > "$RUN/exit_code"
 
-ENGINE=$(head -n 1 "$RUN/log.liggghts" 2>/dev/null | sed -e 's/^LIGGGHTS (Version //' -e 's/)$//' || true)
-NFRAMES=$(find "$RUN/dump" -name '*.dump' | wc -l)
-MAXATOMS=$(awk '/^ *Step +Time +Atoms/{h=1; next} h && $1 ~ /^[0-9]+$/ && NF > 3 {if ($3 > m) m = $3} /^Loop time/{h=0} END{print m + 0}' "$RUN/log.liggghts" 2>/dev/null || echo 0)
-
-toml_str() { # TOML basic string
-    local s=$1
-    s=${s//\\/\\\\}
-    s=${s//\"/\\\"}
-    printf '"%s"' "$s"
-}
-fnum() { # a TOML float
-    awk -v x="$1" 'BEGIN{s = sprintf("%.15g", x); if (s ~ /^-?[0-9]+$/) s = s ".0"; print s}'
-}
-is_num() { [[ $1 =~ ^[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][-+]?[0-9]+)?$ ]]; }
-
-NOTES="exit code $RC; $NFRAMES dump frames; max particles $MAXATOMS"
-if [ "$GEOMETRY" = periodic-section ]; then
-    NOTES="$NOTES; periodic section: no weir, feed or net throughput (Table 1 weir ratio not modelled); material 1 loaded in y<0, material 2 in y>0 with a divider removed at the first schedule step"
-else
-    NOTES="$NOTES; full blender: fill from empty with continuous feed through two inlets (material 1 at y<0, material 2 at y>0), outflow recorded and deleted at the outlet plane behind the weir"
-fi
-if [ -n "$CUT" ]; then
-    NOTES="$NOTES; stopped at the deadline ($DEADLINE): cut at t = $CUT s, the last complete frame; schedule_cut.toml is the schedule up to the cut"
-elif [ "$RC" != 0 ]; then
-    NOTES="$NOTES; RUN FAILED: see stderr.txt / log.liggghts"
-fi
-
-M=$RUN/campaign.toml
-{
-    echo "name = $(toml_str "$NAME")"
-    echo "geometry = $(toml_str "$GEOMETRY")"
-    echo "deck = $(toml_str "$DECK_REL")"
-    echo "deck_sha256 = $(toml_str "$(sha256sum "$DECK" | cut -d' ' -f1)")"
-    echo "schedule = $(toml_str "$SCHEDULE_ABS")"
-    echo "dt_s = $(fnum "$DT")"
-    echo "dump = $(toml_str "$RUN/dump/*.dump")"
-    echo "log = $(toml_str "$RUN/log.liggghts")"
-    if [ -f "$RUN/outflow.txt" ]; then
-        echo "outflow = $(toml_str "$RUN/outflow.txt")"
-    fi
-    echo "wall_time_s = $WALL"
-    if [ -n "$SEED" ] && is_num "$SEED"; then
-        echo "seed = $SEED"
-    fi
-    echo "engine_version = $(toml_str "$ENGINE")"
-    echo "command = $(toml_str "$(cat "$RUN/command.txt" | sed 's/ *$//')")"
-    echo "notes = $(toml_str "$NOTES")"
-    echo
-    echo "[parameters]"
-    for k in $(printf '%s\n' "${!VARS[@]}" | sort); do
-        v=${VARS[$k]}
-        if [ "$k" != seed ] && is_num "$v"; then
-            echo "$k = $(fnum "$v")"
-        fi
-    done
-    if [ -n "${VARS[feed_rate]:-}" ]; then
-        echo
-        echo "[feed]"
-        echo "rate_per_s = $(fnum "${VARS[feed_rate]}")"
-        echo "material1_fraction = $(fnum "${VARS[feed_frac1]:-0.5}")"
-    fi
-} > "$M.tmp"
-mv "$M.tmp" "$M"
-echo "campaign $NAME finished: rc $RC${CUT:+ (cut at t = $CUT s)}, wall ${WALL} s, manifest $M"
+WALL_S=$WALL RC=$RC scenarios/dem/write_manifest.sh "$NAME" "$DECK" "$SCHEDULE_TOML" "${EXTRA[@]}"
+echo "campaign $NAME finished: rc $RC${CUT:+ (cut at t = $CUT s)}, wall ${WALL} s, manifest $RUN/campaign.toml"
 [ -n "$CUT" ] && exit 0
 exit "$RC"

@@ -5,7 +5,7 @@
 #
 # Same arguments and manifest as run_campaign.sh (which see), for a run folder
 # /work/dem_runs/NAME (DEM_RUNS=... to override) whose LIGGGHTS run has finished; WALL_S is
-# its wall time in seconds.
+# its wall time in seconds. NOTES_EXTRA=TEXT is appended to the notes.
 set -euo pipefail
 
 if [ $# -lt 3 ]; then
@@ -88,10 +88,11 @@ else
     NOTES="$NOTES; full blender: fill from empty with continuous feed through two inlets (material 1 at y<0, material 2 at y>0), outflow recorded and deleted at the outlet plane behind the weir"
 fi
 if [ -n "$CUT" ]; then
-    NOTES="$NOTES; stopped at the deadline ($DEADLINE): cut at t = $CUT s, the last complete frame; schedule_cut.toml is the schedule up to the cut"
+    NOTES="$NOTES; stopped at the deadline ($(cat "$RUN/stopped_at_deadline")): cut at t = $CUT s, the last complete frame; schedule_cut.toml is the schedule up to the cut"
 elif [ "$RC" != 0 ]; then
     NOTES="$NOTES; RUN FAILED: see stderr.txt / log.liggghts"
 fi
+[ -n "${NOTES_EXTRA:-}" ] && NOTES="$NOTES; $NOTES_EXTRA"
 
 M=$RUN/campaign.toml
 {
