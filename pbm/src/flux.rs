@@ -24,7 +24,11 @@
 //! matrix whose columns over compartments and outlet bin sum to zero: the augmented system
 //! conserves particles exactly.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use crate::mesh::Compartments;
+
+static NEXT_PATTERN: AtomicU64 = AtomicU64::new(1);
 
 /// Which velocity sets a face's rate coefficient.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -39,6 +43,7 @@ pub enum FaceVelocity {
 /// Sparse Metzler generator in compressed rows: row `i` gathers in-flows from columns.
 #[derive(Debug, Clone)]
 pub struct Generator {
+    pattern_id: u64,
     n_comp: usize,
     n_rows: usize,
     row_ptr: Vec<usize>,
@@ -94,6 +99,7 @@ impl Generator {
             Vec::new()
         };
         let mut g = Self {
+            pattern_id: NEXT_PATTERN.fetch_add(1, Ordering::Relaxed),
             n_comp: n,
             n_rows,
             row_ptr,
@@ -137,6 +143,12 @@ impl Generator {
             self.outlet_rate[i as usize] = k;
             self.diag[i as usize] -= k;
         }
+    }
+
+    /// Identifies the sparsity pattern: equal for clones, distinct for every
+    /// [`Generator::new`].
+    pub fn pattern_id(&self) -> u64 {
+        self.pattern_id
     }
 
     /// Number of compartments `n`.

@@ -44,7 +44,7 @@
 //! uniformization discussion); J. R. Dormand & P. J. Prince (1980), J. Comput. Appl. Math. 6, 19.
 
 use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::Lu;
+use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
 use faer::sparse::{SparseColMat, Triplet};
 use nalgebra::DVector;
 use ode_solvers::{Dopri5, System};
@@ -175,6 +175,7 @@ pub struct Stepper {
     pval: Vec<f64>,
     lu_key: Option<(u64, u64)>,
     lu: Option<Lu<usize, f64>>,
+    symbolic: Option<(u64, SymbolicLu<usize>)>,
     v: Vec<f64>,
     w: Vec<f64>,
     acc: Vec<f64>,
@@ -199,6 +200,7 @@ impl Stepper {
             pval: Vec::new(),
             lu_key: None,
             lu: None,
+            symbolic: None,
             v: Vec::new(),
             w: Vec::new(),
             acc: Vec::new(),
@@ -360,10 +362,20 @@ impl Stepper {
                         msg: format!("{e:?}"),
                     }
                 })?;
-            let lu = mat.sp_lu().map_err(|e| PbmError::Singular {
+            let singular = |e: &dyn std::fmt::Debug| PbmError::Singular {
                 t_s,
                 msg: format!("{e:?}"),
-            })?;
+            };
+            // The pattern is fixed per generator: reuse its symbolic analysis.
+            let sym = match &self.symbolic {
+                Some((id, sym)) if *id == gen.pattern_id() => sym.clone(),
+                _ => {
+                    let sym = SymbolicLu::try_new(mat.symbolic()).map_err(|e| singular(&e))?;
+                    self.symbolic = Some((gen.pattern_id(), sym.clone()));
+                    sym
+                }
+            };
+            let lu = Lu::try_new_with_symbolic(sym, mat.as_ref()).map_err(|e| singular(&e))?;
             self.lu = Some(lu);
             self.lu_key = Some(key);
             stats.factorisations += 1;

@@ -1,0 +1,106 @@
+//! Print the work-precision table of the integrators on the analytic test field, on the
+//! 6 x 6 x 6 blender mesh and on a 24 x 24 x 24 mesh reading the field trilinearly.
+//!
+//! `cargo run --release -p pbm --example work_precision [t_end_s]`
+
+use pbm::integrate::{work_precision, WorkPrecisionRow};
+use pbm::prelude::*;
+use pbm::sim::default_cases;
+
+fn print(rows: &[WorkPrecisionRow]) {
+    println!(
+        "{:<16} {:<28} {:>12} {:>12} {:>12} {:>9} {:>10}",
+        "integrator",
+        "step / tolerance",
+        "holdup err",
+        "outlet err",
+        "min count",
+        "steps",
+        "wall (ms)"
+    );
+    for r in rows {
+        match &r.failed {
+            None => println!(
+                "{:<16} {:<28} {:>12.3e} {:>12.3e} {:>12.3e} {:>9} {:>10.1}",
+                r.integrator,
+                r.setting,
+                r.holdup_rel_error,
+                r.outlet_fraction_error,
+                r.min_count,
+                r.substeps,
+                r.wall_s * 1e3
+            ),
+            Some(e) => println!(
+                "{:<16} {:<28} failed after {:.1} ms: {e}",
+                r.integrator,
+                r.setting,
+                r.wall_s * 1e3
+            ),
+        }
+    }
+}
+
+fn main() -> Result<(), pbm::PbmError> {
+    let t_end_s: f64 = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(10.0);
+    let dt_s = 0.1;
+    // Steps and a ramp between 60 and 250 rpm; the feed fraction steps from 1 to 0 at 1 s.
+    let schedule = RpmSchedule::new(vec![
+        RpmPoint {
+            t_s: 0.0,
+            rpm: 100.0,
+            ramp: false,
+        },
+        RpmPoint {
+            t_s: 0.3 * t_end_s,
+            rpm: 250.0,
+            ramp: true,
+        },
+        RpmPoint {
+            t_s: 0.6 * t_end_s,
+            rpm: 60.0,
+            ramp: false,
+        },
+    ])?;
+    let scenario = Scenario {
+        schedule,
+        feed: Feed {
+            rate: FeedRate::Constant(1990.0),
+            fraction: FeedFraction::Step {
+                t_s: 1.0,
+                before: 1.0,
+                after: 0.0,
+            },
+        },
+        t_end_s,
+        initial_per_compartment: [20.0, 20.0],
+    };
+    for n in [6usize, 24] {
+        let mut field = TestField::cube(6, 0.1)
+            .with_housing(0.05)
+            .with_axial(2e-5)
+            .with_swirl(0.05)
+            .with_transverse(1e-5)
+            .with_transient(1.0);
+        let mut params = PbmParams {
+            dt_s,
+            ..PbmParams::default()
+        };
+        params.compartments.housing_radius_m = Some(0.05);
+        params.compartments.mesh = Some(rom::Mesh {
+            geometry: "full-blender".into(),
+            nx: n,
+            ny: n,
+            nz: n,
+            lo: [0.0; 3],
+            hi: [0.1; 3],
+            periodic_x: false,
+        });
+        println!("\n{n} x {n} x {n} mesh, test field, {t_end_s} s, dt = {dt_s} s");
+        let rows = work_precision(&mut field, &params, &scenario, &default_cases(dt_s))?;
+        print(&rows);
+    }
+    Ok(())
+}
