@@ -1,7 +1,7 @@
 //! Print the work-precision table of the integrators on the analytic test field, on the
 //! 6 x 6 x 6 blender mesh and on a 24 x 24 x 24 mesh reading the field trilinearly.
 //!
-//! `cargo run --release -p pbm --example work_precision [t_end_s]`
+//! `cargo run --release -p pbm --example work_precision [t_end_s] [meshes, e.g. 6,24]`
 
 use pbm::integrate::{work_precision, WorkPrecisionRow};
 use pbm::prelude::*;
@@ -44,9 +44,10 @@ fn main() -> Result<(), pbm::PbmError> {
     let t_end_s: f64 = std::env::args()
         .nth(1)
         .and_then(|a| a.parse().ok())
-        .unwrap_or(10.0);
+        .unwrap_or(30.0);
     let dt_s = 0.1;
-    // Steps and a ramp between 60 and 250 rpm; the feed fraction steps from 1 to 0 at 1 s.
+    // An empty blender filling up: steps and a ramp between 60 and 250 rpm; the feed
+    // fraction steps from 1 to 0 at 1 s.
     let schedule = RpmSchedule::new(vec![
         RpmPoint {
             t_s: 0.0,
@@ -75,12 +76,16 @@ fn main() -> Result<(), pbm::PbmError> {
             },
         },
         t_end_s,
-        initial_per_compartment: [20.0, 20.0],
+        initial_per_compartment: [0.0, 0.0],
     };
-    for n in [6usize, 24] {
+    let meshes: Vec<usize> = match std::env::args().nth(2) {
+        Some(a) => a.split(',').filter_map(|s| s.parse().ok()).collect(),
+        None => vec![6, 24],
+    };
+    for n in meshes {
         let mut field = TestField::cube(6, 0.1)
             .with_housing(0.05)
-            .with_axial(2e-5)
+            .with_axial(1e-4)
             .with_swirl(0.05)
             .with_transverse(1e-5)
             .with_transient(1.0);

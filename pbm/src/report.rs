@@ -43,7 +43,8 @@ pub struct Record {
     pub outlet_rsd: Option<f64>,
     /// RSD of the outlet fraction over the trailing window (when asked).
     pub outlet_window_rsd: Option<f64>,
-    /// Tracer hold-up, outlet flow (1/s · particles) and cumulative discharge, when traced.
+    /// Tracer hold-up (particles), outlet flow (particles/s) and cumulative discharge
+    /// (particles), when traced.
     pub tracer: Option<[f64; 3]>,
     /// Smallest compartment count of any species at this time.
     pub min_count: f64,

@@ -234,6 +234,10 @@ impl RpmSchedule {
             if p.t_s > t_end_s {
                 break;
             }
+            // A piece that ends before t = 0 is never run.
+            if self.points.get(k + 1).is_some_and(|next| next.t_s <= 0.0) {
+                continue;
+            }
             check(p.t_s.max(0.0), p.rpm)?;
             // A ramp crossing t_end reaches only its value there.
             if p.ramp && self.points[k + 1].t_s > t_end_s {

@@ -291,3 +291,42 @@ fn work_precision_table_orders_the_integrators() {
     );
     assert!(rows[3].outlet_fraction_error < 1e-6);
 }
+
+#[test]
+fn ramps_are_sampled_at_midpoints_and_no_step_crosses_a_change() {
+    let sched = RpmSchedule::new(vec![
+        RpmPoint {
+            t_s: 0.0,
+            rpm: 100.0,
+            ramp: false,
+        },
+        RpmPoint {
+            t_s: 0.25,
+            rpm: 100.0,
+            ramp: true,
+        },
+        RpmPoint {
+            t_s: 1.25,
+            rpm: 200.0,
+            ramp: false,
+        },
+    ])
+    .unwrap();
+    let mut field = blender_field();
+    let run = simulate(&mut field, &blender_params(), &scenario(sched, 2.0)).unwrap();
+    let ts: Vec<f64> = run.records.iter().map(|r| r.t_s).collect();
+    assert!(ts.iter().any(|t| (t - 0.25).abs() < 1e-12));
+    assert!(ts.iter().any(|t| (t - 1.25).abs() < 1e-12));
+    // 0..0.25 s in three equal steps, the ramp in ten 0.1 s steps at the midpoint rpm.
+    let ramp: Vec<f64> = run
+        .records
+        .iter()
+        .filter(|r| r.t_s > 0.25 + 1e-9 && r.t_s < 1.25 + 1e-9)
+        .map(|r| r.rpm)
+        .collect();
+    assert_eq!(ramp.len(), 10);
+    for (k, rpm) in ramp.iter().enumerate() {
+        assert!((rpm - (105.0 + 10.0 * k as f64)).abs() < 1e-9, "{k}: {rpm}");
+    }
+    assert_eq!(run.health.steps, 3 + 10 + 8);
+}
