@@ -26,12 +26,15 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use serde::{Deserialize, Serialize};
+
 use crate::mesh::Compartments;
 
 static NEXT_PATTERN: AtomicU64 = AtomicU64::new(1);
 
 /// Which velocity sets a face's rate coefficient.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum FaceVelocity {
     /// `v = ½ (u_p + u_q)` along the face normal (default).
     #[default]

@@ -48,6 +48,7 @@ use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
 use faer::sparse::{SparseColMat, Triplet};
 use nalgebra::DVector;
 use ode_solvers::{Dopri5, System};
+use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
 use crate::flux::Generator;
@@ -58,7 +59,8 @@ pub use crate::sim::{work_precision, WorkPrecisionRow};
 pub const POISSON_TAIL: f64 = 1e-14;
 
 /// The time integrator of one coupling step.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Integrator {
     /// Exact exponential by uniformization (default).
     #[default]

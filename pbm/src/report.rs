@@ -17,13 +17,15 @@
 //! ever recorded; steps, internal steps, products, factorisations, field evaluations and
 //! reuses.
 
+use serde::Serialize;
+
 use crate::flux::Generator;
 use crate::mesh::Compartments;
 use crate::rtd::Rtd;
 use crate::sim::ReportRequest;
 
 /// One record of a run.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
 pub struct Record {
     /// Time (s).
     pub t_s: f64,
@@ -51,7 +53,7 @@ pub struct Record {
 }
 
 /// Numerical health of a run.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
 pub struct Health {
     /// Initial hold-up (particles, both materials).
     pub initial: f64,

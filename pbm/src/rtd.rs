@@ -25,11 +25,13 @@
 //! O. Levenspiel (1999), Chemical Reaction Engineering, 3rd ed., Wiley, ch. 11–14;
 //! P. V. Danckwerts (1953), Chem. Eng. Sci. 2, 1.
 
+use serde::Serialize;
+
 use crate::report::Record;
 use crate::sim::TracerPulse;
 
 /// A residence-time distribution.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Rtd {
     /// Pulse time (s).
     pub t_pulse_s: f64,
@@ -44,6 +46,7 @@ pub struct Rtd {
     /// Cumulative `F(s)` at those ages.
     pub cumulative: Vec<f64>,
     /// Blade speed of the step ending at each age (rpm).
+    #[serde(skip)]
     rpm: Vec<f64>,
     /// Mean residence time `τ` (s).
     pub mean_s: f64,

@@ -24,6 +24,7 @@
 //! breakpoints, so a step never straddles one.
 
 use rom::field::Query;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
 
@@ -32,18 +33,21 @@ fn close(a: f64, b: f64) -> bool {
 }
 
 /// One point of an rpm schedule.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RpmPoint {
     /// Start time (s).
     pub t_s: f64,
     /// Blade speed from `t_s` (rpm).
     pub rpm: f64,
-    /// Ramp linearly to the next point's rpm instead of holding.
+    /// Ramp linearly to the next point's rpm instead of holding (default false).
+    #[serde(default)]
     pub ramp: bool,
 }
 
-/// A validated blade-speed schedule.
-#[derive(Debug, Clone, PartialEq)]
+/// A validated blade-speed schedule (deserialises from a list of points, validated).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "Vec<RpmPoint>", into = "Vec<RpmPoint>")]
 pub struct RpmSchedule {
     points: Vec<RpmPoint>,
 }
@@ -248,8 +252,22 @@ impl RpmSchedule {
     }
 }
 
+impl TryFrom<Vec<RpmPoint>> for RpmSchedule {
+    type Error = PbmError;
+    fn try_from(points: Vec<RpmPoint>) -> Result<Self> {
+        Self::new(points)
+    }
+}
+
+impl From<RpmSchedule> for Vec<RpmPoint> {
+    fn from(s: RpmSchedule) -> Self {
+        s.points
+    }
+}
+
 /// Feed rate over time.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum FeedRate {
     /// A constant rate (particles/s).
     Constant(f64),
@@ -259,7 +277,8 @@ pub enum FeedRate {
 }
 
 /// Material-1 fraction of the feed over time.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum FeedFraction {
     /// A constant fraction.
     Constant(f64),
@@ -297,7 +316,8 @@ pub enum FeedFraction {
 }
 
 /// The continuous feed.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Feed {
     /// Particles per second entering the inlet compartments.
     pub rate: FeedRate,
@@ -550,5 +570,22 @@ mod tests {
         // Standard errors: 1/sqrt(n) = 0.007 for the mean, sqrt(2/n) = 0.01 for the variance.
         assert!(mean.abs() < 0.03, "{mean}");
         assert!((var - 1.0).abs() < 0.05, "{var}");
+    }
+
+    #[test]
+    fn schedules_and_feeds_deserialise_validated() {
+        let s: RpmSchedule =
+            serde_json::from_str(r#"[{"t_s": 0, "rpm": 100}, {"t_s": 5, "rpm": 200, "ramp": true}, {"t_s": 9, "rpm": 50}]"#)
+                .unwrap();
+        assert_eq!(s.points().len(), 3);
+        let bad = serde_json::from_str::<RpmSchedule>(
+            r#"[{"t_s": 5, "rpm": 100}, {"t_s": 1, "rpm": 200}]"#,
+        );
+        assert!(bad.unwrap_err().to_string().contains("does not come after"));
+        let f: Feed = serde_json::from_str(
+            r#"{"rate": {"constant": 1990}, "fraction": {"white_noise": {"mean": 0.5, "std_dev": 0.05, "interval_s": 0.1, "seed": 3}}}"#,
+        )
+        .unwrap();
+        assert!(f.validate().is_ok());
     }
 }

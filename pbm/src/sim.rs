@@ -16,6 +16,7 @@
 use std::time::Instant;
 
 use rom::field::{Query, VelocityField};
+use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
 use crate::flux::{FaceVelocity, Generator};
@@ -27,7 +28,8 @@ use crate::schedule::{Feed, RpmSchedule};
 
 /// A tracer pulse for the RTD: `particles` of a passive species put into the inlet
 /// compartments (equal shares) at `t_s`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TracerPulse {
     /// Injection time (s), in `[0, t_end)`.
     pub t_s: f64,
@@ -364,7 +366,7 @@ pub fn simulate(
 }
 
 /// One row of a work-precision table.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct WorkPrecisionRow {
     /// Integrator name.
     pub integrator: String,
