@@ -246,4 +246,29 @@ mod tests {
             assert!(s.abs() <= 1e-13 * scale, "{s}");
         }
     }
+
+    #[test]
+    fn face_rules_agree_on_uniform_flow_and_differ_on_opposed_streams() {
+        let f = TestField::line(2, 0.2);
+        let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let mut avg = Generator::new(&comp, false);
+        let mut up = Generator::new(&comp, false);
+        // Uniform u_x = 0.1 m/s, Δx = 0.1 m: k = 1 /s forward, nothing back, outlet 1 /s.
+        let u = [0.1, 0.1, 0.0, 0.0, 0.0, 0.0];
+        avg.fill(&comp, &u, FaceVelocity::Average);
+        up.fill(&comp, &u, FaceVelocity::Upwind);
+        assert_eq!(avg.row(1).collect::<Vec<_>>(), vec![(0, 1.0)]);
+        assert_eq!(up.row(1).collect::<Vec<_>>(), vec![(0, 1.0)]);
+        assert_eq!(avg.row(0).collect::<Vec<_>>(), vec![(1, 0.0)]);
+        // Opposed streams u_0 = 0.2, u_1 = −0.1: the average moves 0.05 m/s forward, the
+        // upwind rule exchanges 2 /s forward and 1 /s back.
+        let u = [0.2, -0.1, 0.0, 0.0, 0.0, 0.0];
+        avg.fill(&comp, &u, FaceVelocity::Average);
+        up.fill(&comp, &u, FaceVelocity::Upwind);
+        let k = |g: &Generator, r: usize| g.row(r).next().map(|(_, v)| v).unwrap();
+        assert!((k(&avg, 1) - 0.5).abs() < 1e-15 && k(&avg, 0).abs() < 1e-15);
+        assert!((k(&up, 1) - 2.0).abs() < 1e-15 && (k(&up, 0) - 1.0).abs() < 1e-15);
+        // The outlet never pulls material back in.
+        assert!(up.outlet_rate()[1].abs() < 1e-15);
+    }
 }
