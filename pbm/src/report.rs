@@ -227,3 +227,39 @@ pub fn variance_reduction_direct(run: &Run, burn_in_s: f64) -> Option<f64> {
     let vout = var(&mut rs.iter().filter_map(|r| r.outlet_fraction))?;
     (vout > 0.0).then(|| vin / vout)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eq8_rsd_by_hand() {
+        // Fractions 0.5 and 0.75 (the third cell is under the threshold): mean 0.625,
+        // sample sd = 0.125·√2, RSD = 0.2√2.
+        let cells = [(1.0, 1.0), (3.0, 1.0), (0.1, 0.0)];
+        let r = rsd_eq8(cells.iter().copied(), 1.0).unwrap();
+        assert!((r - 0.2 * 2f64.sqrt()).abs() < 1e-15, "{r}");
+        assert!(rsd_eq8(cells.iter().copied(), 3.0).is_none());
+    }
+
+    #[test]
+    fn window_rsd_uses_the_trailing_window() {
+        let mut rs: Vec<Record> = (0..6)
+            .map(|k| Record {
+                t_s: k as f64,
+                outlet_fraction: Some(if k < 3 {
+                    0.5
+                } else {
+                    0.4 + 0.1 * (k % 2) as f64
+                }),
+                ..Record::default()
+            })
+            .collect();
+        fill_window_rsd(&mut rs, 2.0);
+        assert!(rs[0].outlet_window_rsd.is_none());
+        assert!(rs[2].outlet_window_rsd.is_some_and(|r| r.abs() < 1e-15));
+        // (4, 5]: t = 4, 5 → 0.4, 0.5: mean 0.45, sd 0.1/√2.
+        let r = rs[5].outlet_window_rsd.unwrap();
+        assert!((r - 0.1 / 2f64.sqrt() / 0.45).abs() < 1e-12, "{r}");
+    }
+}
