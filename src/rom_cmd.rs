@@ -141,7 +141,7 @@ pub fn choose_inputs(ds: &Dataset, o: &RomOptions) -> anyhow::Result<(InputSet, 
     Ok((best, reports))
 }
 
-fn read(path: &PathBuf) -> anyhow::Result<Dataset> {
+fn read(path: &std::path::Path) -> anyhow::Result<Dataset> {
     Dataset::read(path).with_context(|| format!("reading dataset {}", path.display()))
 }
 

@@ -113,5 +113,47 @@ fn scenario(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, step, scenario);
+/// The same 90 s scenario driven by a fitted ROM (evaluated at every step), fitted on a
+/// synthetic analytic field of the full-blender shape (6 × 6 × 6 cells, 50 rpm levels × 40
+/// samples = 2,000 samples; `rom::synthetic`, not DEM data): the cost is that of the real
+/// ROM path, whatever the field's values.
+fn scenario_rom(c: &mut Criterion) {
+    let levels = (0..50)
+        .map(|i| 40.0 + ((i * 37) % 50) as f64 * 210.0 / 49.0)
+        .collect();
+    let spec = rom::synthetic::SyntheticSpec {
+        mesh: (6, 6, 6),
+        levels,
+        samples_per_level: 40,
+        ..Default::default()
+    };
+    let mut ds = rom::synthetic::dataset(&spec);
+    ds.mesh.lo = [0.0, -0.05, -0.05];
+    ds.mesh.hi = [0.33, 0.05, 0.05];
+    ds.mesh.periodic_x = false;
+    let fitted = rom::model::RomParams::default().fit(&ds, None).unwrap();
+    let pts: Vec<(f64, f64)> = (0..10)
+        .map(|k| (9.0 * k as f64, if k % 2 == 0 { 80.0 } else { 220.0 }))
+        .collect();
+    let sc = Scenario {
+        schedule: RpmSchedule::steps(&pts).unwrap(),
+        feed: Feed::constant(1990.0, 0.5),
+        t_end_s: 90.0,
+        initial_per_compartment: [0.0; 2],
+    };
+    let mut params = PbmParams::default();
+    params.compartments.housing_radius_m = Some(0.05);
+    let mut g = c.benchmark_group("pbm_scenario_rom");
+    g.sample_size(10).measurement_time(Duration::from_secs(5));
+    g.bench_function(BenchmarkId::new("90s_dt0.1_uniformization", "6^3"), |b| {
+        b.iter(|| {
+            let mut f = fitted.predictor();
+            let run = simulate(&mut f, black_box(&params), black_box(&sc)).unwrap();
+            run.health.holdup
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, step, scenario, scenario_rom);
 criterion_main!(benches);
