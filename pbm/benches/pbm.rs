@@ -81,18 +81,23 @@ fn step(c: &mut Criterion) {
     g.finish();
 }
 
-fn scenario(c: &mut Criterion) {
-    let mut g = c.benchmark_group("pbm_scenario_test_field");
-    g.sample_size(10).measurement_time(Duration::from_secs(5));
+/// 90 s, rpm alternating 80 ↔ 220 every 9 s (ten changes), feed 1,990 /s at 50 %.
+fn ten_changes_90s() -> Scenario {
     let pts: Vec<(f64, f64)> = (0..10)
         .map(|k| (9.0 * k as f64, if k % 2 == 0 { 80.0 } else { 220.0 }))
         .collect();
-    let sc = Scenario {
+    Scenario {
         schedule: RpmSchedule::steps(&pts).unwrap(),
         feed: Feed::constant(1990.0, 0.5),
         t_end_s: 90.0,
         initial_per_compartment: [0.0; 2],
-    };
+    }
+}
+
+fn scenario(c: &mut Criterion) {
+    let mut g = c.benchmark_group("pbm_scenario_test_field");
+    g.sample_size(10).measurement_time(Duration::from_secs(5));
+    let sc = ten_changes_90s();
     let mut params = PbmParams::default();
     params.compartments.housing_radius_m = Some(0.05);
     for integrator in [
@@ -132,15 +137,7 @@ fn scenario_rom(c: &mut Criterion) {
     ds.mesh.hi = [0.33, 0.05, 0.05];
     ds.mesh.periodic_x = false;
     let fitted = rom::model::RomParams::default().fit(&ds, None).unwrap();
-    let pts: Vec<(f64, f64)> = (0..10)
-        .map(|k| (9.0 * k as f64, if k % 2 == 0 { 80.0 } else { 220.0 }))
-        .collect();
-    let sc = Scenario {
-        schedule: RpmSchedule::steps(&pts).unwrap(),
-        feed: Feed::constant(1990.0, 0.5),
-        t_end_s: 90.0,
-        initial_per_compartment: [0.0; 2],
-    };
+    let sc = ten_changes_90s();
     let mut params = PbmParams::default();
     params.compartments.housing_radius_m = Some(0.05);
     let mut g = c.benchmark_group("pbm_scenario_rom");
