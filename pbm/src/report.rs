@@ -108,31 +108,10 @@ pub struct Run {
 /// Eq. 8 RSD over `(n1, n2)` pairs holding more than `min_particles`; `None` when fewer than
 /// two qualify or the mean fraction is zero.
 pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
-    let mut n = 0usize;
-    let mut sum = 0.0;
-    let mut sum2 = 0.0;
-    for (a, b) in cells {
+    rom::dataset::rsd(cells.filter_map(|(a, b)| {
         let t = a + b;
-        if t > min_particles && t > 0.0 {
-            let c = a / t;
-            n += 1;
-            sum += c;
-            sum2 += c * c;
-        }
-    }
-    sample_rsd(n, sum, sum2)
-}
-
-fn sample_rsd(n: usize, sum: f64, sum2: f64) -> Option<f64> {
-    if n < 2 {
-        return None;
-    }
-    let mean = sum / n as f64;
-    if mean <= 0.0 {
-        return None;
-    }
-    let var = ((sum2 - n as f64 * mean * mean) / (n as f64 - 1.0)).max(0.0);
-    Some(var.sqrt() / mean)
+        (t > min_particles && t > 0.0).then(|| a / t)
+    }))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -194,15 +173,8 @@ pub fn fill_window_rsd(records: &mut [Record], window_s: f64) {
         while records[lo].t_s <= t - window_s {
             lo += 1;
         }
-        let (mut n, mut s, mut s2) = (0usize, 0.0, 0.0);
-        for r in &records[lo..=j] {
-            if let Some(c) = r.outlet_fraction {
-                n += 1;
-                s += c;
-                s2 += c * c;
-            }
-        }
-        records[j].outlet_window_rsd = sample_rsd(n, s, s2);
+        records[j].outlet_window_rsd =
+            rom::dataset::rsd(records[lo..=j].iter().filter_map(|r| r.outlet_fraction));
     }
 }
 

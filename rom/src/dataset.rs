@@ -408,24 +408,10 @@ impl Dataset {
     /// Eq. 8 RSD of the material-1 fraction over `cells` holding more than `min_particles`.
     /// `None` when fewer than two cells qualify or the mean fraction is zero.
     pub fn rsd_of(cells: &[CellStats], min_particles: u32) -> Option<f64> {
-        let mut n = 0usize;
-        let mut sum = 0.0;
-        let mut sum2 = 0.0;
-        for c in cells.iter().filter(|c| c.total() > min_particles) {
-            let f = f64::from(c.count[0]) / f64::from(c.total());
-            n += 1;
-            sum += f;
-            sum2 += f * f;
-        }
-        if n < 2 {
-            return None;
-        }
-        let mean = sum / n as f64;
-        if mean <= 0.0 {
-            return None;
-        }
-        let var = ((sum2 - n as f64 * mean * mean) / (n as f64 - 1.0)).max(0.0);
-        Some(var.sqrt() / mean)
+        rsd(cells
+            .iter()
+            .filter(|c| c.total() > min_particles)
+            .map(|c| f64::from(c.count[0]) / f64::from(c.total())))
     }
 
     /// Per-sample RSD (Eq. 8) over all cells with the given threshold.
@@ -726,6 +712,23 @@ impl Dataset {
     }
 }
 
+/// Eq. 8: `RSD = σ / C̄` of `values`, with the sample standard deviation (`N − 1`).
+/// `None` for fewer than two values or a mean `≤ 0`. One pass (Welford's update), so it
+/// is accurate for values close to their mean and allocates nothing.
+pub fn rsd(values: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let (mut n, mut mean, mut m2) = (0usize, 0.0, 0.0);
+    for v in values {
+        n += 1;
+        let d = v - mean;
+        mean += d / n as f64;
+        m2 += d * (v - mean);
+    }
+    if n < 2 || mean <= 0.0 {
+        return None;
+    }
+    Some((m2.max(0.0) / (n as f64 - 1.0)).sqrt() / mean)
+}
+
 /// `(previous rpm, time since the last rpm change)` for each `(t_s, rpm)` sample of one
 /// campaign, when no schedule is at hand: a change happens at the first sample whose rpm
 /// differs from its predecessor's, and the time since change counts from that sample.
@@ -804,6 +807,15 @@ mod tests {
         let s = ds.segments();
         assert_eq!(s.len(), 3);
         assert_eq!((s[1].start, s[1].end, s[1].prev_rpm), (5, 10, 50.0));
+    }
+
+    #[test]
+    fn rsd_of_values_near_their_mean_is_accurate() {
+        // 1 + 1e-9·{−1, 0, 1}: σ = 1e-9 exactly, mean 1; a one-pass Σx² form loses it.
+        let r = rsd([1.0 - 1e-9, 1.0, 1.0 + 1e-9]).unwrap();
+        assert!((r - 1e-9).abs() < 1e-15, "{r}");
+        assert!(rsd([0.3]).is_none());
+        assert!(rsd([-1.0, -2.0]).is_none());
     }
 
     #[test]

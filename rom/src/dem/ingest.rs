@@ -915,17 +915,7 @@ pub fn outlet_windows(ds: &Dataset, window_s: f64) -> Result<Vec<OutletWindow>> 
 /// RSD (σ / mean, σ with n − 1) of the material-1 fraction over the non-empty windows;
 /// `None` with fewer than two or a zero mean.
 pub fn stream_rsd_of(windows: &[OutletWindow]) -> Option<f64> {
-    let f: Vec<f64> = windows.iter().filter_map(OutletWindow::fraction).collect();
-    if f.len() < 2 {
-        return None;
-    }
-    let n = f.len() as f64;
-    let mean = f.iter().sum::<f64>() / n;
-    if mean <= 0.0 {
-        return None;
-    }
-    let var = f.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0);
-    Some(var.sqrt() / mean)
+    crate::dataset::rsd(windows.iter().filter_map(OutletWindow::fraction))
 }
 
 /// Outlet-stream RSD of one constant-rpm segment.
