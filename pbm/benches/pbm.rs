@@ -14,15 +14,7 @@ use pbm::prelude::*;
 use rom::field::{Query, VelocityField};
 
 fn cube(n: usize) -> rom::Mesh {
-    rom::Mesh {
-        geometry: "full-blender".into(),
-        nx: n,
-        ny: n,
-        nz: n,
-        lo: [0.0; 3],
-        hi: [0.1; 3],
-        periodic_x: false,
-    }
+    pbm::test_field::cube_mesh(n, 0.1)
 }
 
 fn field() -> TestField {

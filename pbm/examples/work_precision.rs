@@ -94,15 +94,7 @@ fn main() -> Result<(), pbm::PbmError> {
             ..PbmParams::default()
         };
         params.compartments.housing_radius_m = Some(0.05);
-        params.compartments.mesh = Some(rom::Mesh {
-            geometry: "full-blender".into(),
-            nx: n,
-            ny: n,
-            nz: n,
-            lo: [0.0; 3],
-            hi: [0.1; 3],
-            periodic_x: false,
-        });
+        params.compartments.mesh = Some(pbm::test_field::cube_mesh(n, 0.1));
         println!("\n{n} x {n} x {n} mesh, test field, {t_end_s} s, dt = {dt_s} s");
         let rows = work_precision(&mut field, &params, &scenario, &default_cases(dt_s))?;
         print(&rows);

@@ -359,15 +359,7 @@ mod tests {
     use rom::field::Query;
 
     fn fine(n: usize) -> Mesh {
-        Mesh {
-            geometry: "test".into(),
-            nx: n,
-            ny: n,
-            nz: n,
-            lo: [0.0; 3],
-            hi: [0.1; 3],
-            periodic_x: false,
-        }
+        crate::test_field::cube_mesh(n, 0.1)
     }
 
     #[test]

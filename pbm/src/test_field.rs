@@ -60,15 +60,7 @@ impl TestField {
 
     /// An `n × n × n` mesh on the box `[0, side_m]³`.
     pub fn cube(n: usize, side_m: f64) -> Self {
-        Self::on_mesh(Mesh {
-            geometry: "test-field".into(),
-            nx: n,
-            ny: n,
-            nz: n,
-            lo: [0.0; 3],
-            hi: [side_m; 3],
-            periodic_x: false,
-        })
+        Self::on_mesh(cube_mesh(n, side_m))
     }
 
     /// A one-dimensional mesh of `n` cells along x on `[0, length_m]` (tanks in series).
@@ -189,5 +181,18 @@ impl VelocityField for TestField {
             extrapolated: q.rpm < self.rpm_range.0 || q.rpm > self.rpm_range.1,
             t2_ratio: 0.0,
         })
+    }
+}
+
+/// A cube mesh of `n³` cells on `[0, side_m]³` (not periodic).
+pub fn cube_mesh(n: usize, side_m: f64) -> Mesh {
+    Mesh {
+        geometry: "test-field".into(),
+        nx: n,
+        ny: n,
+        nz: n,
+        lo: [0.0; 3],
+        hi: [side_m; 3],
+        periodic_x: false,
     }
 }

@@ -59,15 +59,7 @@ fn no_negative_counts_24_cubed_250rpm_1s_step() {
     // The field lives on the 6^3 mesh; the PBM reads it trilinearly on 24^3.
     let mut field = blender_field();
     let mut params = blender_params();
-    params.compartments.mesh = Some(rom::Mesh {
-        geometry: "full-blender".into(),
-        nx: 24,
-        ny: 24,
-        nz: 24,
-        lo: [0.0; 3],
-        hi: [0.1; 3],
-        periodic_x: false,
-    });
+    params.compartments.mesh = Some(pbm::test_field::cube_mesh(24, 0.1));
     params.dt_s = 1.0;
     let mut sc = scenario(RpmSchedule::constant(250.0).unwrap(), 4.0);
     sc.initial_per_compartment = [3.0, 0.0];
