@@ -30,7 +30,11 @@ fn bench(c: &mut Criterion) {
         b.iter(|| params.fit(black_box(&ds), None).unwrap())
     });
     g.bench_function(BenchmarkId::new("fit_plus_10fold_cv", n), |b| {
-        b.iter(|| cross_validate(black_box(&ds), &params, Folds::KFold { k: 10, seed: 1 }).unwrap())
+        b.iter(|| {
+            let rom = params.fit(black_box(&ds), None).unwrap();
+            let cv = cross_validate(black_box(&ds), &params, Folds::KFold { k: 10, seed: 1 });
+            (rom.n_train, cv.unwrap())
+        })
     });
     g.finish();
     let rom = params.fit(&ds, None).unwrap();

@@ -289,13 +289,18 @@ pub fn cross_validate(ds: &Dataset, params: &RomParams, folds: Folds) -> Result<
         }
         errors.push(stats(name, &acc, ss_mean, false));
     }
-    let full = params.fit(ds, None)?;
+    // Components kept on all samples: the PCA step of a full fit, without its Kriging.
+    let n_components = training_state(ds, &all, params)?
+        .z
+        .iter()
+        .map(|z| params.pca.fit(z.as_ref()).map(|p| p.n_components()))
+        .collect::<Result<Vec<_>>>()?;
     Ok(CvReport {
         dataset: ds.name.clone(),
         scheme: folds.name(),
         inputs: params.inputs.name().into(),
         n_folds,
-        n_components: full.n_scores(),
+        n_components,
         errors,
         extrapolated_queries: outs.iter().map(|o| o.extrapolated).sum(),
         wall_s: start.elapsed().as_secs_f64(),

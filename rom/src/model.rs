@@ -242,12 +242,12 @@ pub fn inputs_of(ds: &Dataset, rows: &[usize], inputs: InputSet) -> Vec<f64> {
     x
 }
 
-/// Smooth the columns of `z` (rows × cols, rows in the order of `rows`) with Savitzky–Golay
+/// Smooth the columns of every matrix in `zs` (rows × cols, rows in the order of `rows`) with Savitzky–Golay
 /// within each constant-rpm segment, using the times of the rows present.
 pub fn smooth_within_segments(
     ds: &Dataset,
     rows: &[usize],
-    z: &mut Mat<f64>,
+    zs: &mut [Mat<f64>],
     sg: &SavGol,
 ) -> Result<()> {
     let seg = ds.segment_of_sample();
@@ -261,12 +261,15 @@ pub fn smooth_within_segments(
             .iter()
             .map(|&r| ds.samples[r].t_s)
             .collect();
+        // The weights depend on the times only: computed once for every matrix and column.
         let w = sg.weights(&times)?;
-        for j in 0..z.ncols() {
-            let col: Vec<f64> = (start..end).map(|i| z[(i, j)]).collect();
-            let s = crate::savgol::apply(&w, &col, 1, 0);
-            for (k, v) in s.into_iter().enumerate() {
-                z[(start + k, j)] = v;
+        for z in zs.iter_mut() {
+            for j in 0..z.ncols() {
+                let col: Vec<f64> = (start..end).map(|i| z[(i, j)]).collect();
+                let s = crate::savgol::apply(&w, &col, 1, 0);
+                for (k, v) in s.into_iter().enumerate() {
+                    z[(start + k, j)] = v;
+                }
             }
         }
         start = end;
@@ -325,10 +328,10 @@ pub fn training_state(ds: &Dataset, rows: &[usize], p: &RomParams) -> Result<Tra
                 }
             }
         }
-        if let Some(sg) = &p.savgol {
-            smooth_within_segments(ds, rows, &mut m, sg)?;
-        }
         z.push(m);
+    }
+    if let Some(sg) = &p.savgol {
+        smooth_within_segments(ds, rows, &mut z, sg)?;
     }
     Ok(TrainingState { active, z })
 }
