@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""Statistics of a stored derom dataset (.drds v1) quoted in README.md and data/dem/README.md.
+
+    python3 scripts/dataset_stats.py data/dem/periodic-case1.drds
+
+Prints particles per cell, the fraction of cells below 10 particles (all cells, and those
+whose centre lies inside the drum of radius 0.04 m for the periodic section), and, over the
+active cells (>= 10 particles in >= 50 % of the samples), the share of each velocity
+component's variance that lies within constant-rpm segments; for the full blender, the
+hold-up and outlet cells with > 30 particles per segment. Needs numpy.
+"""
+import gzip
+import json
+import struct
+import sys
+
+import numpy as np
+
+
+def read(path):
+    b = open(path, "rb").read()
+    if b[:8] != b"DEROMDS\n" or struct.unpack("<I", b[8:12])[0] != 1:
+        sys.exit(f"{path}: not a derom dataset of version 1")
+    d = gzip.decompress(b[12:])
+    n = struct.unpack("<Q", d[:8])[0]
+    h = json.loads(d[8 : 8 + n])
+    m = h["mesh"]
+    nc = m["nx"] * m["ny"] * m["nz"]
+    ns = len(h["samples"])
+    rec = np.frombuffer(
+        d[8 + n : 8 + n + ns * nc * 32],
+        dtype=np.dtype([("n1", "<u4"), ("n2", "<u4"), ("u", "<f4", 3), ("v", "<f4", 3)]),
+    ).reshape(ns, nc)
+    return h, rec
+
+
+def main(path):
+    h, r = read(path)
+    s = h["samples"]
+    m = h["mesh"]
+    tot = (r["n1"] + r["n2"]).astype(float)
+    print(f"{len(s)} samples, {r.shape[1]} cells, mean {tot.mean():.1f} particles per cell")
+    print(f"cells below 10 particles: {100 * (tot < 10).mean():.1f} % of all")
+    ny, nz = m["ny"], m["nz"]
+    yc = m["lo"][1] + (np.arange(ny) + 0.5) * (m["hi"][1] - m["lo"][1]) / ny
+    zc = m["lo"][2] + (np.arange(nz) + 0.5) * (m["hi"][2] - m["lo"][2]) / nz
+    inside = np.array([np.hypot(yc[(c // nz) % ny], zc[c % nz]) < 0.04 for c in range(r.shape[1])])
+    if m["geometry"] == "periodic-section":
+        print(f"  {100 * (tot[:, inside] < 10).mean():.1f} % of the {inside.sum()} cells inside the drum")
+    rpm = np.array([x["rpm"] for x in s])
+    camp = np.array([x["campaign"] for x in s])
+    seg = np.cumsum(np.r_[1, (np.diff(rpm) != 0) | (np.diff(camp) != 0)])
+    act = (tot >= 10).mean(0) >= 0.5
+    for c, name in enumerate(["u_x", "u_y", "u_z"]):
+        u = r["u"][:, :, c][:, act].astype(float)
+        total = u.var(0).mean()
+        within = np.mean([u[seg == k].var(0).mean() for k in np.unique(seg)])
+        print(f"{name}: within-segment share of the variance over {act.sum()} active cells: {100 * within / total:.0f} %")
+    if m["geometry"] == "full-blender":
+        per = m["ny"] * m["nz"]
+        out = tot[:, (m["nx"] - 1) * per :]
+        for k in np.unique(seg):
+            i = np.flatnonzero(seg == k)
+            last = i[-100:]  # the last 10 s at 0.1 s sampling
+            n30 = (out[last] > 30).sum(1)
+            print(
+                f"campaign {camp[i[0]]} rpm {rpm[i[0]]:g}: hold-up {tot[i[0]].sum():.0f} -> {tot[i[-1]].sum():.0f}, "
+                f"last 10 s mean {tot[last].sum(1).mean():.0f}; outlet cells > 30: {n30.min()}-{n30.max()}"
+            )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
