@@ -4,8 +4,15 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bench_cmd;
+mod compare_cmd;
 mod dem_cmd;
+mod export_cmd;
+#[allow(dead_code)]
+mod plot;
 mod rom_cmd;
+mod run_cmd;
+mod tradeoff_cmd;
 
 /// Dynamic reduced-order models of powder blenders from stored DEM results.
 #[derive(Parser)]
@@ -26,6 +33,16 @@ enum Command {
     Fit(rom_cmd::FitArgs),
     /// Cross-validate the ROM on a dataset (the seed paper's Tables 2-4).
     Validate(rom_cmd::ValidateArgs),
+    /// Run a scenario: ROM-driven PBM of the blender over an rpm schedule, with reports and plots.
+    Run(run_cmd::RunArgs),
+    /// Compare the ROM (and, for the full blender, the PBM) against the stored DEM.
+    Compare(compare_cmd::CompareArgs),
+    /// Error against run time for a range of retained variance and Kriging settings.
+    Tradeoff(tradeoff_cmd::TradeoffArgs),
+    /// Export a dataset for other tools (CSV).
+    Export(export_cmd::ExportArgs),
+    /// Benchmarks on real scenarios (work-precision of the PBM integrators).
+    Bench(bench_cmd::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +51,11 @@ fn main() -> ExitCode {
         Command::Dem { cmd } => dem_cmd::run(cmd),
         Command::Fit(a) => rom_cmd::run_fit(a),
         Command::Validate(a) => rom_cmd::run_validate(a),
+        Command::Run(a) => run_cmd::run(a),
+        Command::Compare(a) => compare_cmd::run(a),
+        Command::Tradeoff(a) => tradeoff_cmd::run(a),
+        Command::Export(a) => export_cmd::run(a),
+        Command::Bench(a) => bench_cmd::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
