@@ -10,8 +10,14 @@ mod dem_cmd;
 mod export_cmd;
 #[allow(dead_code)]
 mod plot;
+mod output;
 mod rom_cmd;
+mod rom_source;
 mod run_cmd;
+mod scenario;
+mod uncertainty;
+mod validation;
+mod vtk;
 mod tradeoff_cmd;
 
 /// Dynamic reduced-order models of powder blenders from stored DEM results.

@@ -1,0 +1,176 @@
+//! The ROM a scenario runs on: a fitted model file, or a dataset fitted on the fly and
+//! cached.
+//!
+//! The cache (`.derom-cache/` in the working folder, or `$DEROM_CACHE`) holds one model per
+//! key, the SHA-256 of the dataset's bytes, the ROM settings (as JSON) and the model format
+//! version, so a changed dataset or setting refits and an unchanged one loads in about a
+//! second. Cache files are written atomically; a corrupt one is refitted and replaced.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use rom::model::{InputSet, Rom, RomParams};
+use rom::Dataset;
+use sha2::{Digest, Sha256};
+
+use crate::scenario::{Loaded, ScenarioError};
+
+/// Format version of cached models (bump when `Rom`'s meaning changes).
+const CACHE_VERSION: &str = "drom-1";
+
+/// A loaded ROM and where it came from.
+pub struct RomSource {
+    /// The model.
+    pub rom: Rom,
+    /// The dataset, when the scenario named one.
+    pub dataset: Option<Dataset>,
+    /// Dataset or model path.
+    pub path: PathBuf,
+    /// Seconds spent fitting (0 when loaded).
+    pub fit_s: f64,
+    /// Seconds spent reading the dataset and loading or fitting the model.
+    pub load_s: f64,
+    /// Whether the model came from the cache.
+    pub cached: bool,
+}
+
+/// The ROM settings of a scenario.
+pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
+    let r = &sc.file.rom;
+    let mut p = RomParams::default();
+    p.inputs = match r.inputs.as_deref() {
+        None | Some("history") => InputSet::History,
+        Some("paper") => InputSet::Paper,
+        Some(o) => return Err(sc.err("rom.inputs", format!("{o:?}"), "expected paper or history")),
+    };
+    if let Some(v) = r.variance {
+        if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+            return Err(sc.err("rom.variance", v, "must lie in (0, 1]"));
+        }
+        p.pca = rom::pca::PcaParams::variance(v);
+    }
+    if let Some(sg) = &r.savgol {
+        p.savgol = match sg.as_slice() {
+            [] => None,
+            [w, o] => {
+                let s = rom::savgol::SavGol {
+                    window: *w,
+                    order: *o,
+                };
+                s.validate()
+                    .map_err(|e| sc.err("rom.savgol", format!("{sg:?}"), &e.to_string()))?;
+                Some(s)
+            }
+            _ => {
+                return Err(sc.err(
+                    "rom.savgol",
+                    format!("{sg:?}"),
+                    "expected [window, order] or [] (off)",
+                ))
+            }
+        };
+    }
+    if let Some(f) = r.active_fraction {
+        if !(f.is_finite() && f > 0.0 && f <= 1.0) {
+            return Err(sc.err("rom.active_fraction", f, "must lie in (0, 1]"));
+        }
+        p.active_fraction = f;
+    }
+    p.allow_extrapolation = r.allow_extrapolation;
+    Ok(p)
+}
+
+fn cache_dir() -> PathBuf {
+    std::env::var_os("DEROM_CACHE").map_or_else(|| PathBuf::from(".derom-cache"), PathBuf::from)
+}
+
+/// Load the scenario's ROM.
+pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
+    let r = &sc.file.rom;
+    let t0 = Instant::now();
+    match (&r.dataset, &r.model) {
+        (Some(_), Some(_)) => Err(sc
+            .err(
+                "rom",
+                "(dataset and model)",
+                "give one of rom.dataset, rom.model",
+            )
+            .into()),
+        (None, None) => Err(sc
+            .err("rom", "(neither)", "give rom.dataset or rom.model")
+            .into()),
+        (None, Some(m)) => {
+            let path = sc.existing("rom.model", m)?;
+            let mut rom =
+                Rom::load(&path).with_context(|| format!("loading model {}", path.display()))?;
+            rom.params.allow_extrapolation = r.allow_extrapolation;
+            Ok(RomSource {
+                rom,
+                dataset: None,
+                path,
+                fit_s: 0.0,
+                load_s: t0.elapsed().as_secs_f64(),
+                cached: false,
+            })
+        }
+        (Some(d), None) => {
+            let path = sc.existing("rom.dataset", d)?;
+            let p = params(sc)?;
+            let bytes =
+                std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+            let ds = Dataset::read_from(bytes.as_slice(), &path)
+                .with_context(|| format!("reading dataset {}", path.display()))?;
+            let mut fit_params = p.clone();
+            fit_params.allow_extrapolation = false;
+            let mut h = Sha256::new();
+            h.update(&bytes);
+            h.update(serde_json::to_vec(&fit_params)?);
+            h.update(CACHE_VERSION);
+            let key: String = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
+            let file = cache_dir().join(format!("{}-{}.drom", ds.name, &key[..16]));
+            let (mut rom, fit_s, cached) = match load_cached(&file) {
+                Some(rom) => (rom, 0.0, true),
+                None => {
+                    let t = Instant::now();
+                    let rom = fit_params
+                        .fit(&ds, None)
+                        .with_context(|| format!("fitting the ROM to {}", path.display()))?;
+                    let fit_s = t.elapsed().as_secs_f64();
+                    if let Err(e) = std::fs::create_dir_all(cache_dir())
+                        .map_err(anyhow::Error::from)
+                        .and_then(|()| rom.save(&file).map_err(anyhow::Error::from))
+                    {
+                        eprintln!("derom: warning: ROM not cached ({e:#})");
+                    }
+                    (rom, fit_s, false)
+                }
+            };
+            rom.params.allow_extrapolation = r.allow_extrapolation;
+            Ok(RomSource {
+                rom,
+                dataset: Some(ds),
+                path,
+                fit_s,
+                load_s: t0.elapsed().as_secs_f64(),
+                cached,
+            })
+        }
+    }
+}
+
+fn load_cached(file: &Path) -> Option<Rom> {
+    if !file.is_file() {
+        return None;
+    }
+    match Rom::load(file) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            eprintln!(
+                "derom: warning: cached model {} unreadable ({e}); refitting",
+                file.display()
+            );
+            None
+        }
+    }
+}

@@ -1,0 +1,294 @@
+//! End-to-end tests of `derom run`: bad scenarios, atomic output, interrupted runs, and a
+//! run on the stored full-blender DEM data whose report must satisfy conservation laws and
+//! Little's law.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn derom() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_derom"))
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn full_blender() -> String {
+    repo()
+        .join("data/dem/full-blender.drds")
+        .display()
+        .to_string()
+}
+
+/// A scenario on the stored full-blender data with `body` appended.
+fn write_scenario(dir: &Path, name: &str, body: &str) -> PathBuf {
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &p,
+        format!("[rom]\ndataset = {:?}\n\n{body}", full_blender()),
+    )
+    .unwrap();
+    p
+}
+
+fn run_in(dir: &Path, scenario: &Path, out: &Path) -> std::process::Output {
+    derom()
+        .current_dir(dir)
+        .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
+        .args(["run", "--json", "--no-plots"])
+        .arg(scenario)
+        .arg("-o")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+fn listing(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+const CONSTANT_200: &str = "t_end_s = 300.0\n\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n\n[reports]\noutlet_rsd = true\nrtd = { pulse_t_s = 150.0, particles = 1000.0 }\n";
+
+#[test]
+fn report_obeys_mass_balance_rtd_normalisation_and_littles_law() {
+    let dir = tempfile::tempdir().unwrap();
+    let sc = write_scenario(dir.path(), "steady", CONSTANT_200);
+    let out = dir.path().join("res");
+    let o = run_in(dir.path(), &sc, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let r = &v["runs"][0];
+    let h = &r["health"];
+    assert!(h["mass_balance_rel_error"].as_f64().unwrap() < 1e-10, "{h}");
+    assert!(h["min_count"].as_f64().unwrap() >= 0.0, "{h}");
+    let rtd = &r["rtd"];
+    let rec = rtd["recovered_fraction"].as_f64().unwrap();
+    assert!(rec > 0.95, "tracer recovered {rec}");
+    // E(t) integrates to the recovered fraction (trapezoid on the record grid).
+    let e_int = rtd["e_integral"].as_f64().unwrap();
+    assert!((e_int - rec).abs() < 0.01, "∫E = {e_int}, recovered {rec}");
+    // Little's law at steady state: τ = H / Q.
+    let tau = rtd["mean_residence_time_s"].as_f64().unwrap();
+    let h_over_q = r["last_10s_mean"]["holdup_over_outflow_s"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (tau - h_over_q).abs() / h_over_q < 0.01,
+        "τ = {tau} s against H/Q = {h_over_q} s"
+    );
+    // At steady state the outflow equals the feed (250 /s, the dataset's own).
+    let q = r["last_10s_mean"]["outlet_flow_per_s"].as_f64().unwrap();
+    assert!((q - 250.0).abs() / 250.0 < 0.01, "outflow {q}");
+    for f in ["report.json", "timeseries.csv", "rtd.csv"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let csv = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + 3001,
+        "header + records at 0, 0.1, ..., 300 s"
+    );
+}
+
+#[test]
+fn bad_scenarios_exit_2_naming_the_key_and_keep_the_earlier_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("res");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("report.json"), "earlier result").unwrap();
+    let sched = "[[schedule]]\nt_s = 0.0\nrpm = 200.0\n";
+    let cases: Vec<(&str, String, &str)> = vec![
+        (
+            "unordered",
+            "t_end_s = 10.0\n[[schedule]]\nt_s = 5.0\nrpm = 200.0\n[[schedule]]\nt_s = 2.0\nrpm = 100.0\n".into(),
+            "schedule[1].t_s = 2",
+        ),
+        (
+            "negative",
+            "t_end_s = 10.0\n[[schedule]]\nt_s = -1.0\nrpm = 200.0\n".into(),
+            "schedule[0].t_s = -1",
+        ),
+        (
+            "out_of_range",
+            "t_end_s = 10.0\n[[schedule]]\nt_s = 0.0\nrpm = 400.0\n".into(),
+            "schedule[0].rpm = 400",
+        ),
+        (
+            "unknown_key",
+            format!("t_end_s = 10.0\nbogus_key = 3\n{sched}"),
+            "bogus_key",
+        ),
+        (
+            "nan_rate",
+            format!("t_end_s = 10.0\n[feed]\nrate_per_s = nan\nfraction = 0.5\n{sched}"),
+            "feed.rate_per_s = NaN",
+        ),
+        (
+            "vrr_without_noise",
+            format!("t_end_s = 10.0\n{sched}[reports]\nvrr = true\n"),
+            "reports.vrr",
+        ),
+        (
+            "ramp_on_last",
+            "t_end_s = 10.0\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\nramp = true\n".into(),
+            "schedule[0].ramp",
+        ),
+        (
+            "bad_integrator",
+            format!("t_end_s = 10.0\n[pbm]\nintegrator = \"rk45\"\n{sched}"),
+            "pbm.integrator",
+        ),
+    ];
+    for (name, body, key) in cases {
+        let sc = write_scenario(dir.path(), name, &body);
+        let o = run_in(dir.path(), &sc, &out);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{name}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{name}: one line: {err}");
+        assert!(err.contains(key), "{name}: {err:?} should name {key:?}");
+        assert!(err.contains(&format!("{name}.toml")), "{name}: {err}");
+        assert_eq!(
+            std::fs::read_to_string(out.join("report.json")).unwrap(),
+            "earlier result",
+            "{name}"
+        );
+        assert_eq!(
+            listing(dir.path())
+                .iter()
+                .filter(|n| n.starts_with(".res"))
+                .count(),
+            0
+        );
+    }
+    // A missing dataset names the key and the file.
+    let p = dir.path().join("missing.toml");
+    std::fs::write(
+        &p,
+        format!("t_end_s = 10.0\n[rom]\ndataset = \"nope.drds\"\n{sched}"),
+    )
+    .unwrap();
+    let o = run_in(dir.path(), &p, &out);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("rom.dataset = \"nope.drds\""));
+}
+
+#[test]
+fn an_unwritable_output_folder_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let sc = write_scenario(
+        dir.path(),
+        "short",
+        "t_end_s = 1.0\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n",
+    );
+    // A regular file where the parent folder should be.
+    let blocker = dir.path().join("blocker");
+    std::fs::write(&blocker, "x").unwrap();
+    let o = run_in(dir.path(), &sc, &blocker.join("res"));
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("blocker"), "{err}");
+}
+
+#[test]
+fn a_killed_run_leaves_the_earlier_result_and_the_next_run_cleans_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("res");
+    let sc = write_scenario(
+        dir.path(),
+        "quick",
+        "t_end_s = 5.0\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n",
+    );
+    let o = run_in(dir.path(), &sc, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let before = std::fs::read(out.join("report.json")).unwrap();
+    // A long run, killed midway (SIGKILL: no clean-up of its own).
+    let long = write_scenario(
+        dir.path(),
+        "long",
+        "t_end_s = 5.0\n[pbm]\nmesh = [24, 24, 24]\nintegrator = { kind = \"backward_euler\" }\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n[reports]\nfields = { every_s = 0.5 }\n",
+    );
+    let mut child = derom()
+        .current_dir(dir.path())
+        .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
+        .args(["run", "--no-plots"])
+        .arg(&long)
+        .arg("-o")
+        .arg(&out)
+        .spawn()
+        .unwrap();
+    let tmp_prefix = ".res.tmp-";
+    let t0 = std::time::Instant::now();
+    while !listing(dir.path())
+        .iter()
+        .any(|n| n.starts_with(tmp_prefix))
+    {
+        assert!(t0.elapsed().as_secs() < 120, "no temporary folder appeared");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the long run ended too soon"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(std::fs::read(out.join("report.json")).unwrap(), before);
+    let left = listing(dir.path());
+    assert!(left.iter().all(|n| !n.starts_with(".res.old")), "{left:?}");
+    // The next run succeeds and removes the dead process's temporary folder.
+    let o = run_in(dir.path(), &sc, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let left = listing(dir.path());
+    assert!(left.iter().all(|n| !n.starts_with('.')), "{left:?}");
+}
+
+#[test]
+fn vtk_frames_have_the_declared_structure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("res");
+    let sc = write_scenario(
+        dir.path(),
+        "vtk",
+        "t_end_s = 2.0\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n[reports]\nfields = { every_s = 1.0 }\n",
+    );
+    let o = run_in(dir.path(), &sc, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let frames = listing(&out.join("fields"));
+    assert_eq!(
+        frames,
+        [
+            "frame_0000.vtk",
+            "frame_0001.vtk",
+            "frame_0002.vtk",
+            "times.csv"
+        ]
+    );
+    let f = std::fs::read_to_string(out.join("fields/frame_0002.vtk")).unwrap();
+    assert!(f.starts_with("# vtk DataFile Version 3.0\n"));
+    assert!(f.contains("DIMENSIONS 7 7 7\n") && f.contains("CELL_DATA 216\n"));
+    // 216 vectors and 3 × 216 scalars, each on its own line.
+    let numeric = f
+        .lines()
+        .filter(|l| l.split_whitespace().all(|w| w.parse::<f64>().is_ok()) && !l.is_empty())
+        .count();
+    assert_eq!(numeric, 4 * 216);
+    // Particles in the frame at 2 s = the PBM hold-up at 2 s in the time series.
+    let n: f64 = f
+        .split("SCALARS material1_particles double 1\nLOOKUP_TABLE default\n")
+        .nth(1)
+        .unwrap()
+        .lines()
+        .take(216)
+        .map(|l| l.parse::<f64>().unwrap())
+        .sum();
+    let csv = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
+    let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
+    let h1: f64 = last[4].parse().unwrap();
+    assert!((n - h1).abs() <= 1e-9 * h1.max(1.0), "{n} vs {h1}");
+}
