@@ -50,10 +50,13 @@ fn spinner(msg: &str) -> indicatif::ProgressBar {
 }
 
 /// One PBM run of a scenario.
-struct RunSpec {
-    label: String,
-    schedule: RpmSchedule,
-    t_end_s: f64,
+pub struct RunSpec {
+    /// Label.
+    pub label: String,
+    /// rpm schedule.
+    pub schedule: RpmSchedule,
+    /// End time (s).
+    pub t_end_s: f64,
 }
 
 /// Run `derom run`.
@@ -68,10 +71,151 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     if sc.file.validation.is_some() {
         return crate::validation::run(&sc, &out_dir, a.json);
     }
+    let t_wall = Instant::now();
+    let Prepared {
+        src,
+        params,
+        runs,
+        feed,
+        campaign,
+    } = prepare(&sc)?;
+    let ds = src.dataset.as_ref();
+    let rq = &sc.file.reports;
+    let (lo, hi) = rom_range(&src);
+    let mesh = &src.rom.mesh;
+    let (integrator, face, dt, housing) = (
+        params.integrator,
+        params.face_velocity,
+        params.dt_s,
+        params.compartments.housing_radius_m,
+    );
+    let staged = Staged::new(&out_dir)?;
+    let plots = rq.plots && !a.no_plots;
+
+    let mut run_reports = Vec::new();
+    let mut csv = String::from(
+        "run,t_s,rpm,feed_fraction,holdup_1,holdup_2,holdup,outlet_flow_1_per_s,outlet_flow_2_per_s,outlet_fraction,outlet_rsd,outlet_window_rsd,tracer_holdup,tracer_outlet_per_s\n",
+    );
+    let mut rtd_csv = String::from("run,age_s,e_per_s,cumulative,dispersion_model_e_per_s\n");
+    let mut sim_s = 0.0;
+    let mut finished = Vec::new();
+    for (k, r) in runs.iter().enumerate() {
+        let pb = spinner(&format!(
+            "simulating {} ({}/{})",
+            r.label,
+            k + 1,
+            runs.len()
+        ));
+        let scen = pbm::Scenario {
+            schedule: r.schedule.clone(),
+            feed: feed.clone(),
+            t_end_s: r.t_end_s,
+            initial_per_compartment: sc.file.pbm.initial_per_compartment,
+        };
+        let mut field = src.rom.predictor();
+        let t = Instant::now();
+        let run = pbm::simulate(&mut field, &params, &scen)
+            .with_context(|| format!("{}: simulating {}", sc.path.display(), r.label))?;
+        sim_s += t.elapsed().as_secs_f64();
+        pb.finish_and_clear();
+        append_csv(&mut csv, &r.label, &run);
+        let mut rep = run_summary(&r.label, r, &run, &feed);
+        if let Some(rtd) = &run.rtd {
+            append_rtd_csv(&mut rtd_csv, &r.label, rtd);
+        }
+        if rq.compare_dem {
+            if let (Some(ds), Some(c)) = (ds, campaign) {
+                rep["compare_dem"] =
+                    compare_with_dem(ds, c, &run, params.reports.rsd_min_particles);
+            }
+        }
+        if let Some(u) = &rq.uncertainty {
+            let pb = spinner(&format!("uncertainty ensemble of {} members", u.members));
+            let (v, bands) = ensemble(&src, &params, &scen, u.members, u.seed)?;
+            pb.finish_and_clear();
+            rep["uncertainty"] = v;
+            if plots {
+                plot_bands(&staged, &r.label, &run, &bands, runs.len() > 1)?;
+            }
+        }
+        if let Some(f) = &rq.fields {
+            crate::vtk::write_fields(&staged, &src.rom, &params, &scen, f.every_s)?;
+        }
+        run_reports.push(rep);
+        finished.push(run);
+    }
+    staged.write("timeseries.csv", &csv)?;
+    if rq.rtd.is_some() {
+        staged.write("rtd.csv", &rtd_csv)?;
+    }
+    if plots {
+        let pb = spinner("plotting");
+        plot_runs(&staged, &runs, &finished, &feed)?;
+        plot_velocity(&staged, &src, &runs[0])?;
+        pb.finish_and_clear();
+    }
+    let report = json!({
+        "scenario": sc.name,
+        "scenario_file": sc.path,
+        "description": sc.file.description,
+        "rom": {
+            "source": src.path,
+            "dataset": src.rom.dataset,
+            "cached": src.cached,
+            "fit_s": src.fit_s,
+            "load_s": src.load_s,
+            "inputs": src.rom.params.inputs.name(),
+            "components": src.rom.n_scores(),
+            "active_cells": src.rom.active.len(),
+            "rpm_range": [lo, hi],
+            "settling_horizon_s": src.rom.predictor().settling_horizon_s(),
+            "allow_extrapolation": sc.file.rom.allow_extrapolation,
+        },
+        "pbm": {
+            "integrator": integrator,
+            "face_velocity": face,
+            "dt_s": dt,
+            "mesh": sc.file.pbm.mesh.unwrap_or([mesh.nx, mesh.ny, mesh.nz]),
+            "housing_radius_m": housing,
+            "feed": feed,
+            "rsd_min_particles": params.reports.rsd_min_particles,
+        },
+        "runs": run_reports,
+        "timing_s": {
+            "total": t_wall.elapsed().as_secs_f64(),
+            "rom_load_or_fit": src.load_s,
+            "pbm": sim_s,
+        },
+    });
+    staged.write("report.json", serde_json::to_string_pretty(&report)?)?;
+    let dir = staged.commit()?;
+    if a.json {
+        println!("{report}");
+    } else {
+        print_summary(&sc, &src, &report, &dir);
+    }
+    Ok(())
+}
+
+/// A scenario made ready to simulate.
+pub struct Prepared {
+    /// The ROM.
+    pub src: RomSource,
+    /// PBM settings.
+    pub params: PbmParams,
+    /// The runs.
+    pub runs: Vec<RunSpec>,
+    /// The feed.
+    pub feed: pbm::schedule::Feed,
+    /// The stored campaign of `dem_schedule`.
+    pub campaign: Option<usize>,
+}
+
+/// Check a (non-validation) scenario, load its ROM and build its runs.
+pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
     let dt = sc.dt_s()?;
     let integrator = sc.integrator()?;
     let face = sc.face_velocity()?;
-    let t_wall = Instant::now();
 
     let pb = spinner("reading the dataset and fitting the ROM (cached after the first run)");
     let src = rom_source::load(&sc)?;
@@ -248,112 +392,13 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         },
         ..PbmParams::default()
     };
-    let staged = Staged::new(&out_dir)?;
-    let plots = rq.plots && !a.no_plots;
-
-    let mut run_reports = Vec::new();
-    let mut csv = String::from(
-        "run,t_s,rpm,feed_fraction,holdup_1,holdup_2,holdup,outlet_flow_1_per_s,outlet_flow_2_per_s,outlet_fraction,outlet_rsd,outlet_window_rsd,tracer_holdup,tracer_outlet_per_s\n",
-    );
-    let mut rtd_csv = String::from("run,age_s,e_per_s,cumulative,dispersion_model_e_per_s\n");
-    let mut sim_s = 0.0;
-    let mut finished = Vec::new();
-    for (k, r) in runs.iter().enumerate() {
-        let pb = spinner(&format!(
-            "simulating {} ({}/{})",
-            r.label,
-            k + 1,
-            runs.len()
-        ));
-        let scen = pbm::Scenario {
-            schedule: r.schedule.clone(),
-            feed: feed.clone(),
-            t_end_s: r.t_end_s,
-            initial_per_compartment: sc.file.pbm.initial_per_compartment,
-        };
-        let mut field = src.rom.predictor();
-        let t = Instant::now();
-        let run = pbm::simulate(&mut field, &params, &scen)
-            .with_context(|| format!("{}: simulating {}", sc.path.display(), r.label))?;
-        sim_s += t.elapsed().as_secs_f64();
-        pb.finish_and_clear();
-        append_csv(&mut csv, &r.label, &run);
-        let mut rep = run_summary(&r.label, r, &run, &feed);
-        if let Some(rtd) = &run.rtd {
-            append_rtd_csv(&mut rtd_csv, &r.label, rtd);
-        }
-        if rq.compare_dem {
-            if let (Some(ds), Some(c)) = (ds, campaign) {
-                rep["compare_dem"] =
-                    compare_with_dem(ds, c, &run, params.reports.rsd_min_particles);
-            }
-        }
-        if let Some(u) = &rq.uncertainty {
-            let pb = spinner(&format!("uncertainty ensemble of {} members", u.members));
-            let (v, bands) = ensemble(&src, &params, &scen, u.members, u.seed)?;
-            pb.finish_and_clear();
-            rep["uncertainty"] = v;
-            if plots {
-                plot_bands(&staged, &r.label, &run, &bands, runs.len() > 1)?;
-            }
-        }
-        if let Some(f) = &rq.fields {
-            crate::vtk::write_fields(&staged, &src.rom, &params, &scen, f.every_s)?;
-        }
-        run_reports.push(rep);
-        finished.push(run);
-    }
-    staged.write("timeseries.csv", &csv)?;
-    if rq.rtd.is_some() {
-        staged.write("rtd.csv", &rtd_csv)?;
-    }
-    if plots {
-        let pb = spinner("plotting");
-        plot_runs(&staged, &runs, &finished, &feed)?;
-        plot_velocity(&staged, &src, &runs[0])?;
-        pb.finish_and_clear();
-    }
-    let report = json!({
-        "scenario": sc.name,
-        "scenario_file": sc.path,
-        "description": sc.file.description,
-        "rom": {
-            "source": src.path,
-            "dataset": src.rom.dataset,
-            "cached": src.cached,
-            "fit_s": src.fit_s,
-            "load_s": src.load_s,
-            "inputs": src.rom.params.inputs.name(),
-            "components": src.rom.n_scores(),
-            "active_cells": src.rom.active.len(),
-            "rpm_range": [lo, hi],
-            "settling_horizon_s": src.rom.predictor().settling_horizon_s(),
-            "allow_extrapolation": sc.file.rom.allow_extrapolation,
-        },
-        "pbm": {
-            "integrator": integrator,
-            "face_velocity": face,
-            "dt_s": dt,
-            "mesh": sc.file.pbm.mesh.unwrap_or([mesh.nx, mesh.ny, mesh.nz]),
-            "housing_radius_m": housing,
-            "feed": feed,
-            "rsd_min_particles": params.reports.rsd_min_particles,
-        },
-        "runs": run_reports,
-        "timing_s": {
-            "total": t_wall.elapsed().as_secs_f64(),
-            "rom_load_or_fit": src.load_s,
-            "pbm": sim_s,
-        },
-    });
-    staged.write("report.json", serde_json::to_string_pretty(&report)?)?;
-    let dir = staged.commit()?;
-    if a.json {
-        println!("{report}");
-    } else {
-        print_summary(&sc, &src, &report, &dir);
-    }
-    Ok(())
+    Ok(Prepared {
+        src,
+        params,
+        runs,
+        feed,
+        campaign,
+    })
 }
 
 fn positive_t_end(sc: &Loaded, t: f64) -> Result<f64, scenario::ScenarioError> {

@@ -25,7 +25,7 @@ fn write_scenario(dir: &Path, name: &str, body: &str) -> PathBuf {
     let p = dir.join(format!("{name}.toml"));
     std::fs::write(
         &p,
-        format!("[rom]\ndataset = {:?}\n\n{body}", full_blender()),
+        format!("{body}\n[rom]\ndataset = {:?}\n", full_blender()),
     )
     .unwrap();
     p
