@@ -8,7 +8,6 @@ mod bench_cmd;
 mod compare_cmd;
 mod dem_cmd;
 mod export_cmd;
-#[allow(dead_code)]
 mod plot;
 mod output;
 mod rom_cmd;
