@@ -14,6 +14,50 @@ pub enum DemCmd {
     Schedule(geometry_cmd::ScheduleArgs),
     /// Bin LIGGGHTS dumps (campaign manifests) into a dataset.
     Ingest(ingest_cmd::IngestArgs),
+    /// Join datasets on the same mesh into one (each campaign keeps its provenance).
+    Merge(MergeArgs),
+}
+
+/// Arguments of `derom dem merge`.
+#[derive(clap::Args)]
+pub struct MergeArgs {
+    /// Datasets (`.drds`), in order.
+    #[arg(required = true, value_name = "DATASET.drds")]
+    pub inputs: Vec<std::path::PathBuf>,
+    /// Output dataset (written atomically; may be one of the inputs).
+    #[arg(short = 'o', long = "output", value_name = "DATASET.drds")]
+    pub output: std::path::PathBuf,
+    /// Dataset name (default: the output file's stem).
+    #[arg(long)]
+    pub name: Option<String>,
+}
+
+fn run_merge(a: MergeArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let parts = a
+        .inputs
+        .iter()
+        .map(|p| {
+            rom::Dataset::read(p)
+                .with_context(|| format!("reading dataset {}", p.display()))
+                .map(|d| (d, p.clone()))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let name = a.name.clone().unwrap_or_else(|| {
+        a.output
+            .file_stem()
+            .map_or_else(|| "dataset".into(), |s| s.to_string_lossy().into_owned())
+    });
+    let ds = rom::Dataset::merge(&name, &parts)?;
+    ds.write(&a.output)?;
+    println!(
+        "merged {} datasets into {}: {} campaigns, {} samples",
+        parts.len(),
+        a.output.display(),
+        ds.campaigns.len(),
+        ds.n_samples()
+    );
+    Ok(())
 }
 
 /// Run a DEM subcommand.
@@ -22,5 +66,6 @@ pub fn run(cmd: DemCmd) -> anyhow::Result<()> {
         DemCmd::Geometry(a) => geometry_cmd::run_geometry(a),
         DemCmd::Schedule(a) => geometry_cmd::run_schedule(a),
         DemCmd::Ingest(a) => ingest_cmd::run(a),
+        DemCmd::Merge(a) => run_merge(a),
     }
 }

@@ -31,7 +31,7 @@
 
 use std::collections::BTreeMap;
 use std::io::{BufReader, BufWriter, Read, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -462,6 +462,85 @@ impl Dataset {
         }
     }
 
+    /// The union of datasets on one mesh: campaigns, samples and exits in order, the
+    /// campaign indices of the later datasets shifted. Mesh, sampling interval and both
+    /// thresholds must agree, and campaign names must be distinct. `paths` name the sources
+    /// in errors. This lets a new campaign join a stored dataset whose raw dumps are gone.
+    pub fn merge(name: &str, parts: &[(Dataset, PathBuf)]) -> Result<Dataset> {
+        let Some((first, _)) = parts.first() else {
+            return Err(RomError::InvalidParameter {
+                name: "merge",
+                msg: "needs at least one dataset".into(),
+            });
+        };
+        let mut out = Dataset {
+            name: name.to_string(),
+            mesh: first.mesh.clone(),
+            sample_interval_s: first.sample_interval_s,
+            rsd_min_particles: first.rsd_min_particles,
+            mask_min_particles: first.mask_min_particles,
+            campaigns: Vec::new(),
+            samples: Vec::new(),
+            cells: Vec::new(),
+            exits: Vec::new(),
+        };
+        for (d, path) in parts {
+            let differs = |field: &str, a: String, b: String| {
+                RomError::format(
+                    path,
+                    field,
+                    format!("{a} differs from the first dataset's {b}"),
+                )
+            };
+            if d.mesh != first.mesh {
+                return Err(differs(
+                    "mesh",
+                    format!("{:?}", d.mesh),
+                    format!("{:?}", first.mesh),
+                ));
+            }
+            if d.sample_interval_s.to_bits() != first.sample_interval_s.to_bits() {
+                return Err(differs(
+                    "sample_interval_s",
+                    d.sample_interval_s.to_string(),
+                    first.sample_interval_s.to_string(),
+                ));
+            }
+            if (d.rsd_min_particles, d.mask_min_particles)
+                != (first.rsd_min_particles, first.mask_min_particles)
+            {
+                return Err(differs(
+                    "thresholds",
+                    format!("{} / {}", d.rsd_min_particles, d.mask_min_particles),
+                    format!("{} / {}", first.rsd_min_particles, first.mask_min_particles),
+                ));
+            }
+            let shift = u32::try_from(out.campaigns.len())
+                .map_err(|_| RomError::format(path, "campaigns", "too many campaigns"))?;
+            for c in &d.campaigns {
+                if out.campaigns.iter().any(|o| o.name == c.name) {
+                    return Err(RomError::format(
+                        path,
+                        "campaigns",
+                        format!("campaign {:?} is already in an earlier dataset", c.name),
+                    ));
+                }
+                out.campaigns.push(c.clone());
+            }
+            out.samples.extend(d.samples.iter().map(|s| SampleMeta {
+                campaign: s.campaign + shift,
+                ..s.clone()
+            }));
+            out.cells.extend_from_slice(&d.cells);
+            out.exits.extend(d.exits.iter().map(|e| ExitRecord {
+                campaign: e.campaign + shift,
+                ..*e
+            }));
+        }
+        out.validate(Path::new(name))?;
+        Ok(out)
+    }
+
     /// Check every invariant the downstream code relies on; `path` names the source in errors.
     pub fn validate(&self, path: &Path) -> Result<()> {
         self.mesh.check(path)?;
@@ -784,6 +863,36 @@ mod tests {
         let mut v = Vec::new();
         ds.write_to(&mut v).unwrap();
         v
+    }
+
+    #[test]
+    fn merge_concatenates_and_shifts_campaign_indices() {
+        let spec = SyntheticSpec {
+            mesh: (2, 2, 2),
+            samples_per_level: 3,
+            ..SyntheticSpec::default()
+        };
+        let a = dataset(&spec);
+        let mut b = dataset(&SyntheticSpec { seed: 9, ..spec });
+        for c in &mut b.campaigns {
+            c.name.push_str("-b");
+        }
+        let m = Dataset::merge("m", &[(a.clone(), "a".into()), (b.clone(), "b".into())]).unwrap();
+        assert_eq!(m.n_samples(), a.n_samples() + b.n_samples());
+        assert_eq!(m.campaigns.len(), a.campaigns.len() + b.campaigns.len());
+        let shift = a.campaigns.len() as u32;
+        let k = a.n_samples();
+        assert_eq!(m.samples[k].campaign, b.samples[0].campaign + shift);
+        assert_eq!(m.sample_cells(k), b.sample_cells(0));
+        assert_eq!(
+            m.campaigns[m.samples[k].campaign as usize].name,
+            b.campaigns[0].name
+        );
+        // The same campaign twice, or another mesh, is refused.
+        assert!(Dataset::merge("m", &[(a.clone(), "a".into()), (a.clone(), "a2".into())]).is_err());
+        let mut c = b;
+        c.mesh.nx = 3;
+        assert!(Dataset::merge("m", &[(a, "a".into()), (c, "c".into())]).is_err());
     }
 
     #[test]
