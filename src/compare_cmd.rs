@@ -137,6 +137,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
     let mut t_axis = Vec::new();
     let (mut rsd_dem, mut rsd_krig, mut rsd_pls) = (Vec::new(), Vec::new(), Vec::new());
     let dem_rsd = ds.rsd_series(ds.rsd_min_particles);
+    #[allow(clippy::needless_range_loop)]
     for s in seg.start..seg.end {
         pred.predict_into(query(s), &mut u)?;
         let cells = ds.sample_cells(s);
@@ -148,7 +149,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
             }
         }
         t_axis.push(ds.samples[s].t_since_change_s);
-        rsd_dem.push(dem_rsd[s].unwrap_or(f64::NAN));
+        rsd_dem.push(dem_rsd.get(s).copied().flatten().unwrap_or(f64::NAN));
         rsd_krig.push(pred.rsd(query(s))?.unwrap_or(f64::NAN));
         rsd_pls.push(rom.rsd_from_scores(pred.scores()).unwrap_or(f64::NAN));
     }

@@ -38,11 +38,14 @@ pub struct RomSource {
 /// The ROM settings of a scenario.
 pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
     let r = &sc.file.rom;
-    let mut p = RomParams::default();
-    p.inputs = match r.inputs.as_deref() {
+    let inputs = match r.inputs.as_deref() {
         None | Some("history") => InputSet::History,
         Some("paper") => InputSet::Paper,
         Some(o) => return Err(sc.err("rom.inputs", format!("{o:?}"), "expected paper or history")),
+    };
+    let mut p = RomParams {
+        inputs,
+        ..RomParams::default()
     };
     if let Some(v) = r.variance {
         if !(v.is_finite() && v > 0.0 && v <= 1.0) {

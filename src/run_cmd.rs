@@ -218,7 +218,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
     let face = sc.face_velocity()?;
 
     let pb = spinner("reading the dataset and fitting the ROM (cached after the first run)");
-    let src = rom_source::load(&sc)?;
+    let src = rom_source::load(sc)?;
     pb.finish_and_clear();
     let ds = src.dataset.as_ref();
     let campaign = match &sc.file.dem_schedule {
@@ -267,7 +267,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         let ds = ds.context("dem_schedule needs a dataset")?;
         let (schedule, end) = campaign_schedule(ds, c)?;
         let t_end_s = match sc.file.t_end_s {
-            Some(t) => positive_t_end(&sc, t)?,
+            Some(t) => positive_t_end(sc, t)?,
             None => end,
         };
         vec![RunSpec {
@@ -280,7 +280,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
             .file
             .t_end_s
             .ok_or_else(|| sc.err("t_end_s", "(missing)", "required"))?;
-        let t_end_s = positive_t_end(&sc, t_end)?;
+        let t_end_s = positive_t_end(sc, t_end)?;
         if let Some(sweep) = &sc.file.sweep_rpm {
             if sweep.is_empty() {
                 return Err(sc.err("sweep_rpm", "[]", "needs at least one rpm").into());
