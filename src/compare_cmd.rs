@@ -81,6 +81,15 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
     let ds = Dataset::read(&a.dataset)
         .with_context(|| format!("reading dataset {}", a.dataset.display()))?;
     let segs = ds.segments();
+    if let Some((k, _)) = at {
+        if k >= segs.len() {
+            bail!(
+                "--at {k}: {} has segments 0..{}",
+                a.dataset.display(),
+                segs.len()
+            );
+        }
+    }
     let hold = a.holdout.or(at.map(|x| x.0)).unwrap_or(segs.len() / 2);
     if hold >= segs.len() {
         bail!(
@@ -90,13 +99,6 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         );
     }
     let (snap_seg, snap_t) = at.unwrap_or((hold, 1.0));
-    if snap_seg >= segs.len() {
-        bail!(
-            "--at {snap_seg}: {} has segments 0..{}",
-            a.dataset.display(),
-            segs.len()
-        );
-    }
     let seg = &segs[hold];
     let rows: Vec<usize> = (0..ds.n_samples())
         .filter(|&s| s < seg.start || s >= seg.end)
