@@ -86,7 +86,7 @@ pub enum GroupingArg {
 pub struct Smoothing(pub Option<rom::savgol::SavGol>);
 
 /// Parse `W,O` or `off`.
-fn parse_savgol(s: &str) -> Result<Smoothing, String> {
+pub(crate) fn parse_savgol(s: &str) -> Result<Smoothing, String> {
     if s == "off" {
         return Ok(Smoothing(None));
     }
@@ -103,7 +103,7 @@ fn parse_savgol(s: &str) -> Result<Smoothing, String> {
 
 impl RomOptions {
     /// The pipeline settings for the given input set.
-    fn params(&self, inputs: InputSet) -> RomParams {
+    pub(crate) fn params(&self, inputs: InputSet) -> RomParams {
         RomParams {
             inputs,
             savgol: self.savgol.0,
