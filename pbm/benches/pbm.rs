@@ -1,14 +1,16 @@
 //! Cost of the PBM on the analytic test field (`pbm::test_field::TestField`, a stand-in for
 //! a fitted ROM): one coupling step (field evaluation, interpolation, assembly, exact
 //! exponential) on 6³ and 24³, and one 90 s scenario at dt = 0.1 s with the field evaluated
-//! at every step.
+//! at every step, without and (`…_capacity`) with the capacity closure (2 mm spheres at a
+//! packing fraction of 0.6: N_max ≈ 660 per whole cell, which the hold-up reaches, so the
+//! generator is re-gated at every step).
 
 use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use pbm::flux::Generator;
-use pbm::integrate::{Source, Stepper};
+use pbm::integrate::{equal_shares, Source, Stepper};
 use pbm::mesh::Compartments;
 use pbm::prelude::*;
 use rom::field::{Query, VelocityField};
@@ -44,6 +46,7 @@ fn step(c: &mut Criterion) {
         let mut state = vec![1.0; 2 * nr];
         let mut stepper = Stepper::new(Integrator::Uniformization);
         let rates = [995.0, 995.0];
+        let shares = equal_shares(comp.inlet().len(), rates.len());
         let mut id = 0u64;
         g.bench_with_input(
             BenchmarkId::new("uniformization_dt0.1_250rpm", format!("{n}^3")),
@@ -62,6 +65,7 @@ fn step(c: &mut Criterion) {
                     let src = Source {
                         inlet: comp.inlet(),
                         rates: &rates,
+                        shares: &shares,
                     };
                     stepper
                         .advance(&gen, id, src, &mut state, 0.1, 0.0)
@@ -107,6 +111,20 @@ fn scenario(c: &mut Criterion) {
             })
         });
     }
+    let mut params = params.clone();
+    params.integrator = Integrator::Uniformization;
+    params.capacity = Some(Capacity::sphere(2e-3, 0.6));
+    g.bench_function(
+        BenchmarkId::new("90s_dt0.1_uniformization_capacity", "6^3"),
+        |b| {
+            b.iter(|| {
+                let mut f = field();
+                let run = simulate(&mut f, black_box(&params), black_box(&sc)).unwrap();
+                assert!(run.health.max_fill_ratio > 0.5);
+                run.health.holdup
+            })
+        },
+    );
     g.finish();
 }
 

@@ -23,11 +23,18 @@
 //! Off-diagonal entries are `≥ 0` and `A_ii = −Σ_j k_ij − k_out,i`, so `A` is a Metzler
 //! matrix whose columns over compartments and outlet bin sum to zero: the augmented system
 //! conserves particles exactly.
+//!
+//! # Capacity closure
+//! [`Generator::set_inflow_factors`] scales every rate into compartment `q` by a factor
+//! `g_q ∈ [0, 1]` (`k_pq → g_q k_pq`) and recomputes `A_pp = −Σ_q g_q k_pq − k_out,p`, from
+//! the base rates of the last [`Generator::fill`]; the outlet bin and moment rows are not
+//! scaled. The result is again Metzler with zero column sums ([`crate::capacity`]).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::{PbmError, Result};
 use crate::mesh::Compartments;
 
 static NEXT_PATTERN: AtomicU64 = AtomicU64::new(1);
@@ -56,6 +63,9 @@ pub struct Generator {
     face_slots: Vec<(usize, usize)>,
     outlet_slots: Vec<usize>,
     outlet_rate: Vec<f64>,
+    /// Base (ungated) values of `val`, saved by the first closure after a fill.
+    base_val: Vec<f64>,
+    base_saved: bool,
 }
 
 impl Generator {
@@ -112,6 +122,8 @@ impl Generator {
             face_slots,
             outlet_slots,
             outlet_rate: vec![0.0; n],
+            base_val: Vec::new(),
+            base_saved: false,
         };
         for s in moment_slots {
             g.val[s] = 1.0;
@@ -146,6 +158,46 @@ impl Generator {
             self.outlet_rate[i as usize] = k;
             self.diag[i as usize] -= k;
         }
+        self.base_saved = false;
+    }
+
+    /// Gate the rates of the last [`Self::fill`] by the capacity closure: every entry of
+    /// compartment row `q` (the in-flows of `q`) becomes `g[q]` times its base value, and
+    /// `A_pp = −Σ_{rows r ≤ n} A_rp` over compartments and outlet bin, so columns keep
+    /// summing to zero. `g ≡ 1` restores the base rates (up to the order of the diagonal's
+    /// sum, ≤ a few ulp). Costs one pass over the entries.
+    ///
+    /// Errors: `g` not of length [`Self::n_compartments`], or a factor outside `[0, 1]`.
+    pub fn set_inflow_factors(&mut self, g: &[f64]) -> Result<()> {
+        let n = self.n_comp;
+        if g.len() != n {
+            return Err(PbmError::DimensionMismatch {
+                what: "closure factors",
+                expected: n,
+                found: g.len(),
+            });
+        }
+        if let Some(&bad) = g.iter().find(|v| !(0.0..=1.0).contains(*v)) {
+            return Err(PbmError::InvalidParameter {
+                name: "closure factor",
+                msg: format!("{bad}: must lie in [0, 1]"),
+            });
+        }
+        if !self.base_saved {
+            self.base_val.clone_from(&self.val);
+            self.base_saved = true;
+        }
+        for (q, &gq) in g.iter().enumerate() {
+            let r = self.row_ptr[q]..self.row_ptr[q + 1];
+            for (v, &b) in self.val[r.clone()].iter_mut().zip(&self.base_val[r]) {
+                *v = gq * b;
+            }
+        }
+        self.diag[..n].iter_mut().for_each(|d| *d = 0.0);
+        for k in 0..self.row_ptr[n + 1] {
+            self.diag[self.col[k] as usize] -= self.val[k];
+        }
+        Ok(())
     }
 
     /// Identifies the sparsity pattern: equal for clones, distinct for every
@@ -270,5 +322,60 @@ mod tests {
         assert!((k(&up, 1) - 2.0).abs() < 1e-15 && (k(&up, 0) - 1.0).abs() < 1e-15);
         // The outlet never pulls material back in.
         assert!(up.outlet_rate()[1].abs() < 1e-15);
+    }
+
+    #[test]
+    fn inflow_factors_scale_rows_and_keep_the_generator_conservative() {
+        let f = TestField::cube(4, 0.1).with_swirl(0.02);
+        let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let n = comp.len();
+        let mut g = Generator::new(&comp, true);
+        let mut state = 99u64;
+        let mut rnd = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let u: Vec<f64> = (0..3 * n).map(|_| (rnd() - 0.4) * 0.2).collect();
+        g.fill(&comp, &u, FaceVelocity::Upwind);
+        let base = g.clone();
+        let gq: Vec<f64> = (0..n)
+            .map(|i| if i % 7 == 0 { 0.0 } else { rnd() })
+            .collect();
+        g.set_inflow_factors(&gq).unwrap();
+        let scale = base.max_exit_rate();
+        let mut colsum = vec![0.0; g.n_rows()];
+        for i in 0..g.n_rows() {
+            colsum[i] += g.diag()[i];
+            for ((c, v), (c0, v0)) in g.row(i).zip(base.row(i)) {
+                assert_eq!(c, c0);
+                // Compartment rows scaled by their factor; outlet and moment rows untouched.
+                let want = if i < n { gq[i] * v0 } else { v0 };
+                assert!(
+                    v >= 0.0 && (v - want).abs() <= 1e-15 * scale,
+                    "{i}: {v} vs {want}"
+                );
+                if i <= n {
+                    colsum[c] += v;
+                }
+            }
+        }
+        for s in &colsum[..=n] {
+            assert!(s.abs() <= 1e-13 * scale, "{s}");
+        }
+        // A compartment with factor 0 receives nothing.
+        assert!(g.row(0).all(|(_, v)| v == 0.0));
+        // Factors of one restore the base rates, from the stored base.
+        g.set_inflow_factors(&vec![1.0; n]).unwrap();
+        for i in 0..g.n_rows() {
+            assert!((g.diag()[i] - base.diag()[i]).abs() <= 1e-15 * scale);
+            for ((_, v), (_, v0)) in g.row(i).zip(base.row(i)) {
+                assert!((v - v0).abs() <= 1e-15 * scale);
+            }
+        }
+        // Bad factors are refused.
+        assert!(g.set_inflow_factors(&vec![1.5; n]).is_err());
+        assert!(g.set_inflow_factors(&[1.0]).is_err());
     }
 }

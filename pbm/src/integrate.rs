@@ -149,22 +149,57 @@ impl std::ops::AddAssign for StepStats {
     }
 }
 
-/// The constant feed of a step: `b_s,i = rates[s] · share` on each inlet row.
+/// The constant feed of a step: `b_s,inlet[k] = rates[s] · shares[s · inlet.len() + k]` on
+/// each inlet row (particles/s), zero elsewhere.
+///
+/// `shares` holds, species-major, the share of each species' feed entering each inlet row
+/// ([`crate::mesh::Compartments::feed_shares`]); each species' shares should be `≥ 0` and
+/// sum to one for the feed to enter at exactly `rates[s]`. [`equal_shares`] spreads every
+/// species evenly.
 #[derive(Debug, Clone, Copy)]
 pub struct Source<'a> {
     /// Inlet rows.
     pub inlet: &'a [u32],
     /// Per-species feed rate (particles/s).
     pub rates: &'a [f64],
+    /// Per-species share of each inlet row: `shares[s · inlet.len() + k]`.
+    pub shares: &'a [f64],
+}
+
+/// Shares `1 / n_inlet` for every species and inlet row (`n_species · n_inlet` values).
+pub fn equal_shares(n_inlet: usize, n_species: usize) -> Vec<f64> {
+    let v = if n_inlet == 0 {
+        0.0
+    } else {
+        1.0 / n_inlet as f64
+    };
+    vec![v; n_inlet * n_species]
 }
 
 impl Source<'_> {
-    fn share(&self) -> f64 {
-        if self.inlet.is_empty() {
-            0.0
-        } else {
-            1.0 / self.inlet.len() as f64
+    /// Feed rate of species `s` into inlet row number `k`, times `scale` (particles/s).
+    #[inline]
+    fn b(&self, s: usize, k: usize, scale: f64) -> f64 {
+        self.rates[s] * self.shares[s * self.inlet.len() + k] * scale
+    }
+
+    fn check(&self, n_rows: usize) -> Result<()> {
+        let want = self.rates.len() * self.inlet.len();
+        if self.shares.len() != want {
+            return Err(PbmError::DimensionMismatch {
+                what: "feed shares (species x inlet rows)",
+                expected: want,
+                found: self.shares.len(),
+            });
         }
+        if let Some(&i) = self.inlet.iter().find(|&&i| i as usize >= n_rows) {
+            return Err(PbmError::DimensionMismatch {
+                what: "inlet row (must be below the number of rows)",
+                expected: n_rows,
+                found: i as usize,
+            });
+        }
+        Ok(())
     }
 }
 
@@ -181,6 +216,7 @@ pub struct Stepper {
     v: Vec<f64>,
     w: Vec<f64>,
     acc: Vec<f64>,
+    feed: Vec<f64>,
 }
 
 impl std::fmt::Debug for Stepper {
@@ -206,6 +242,7 @@ impl Stepper {
             v: Vec::new(),
             w: Vec::new(),
             acc: Vec::new(),
+            feed: Vec::new(),
         }
     }
 
@@ -240,6 +277,7 @@ impl Stepper {
                 msg: format!("{h}: must be finite and > 0"),
             });
         }
+        src.check(n)?;
         match self.integrator {
             Integrator::Uniformization => Ok(self.uniformization(gen, gen_id, src, state, h)),
             Integrator::BackwardEuler { max_step_s } => {
@@ -278,7 +316,14 @@ impl Stepper {
         }
         let lam = lambda_rate * h;
         let ln_lam = lam.ln();
-        let share = src.share() / lambda_rate;
+        // b/Λ of every species and inlet row.
+        let m = src.inlet.len();
+        self.feed.clear();
+        for s in 0..ns {
+            for k in 0..m {
+                self.feed.push(src.b(s, k, 1.0 / lambda_rate));
+            }
+        }
         self.v.clear();
         self.v.extend_from_slice(state);
         self.w.resize(n * ns, 0.0);
@@ -313,8 +358,7 @@ impl Stepper {
                     }
                     vout[i] = y;
                 }
-                let b = src.rates[s] * share;
-                for &i in src.inlet {
+                for (&i, &b) in src.inlet.iter().zip(&self.feed[s * m..(s + 1) * m]) {
                     vout[i as usize] += b;
                 }
             }
@@ -388,12 +432,10 @@ impl Stepper {
                 msg: "no factorisation".into(),
             });
         };
-        let share = src.share();
         for _ in 0..m {
             for s in 0..ns {
-                let b = h * src.rates[s] * share;
-                for &i in src.inlet {
-                    state[s * n + i as usize] += b;
+                for (k, &i) in src.inlet.iter().enumerate() {
+                    state[s * n + i as usize] += src.b(s, k, h);
                 }
             }
             let rhs = faer::MatMut::from_column_major_slice_mut(state, n, ns);
@@ -420,13 +462,12 @@ impl Stepper {
         let n = gen.n_rows();
         let ns = src.rates.len();
         self.w.resize(n, 0.0);
-        let share = src.share();
         for _ in 0..m {
             for s in 0..ns {
                 let x = &mut state[s * n..(s + 1) * n];
                 gen.apply(x, &mut self.w);
-                for &i in src.inlet {
-                    self.w[i as usize] += src.rates[s] * share;
+                for (k, &i) in src.inlet.iter().enumerate() {
+                    self.w[i as usize] += src.b(s, k, 1.0);
                 }
                 for (xi, &d) in x.iter_mut().zip(&self.w) {
                     *xi += h * d;
@@ -445,18 +486,21 @@ impl Stepper {
 struct Rhs<'a> {
     gen: &'a Generator,
     inlet: &'a [u32],
+    /// `b[s · inlet.len() + k]`: feed of species `s` into inlet row `k` (particles/s).
     b: Vec<f64>,
+    n_species: usize,
 }
 
 impl System<f64, DVector<f64>> for Rhs<'_> {
     fn system(&self, _t: f64, y: &DVector<f64>, dy: &mut DVector<f64>) {
         let n = self.gen.n_rows();
+        let m = self.inlet.len();
         let ys = y.as_slice();
         let dys = dy.as_mut_slice();
-        for (s, &b) in self.b.iter().enumerate() {
+        for s in 0..self.n_species {
             self.gen
                 .apply(&ys[s * n..(s + 1) * n], &mut dys[s * n..(s + 1) * n]);
-            for &i in self.inlet {
+            for (&i, &b) in self.inlet.iter().zip(&self.b[s * m..(s + 1) * m]) {
                 dys[s * n + i as usize] += b;
             }
         }
@@ -472,11 +516,16 @@ fn dopri5(
     atol: f64,
     t_s: f64,
 ) -> Result<StepStats> {
-    let share = src.share();
+    let m = src.inlet.len();
+    let ns = src.rates.len();
     let rhs = Rhs {
         gen,
         inlet: src.inlet,
-        b: src.rates.iter().map(|r| r * share).collect(),
+        b: (0..ns)
+            .flat_map(|s| (0..m).map(move |k| (s, k)))
+            .map(|(s, k)| src.b(s, k, 1.0))
+            .collect(),
+        n_species: ns,
     };
     let y0 = DVector::from_column_slice(state);
     let mut solver = Dopri5::from_param(
@@ -552,9 +601,11 @@ mod tests {
             let k = u / 0.1;
             let mut x = vec![7.0, 0.0];
             let rates = [3.0];
+            let shares = equal_shares(comp.inlet().len(), rates.len());
             let src = Source {
                 inlet: comp.inlet(),
                 rates: &rates,
+                shares: &shares,
             };
             let st = Stepper::new(Integrator::Uniformization)
                 .advance(&g, 1, src, &mut x, h, 0.0)
@@ -590,9 +641,11 @@ mod tests {
                 *v = (i % 5) as f64;
             }
             let rates = [0.0];
+            let shares = equal_shares(comp.inlet().len(), rates.len());
             let src = Source {
                 inlet: comp.inlet(),
                 rates: &rates,
+                shares: &shares,
             };
             let h = 0.05;
             let mut one = x0.clone();
@@ -620,9 +673,11 @@ mod tests {
             let mut x = vec![0.0; 2 * nr];
             x[..comp.len()].fill(1.0);
             let rates = [5.0, 0.0];
+            let shares = equal_shares(comp.inlet().len(), rates.len());
             let src = Source {
                 inlet: comp.inlet(),
                 rates: &rates,
+                shares: &shares,
             };
             let mut st = Stepper::new(Integrator::BackwardEuler { max_step_s: None });
             for _ in 0..5 {

@@ -12,7 +12,10 @@
 //!                     A_pp = −Σ_q k_pq − k_out,p,   k_out,p = max(u_x,p, 0) / Δx,
 //! ```
 //!
-//! with `b` the feed into the inlet compartments ([`flux`]). `A` is a Metzler matrix; the
+//! with `b` the feed into the inlet compartments ([`flux`]), premixed or through side-by-side
+//! inlets ([`mesh::FeedInlets`]). An optional capacity closure ([`capacity`]) gates every
+//! rate into a compartment by the room it has left, `k_pq → max(0, 1 − N_q/N_max,q) k_pq`,
+//! which bounds the hold-up of "trap" compartments that receive and never release. `A` is a Metzler matrix; the
 //! default integrator is its exact exponential by uniformization, which keeps counts
 //! non-negative and conserves particles to round-off at any step size ([`integrate`]).
 //! Reports: hold-up, outlet flow and composition, outlet RSD (Eq. 8 of Rogers et al. 2014)
@@ -45,6 +48,7 @@
 #![warn(missing_docs)]
 #![deny(clippy::float_cmp)]
 
+pub mod capacity;
 pub mod error;
 pub mod flux;
 pub mod integrate;
@@ -55,17 +59,20 @@ pub mod schedule;
 pub mod sim;
 pub mod test_field;
 
+pub use capacity::Capacity;
 pub use error::{PbmError, Result};
 pub use integrate::Integrator;
+pub use mesh::FeedInlets;
 pub use report::{Health, Record, Run};
 pub use rtd::Rtd;
 pub use sim::{simulate, PbmParams, ReportRequest, Scenario, TracerPulse};
 
 /// The names most runs need.
 pub mod prelude {
+    pub use crate::capacity::Capacity;
     pub use crate::flux::FaceVelocity;
     pub use crate::integrate::Integrator;
-    pub use crate::mesh::CompartmentParams;
+    pub use crate::mesh::{CompartmentParams, FeedInlets};
     pub use crate::schedule::{Feed, FeedFraction, FeedRate, RpmPoint, RpmSchedule};
     pub use crate::sim::{simulate, PbmParams, ReportRequest, Scenario, TracerPulse};
     pub use crate::test_field::TestField;

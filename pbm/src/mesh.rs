@@ -9,10 +9,37 @@
 //!
 //! Faces join compartments that share a cell face; a face to an inactive cell, to a cell
 //! outside the housing or to the box boundary is a wall. The inlet is the set of
-//! compartments of the first axial slice (`ix = 0`), each fed the same share of the feed; the
-//! outlet is the set of compartments of the last axial slice (`ix = nx − 1`), which
-//! discharge through the box face `x = hi_x`. The x direction is never wrapped, even on a
-//! periodic mesh: the PBM is an open-ended blender.
+//! compartments of the first axial slice (`ix = 0`); the outlet is the set of compartments
+//! of the last axial slice (`ix = nx − 1`), which discharge through the box face
+//! `x = hi_x`. The x direction is never wrapped, even on a periodic mesh: the PBM is an
+//! open-ended blender.
+//!
+//! # Feed inlets
+//! How each material's feed is shared over the inlet compartments ([`FeedInlets`],
+//! [`Compartments::feed_shares`]):
+//! * [`FeedInlets::Mixed`] (default): every inlet compartment takes `1/n_inlet` of each
+//!   material — a premixed feed, which makes the outlet composition uniform by construction
+//!   under the same transport for both materials;
+//! * [`FeedInlets::SideBySide`]: the two materials enter through separate inlets on either
+//!   side of the plane `y = y_split` (the DEM full blender feeds material 1 at
+//!   `y ∈ [−26, −6]` mm and material 2 at `y ∈ [6, 26]` mm, so `y_split = 0` on a mesh
+//!   centred on the axis). With the weights
+//!   `w₁,k = 1, ½, 0` and `w₂,k = 0, ½, 1` for inlet compartments whose centre has
+//!   `y_k < y_split`, `|y_k − y_split| ≤ 10⁻⁹ m`, `y_k > y_split`, material `m` takes
+//!   `s_m,k = w_m,k / Σ_j w_m,j`; a side with no compartment (`Σ_j w_m,j = 0`) falls back to
+//!   the whole inlet slice, `s_m,k = 1/n_inlet`.
+//!
+//! A tracer always spans the whole inlet slice (`1/n_inlet` each). Every share row sums to
+//! one, so the feed enters at exactly its given rate.
+//!
+//! # Compartment volume
+//! [`Compartments::volumes_m3`]: the cell volume `Δx Δy Δz` times the fraction of the
+//! cell's y–z rectangle inside the housing circle of `housing_radius_m` (1 without a
+//! radius: the field's own active mask says nothing about partial cells). The fraction is
+//! `(1/(Δy Δz)) ∫ |[z₀, z₁] ∩ [z_c − s(y), z_c + s(y)]| dy`, `s(y) = √(R² − (y − y_c)²)`,
+//! by the midpoint rule on 512 sub-intervals of the part of `[y₀, y₁]` within `R` of the
+//! axis: error below 10⁻⁴ of the cell (the integrand is Lipschitz except for the `√`
+//! at `|y − y_c| = R`, where the rule converges as `h^{3/2}`).
 //!
 //! # Field onto a finer (or any other) PBM mesh
 //! When the PBM mesh is not the field's mesh, each velocity component is interpolated
@@ -29,6 +56,7 @@
 
 use rom::field::VelocityField;
 use rom::Mesh;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
 
@@ -43,6 +71,27 @@ pub struct CompartmentParams {
     /// The full blender of the DEM data is 0.05 m (0.1 m diameter in a 0.1 m box).
     pub housing_radius_m: Option<f64>,
 }
+
+/// Where the two materials of the feed enter (see the module docs).
+///
+/// Serde: `"mixed"` or `{"side_by_side": {"y_split_m": 0.0}}`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedInlets {
+    /// Both materials spread equally over the whole inlet slice (default).
+    #[default]
+    Mixed,
+    /// Material 1 through the inlet compartments with centre `y < y_split_m`, material 2
+    /// through those with `y > y_split_m`; a centre on the split (within 10⁻⁹ m) takes half a
+    /// share of each.
+    SideBySide {
+        /// The y coordinate of the plane between the two inlets (m).
+        y_split_m: f64,
+    },
+}
+
+/// Distance from `y_split` within which an inlet centre counts as on the split (m).
+pub const SPLIT_TOLERANCE_M: f64 = 1e-9;
 
 /// A face between two compartments `p` (lower index along `axis`) and `q`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,6 +124,7 @@ pub struct Compartments {
     outlet: Vec<u32>,
     field_n_cells: usize,
     interp: Option<Interpolation>,
+    housing_radius_m: Option<f64>,
 }
 
 fn same_mesh(a: &Mesh, b: &Mesh) -> bool {
@@ -204,6 +254,7 @@ impl Compartments {
             outlet,
             field_n_cells: fmesh.n_cells(),
             interp,
+            housing_radius_m: params.housing_radius_m,
         })
     }
 
@@ -314,6 +365,88 @@ impl Compartments {
         &self.outlet
     }
 
+    /// Centre of compartment `i` (m).
+    pub fn centre(&self, i: usize) -> [f64; 3] {
+        let (ix, iy, iz) = self.mesh.coords(self.cell_of[i]);
+        cell_centre(&self.mesh, ix, iy, iz)
+    }
+
+    /// Feed shares of the inlet compartments, species-major: `out[s · n_inlet + k]` is the
+    /// share of species `s` entering inlet compartment [`Self::inlet`]`[k]`; species 0 and 1
+    /// are the materials, any further species (the tracer) spans the whole inlet slice.
+    /// Every species' shares are `≥ 0` and sum to one (see the module docs).
+    ///
+    /// Errors: a non-finite `y_split_m`.
+    pub fn feed_shares(&self, inlets: &FeedInlets, n_species: usize) -> Result<Vec<f64>> {
+        let m = self.inlet.len();
+        let uniform = 1.0 / m as f64;
+        let mut out = vec![uniform; n_species * m];
+        if let FeedInlets::SideBySide { y_split_m } = *inlets {
+            if !y_split_m.is_finite() {
+                return Err(PbmError::InvalidParameter {
+                    name: "feed_inlets.y_split_m",
+                    msg: format!("{y_split_m}: must be finite"),
+                });
+            }
+            for s in 0..n_species.min(2) {
+                let w: Vec<f64> = self
+                    .inlet
+                    .iter()
+                    .map(|&i| {
+                        let y = self.centre(i as usize)[1];
+                        let below = if (y - y_split_m).abs() <= SPLIT_TOLERANCE_M {
+                            0.5
+                        } else if y < y_split_m {
+                            1.0
+                        } else {
+                            0.0
+                        };
+                        if s == 0 {
+                            below
+                        } else {
+                            1.0 - below
+                        }
+                    })
+                    .collect();
+                let total: f64 = w.iter().sum();
+                if total > 0.0 {
+                    for (o, wk) in out[s * m..(s + 1) * m].iter_mut().zip(&w) {
+                        *o = wk / total;
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Volume of every compartment (m³): cell volume times the inside-housing fraction
+    /// (see the module docs).
+    pub fn volumes_m3(&self) -> Vec<f64> {
+        let m = &self.mesh;
+        let d = m.spacing();
+        let cell = d[0] * d[1] * d[2];
+        let Some(r) = self.housing_radius_m else {
+            return vec![cell; self.len()];
+        };
+        let yc = 0.5 * (m.lo[1] + m.hi[1]);
+        let zc = 0.5 * (m.lo[2] + m.hi[2]);
+        // The fraction depends on (iy, iz) only: compute it once per column of the slice.
+        let mut frac = vec![f64::NAN; m.ny * m.nz];
+        self.cell_of
+            .iter()
+            .map(|&c| {
+                let (_, iy, iz) = m.coords(c);
+                let f = &mut frac[iy * m.nz + iz];
+                if f.is_nan() {
+                    let y0 = m.lo[1] + iy as f64 * d[1];
+                    let z0 = m.lo[2] + iz as f64 * d[2];
+                    *f = housing_fraction([y0, y0 + d[1]], [z0, z0 + d[2]], [yc, zc], r);
+                }
+                cell * *f
+            })
+            .collect()
+    }
+
     /// Whether the field is read through trilinear interpolation.
     pub fn interpolated(&self) -> bool {
         self.interp.is_some()
@@ -350,6 +483,25 @@ impl Compartments {
             }
         }
     }
+}
+
+/// Fraction of the rectangle `y ∈ [y0, y1] × z ∈ [z0, z1]` inside the circle of radius `r`
+/// about `c` (see the module docs: midpoint rule, error below 10⁻⁴).
+fn housing_fraction(y: [f64; 2], z: [f64; 2], c: [f64; 2], r: f64) -> f64 {
+    const M: usize = 512;
+    let a = y[0].max(c[0] - r);
+    let b = y[1].min(c[0] + r);
+    if b <= a {
+        return 0.0;
+    }
+    let h = (b - a) / M as f64;
+    let mut area = 0.0;
+    for j in 0..M {
+        let yy = a + (j as f64 + 0.5) * h;
+        let s = (r * r - (yy - c[0]).powi(2)).max(0.0).sqrt();
+        area += ((z[1]).min(c[1] + s) - (z[0]).max(c[1] - s)).max(0.0);
+    }
+    (area * h / ((y[1] - y[0]) * (z[1] - z[0]))).clamp(0.0, 1.0)
 }
 
 #[cfg(test)]
@@ -434,5 +586,152 @@ mod tests {
         for v in &cu[..c.len()] {
             assert!((v - 0.01).abs() < 1e-14, "{v}");
         }
+    }
+
+    /// Inlet compartments of `c` split by the y of their centre into (below, on, above).
+    fn sides(c: &Compartments, y_split: f64) -> [Vec<usize>; 3] {
+        let mut out = [Vec::new(), Vec::new(), Vec::new()];
+        for (k, &i) in c.inlet().iter().enumerate() {
+            let y = c.centre(i as usize)[1];
+            let side = if (y - y_split).abs() <= SPLIT_TOLERANCE_M {
+                1
+            } else if y < y_split {
+                0
+            } else {
+                2
+            };
+            out[side].push(k);
+        }
+        out
+    }
+
+    #[test]
+    fn side_by_side_shares_are_exact_and_sum_to_one() {
+        // 6^3 cube in the 0.05 m housing: 32 inlet compartments, 16 on each side of y = 0.05
+        // (no centre on the split: centres at (j + 1/2)/60 m).
+        let f = TestField::cube(6, 0.1).with_housing(0.05);
+        let p = CompartmentParams {
+            mesh: None,
+            housing_radius_m: Some(0.05),
+        };
+        let c = Compartments::new(&p, &f).unwrap();
+        let m = c.inlet().len();
+        let sh = c
+            .feed_shares(&FeedInlets::SideBySide { y_split_m: 0.05 }, 3)
+            .unwrap();
+        let [lo, on, hi] = sides(&c, 0.05);
+        assert_eq!((lo.len(), on.len(), hi.len()), (16, 0, 16));
+        for k in 0..m {
+            let (a, b, t) = (sh[k], sh[m + k], sh[2 * m + k]);
+            let (ea, eb) = if lo.contains(&k) {
+                (1.0 / 16.0, 0.0)
+            } else {
+                (0.0, 1.0 / 16.0)
+            };
+            assert!(
+                (a - ea).abs() < 1e-15 && (b - eb).abs() < 1e-15,
+                "{k}: {a} {b}"
+            );
+            assert!((t - 1.0 / 32.0).abs() < 1e-15, "tracer {t}");
+        }
+        for s in 0..3 {
+            let sum: f64 = sh[s * m..(s + 1) * m].iter().sum();
+            assert!((sum - 1.0).abs() < 1e-14, "species {s}: {sum}");
+        }
+        // Mixed: 1/32 for everyone.
+        let mixed = c.feed_shares(&FeedInlets::Mixed, 2).unwrap();
+        assert!(mixed.iter().all(|v| (v - 1.0 / 32.0).abs() < 1e-15));
+    }
+
+    #[test]
+    fn a_centre_on_the_split_takes_half_and_an_empty_side_falls_back() {
+        // 5^3 cube, no housing: 25 inlet compartments in 5 rows of y; the middle row's centre
+        // is y = 0.05, on the split. Material 1: 10 full weights and 5 halves, total 12.5.
+        let f = TestField::cube(5, 0.1);
+        let c = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let m = c.inlet().len();
+        assert_eq!(m, 25);
+        let sh = c
+            .feed_shares(&FeedInlets::SideBySide { y_split_m: 0.05 }, 2)
+            .unwrap();
+        let [lo, on, hi] = sides(&c, 0.05);
+        assert_eq!((lo.len(), on.len(), hi.len()), (10, 5, 10));
+        for k in 0..m {
+            let (e1, e2) = if lo.contains(&k) {
+                (1.0 / 12.5, 0.0)
+            } else if on.contains(&k) {
+                (0.5 / 12.5, 0.5 / 12.5)
+            } else {
+                (0.0, 1.0 / 12.5)
+            };
+            assert!((sh[k] - e1).abs() < 1e-15 && (sh[m + k] - e2).abs() < 1e-15);
+        }
+        // A split below the box: no compartment on side 1, which falls back to the whole
+        // slice; side 2 is the whole slice anyway.
+        let sh = c
+            .feed_shares(&FeedInlets::SideBySide { y_split_m: -1.0 }, 2)
+            .unwrap();
+        assert!(sh.iter().all(|v| (v - 1.0 / 25.0).abs() < 1e-15));
+        let e = c.feed_shares(
+            &FeedInlets::SideBySide {
+                y_split_m: f64::NAN,
+            },
+            2,
+        );
+        assert!(matches!(e, Err(PbmError::InvalidParameter { .. })));
+    }
+
+    #[test]
+    fn feed_inlets_deserialise_in_snake_case() {
+        let a: FeedInlets = serde_json::from_str(r#""mixed""#).unwrap();
+        assert_eq!(a, FeedInlets::Mixed);
+        let b: FeedInlets =
+            serde_json::from_str(r#"{"side_by_side": {"y_split_m": 0.0}}"#).unwrap();
+        assert_eq!(b, FeedInlets::SideBySide { y_split_m: 0.0 });
+    }
+
+    #[test]
+    fn housing_fraction_matches_circle_areas() {
+        let c = [0.0, 0.0];
+        // A quarter of the unit circle inside the unit square: π/4.
+        let q = housing_fraction([0.0, 1.0], [0.0, 1.0], c, 1.0);
+        assert!((q - std::f64::consts::FRAC_PI_4).abs() < 1e-4, "{q}");
+        // The whole circle in a 2 x 2 square: π/4 again.
+        let w = housing_fraction([-1.0, 1.0], [-1.0, 1.0], c, 1.0);
+        assert!((w - std::f64::consts::FRAC_PI_4).abs() < 1e-4, "{w}");
+        assert!((housing_fraction([0.1, 0.2], [0.1, 0.2], c, 1.0) - 1.0).abs() < 1e-15);
+        assert!(housing_fraction([1.1, 1.2], [0.0, 0.1], c, 1.0).abs() < 1e-15);
+        // Cut by the chord y = 0.5 exactly in z ∈ [−1, 1]: the cap beyond it,
+        // (π/3 − √3/4) of the unit circle's area π, over a 0.5 x 2 rectangle.
+        let cap = std::f64::consts::PI / 3.0 - 3f64.sqrt() / 4.0;
+        let f = housing_fraction([0.5, 1.0], [-1.0, 1.0], c, 1.0);
+        assert!((f - cap / 1.0).abs() < 1e-4, "{f} vs {cap}");
+    }
+
+    #[test]
+    fn volumes_add_up_to_the_housing_cross_section() {
+        // Without a cut the cells are whole; with the 0.05 m housing on a 24^3 mesh the
+        // compartments (centre inside) cover the disc up to the partial cells whose centre
+        // lies outside: Σ V = π R² L within one layer of boundary cells.
+        let f = TestField::cube(24, 0.1);
+        let c = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let d = 0.1 / 24.0;
+        assert!(c.volumes_m3().iter().all(|v| (v - d * d * d).abs() < 1e-20));
+        let p = CompartmentParams {
+            mesh: None,
+            housing_radius_m: Some(0.05),
+        };
+        let c = Compartments::new(&p, &f).unwrap();
+        let v: f64 = c.volumes_m3().iter().sum();
+        let disc = std::f64::consts::PI * 0.05 * 0.05 * 0.1;
+        let boundary_layer = 2.0 * std::f64::consts::PI * 0.05 * d * 0.1;
+        assert!(
+            v <= disc && disc - v < 0.5 * boundary_layer,
+            "{v} vs {disc}"
+        );
+        assert!(c
+            .volumes_m3()
+            .iter()
+            .all(|&x| x > 0.0 && x <= d * d * d * (1.0 + 1e-12)));
     }
 }

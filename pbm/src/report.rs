@@ -85,6 +85,10 @@ pub struct Health {
     pub extrapolated: bool,
     /// Largest Hotelling T² ratio the field reported.
     pub max_t2_ratio: f64,
+    /// Largest fill ratio `N_q / N_max,q` (both materials) of any compartment at any step
+    /// start under the capacity closure; 0 without it. Above 1 only by the lag of one step
+    /// or in a flooded inlet compartment ([`crate::capacity`]).
+    pub max_fill_ratio: f64,
     /// Wall time (s).
     pub wall_s: f64,
 }

@@ -9,6 +9,13 @@
 //! past the field's settling horizon the last field is reused instead of re-evaluated (the
 //! field is held there anyway), and with it the assembled generator and its caches.
 //!
+//! The feed enters the inlet compartments with the shares of [`PbmParams::feed_inlets`]
+//! ([`crate::mesh`]); a tracer pulse always spans the whole inlet slice. With
+//! [`PbmParams::capacity`] the capacity closure ([`crate::capacity`]) gates every rate into
+//! a compartment by `g_q = max(0, 1 − N_q/N_max,q)` from the state at the start of each
+//! step; the generator is re-gated (one pass over its entries, from the stored base rates)
+//! and its caches renewed whenever a factor changes, also on steps that reuse the field.
+//!
 //! State: particle counts of material 1, material 2 and, only when an RTD is asked for, a
 //! passive tracer, in every compartment, plus the outlet bin and (tracer runs) the two
 //! exit-time moment rows of [`crate::flux`].
@@ -18,10 +25,11 @@ use std::time::Instant;
 use rom::field::{Query, VelocityField};
 use serde::{Deserialize, Serialize};
 
+use crate::capacity::{self, Capacity};
 use crate::error::{PbmError, Result};
 use crate::flux::{FaceVelocity, Generator};
 use crate::integrate::{Integrator, Source, StepStats, Stepper};
-use crate::mesh::{CompartmentParams, Compartments};
+use crate::mesh::{CompartmentParams, Compartments, FeedInlets};
 use crate::report::{self, Health, Run};
 use crate::rtd::Rtd;
 use crate::schedule::{Feed, RpmSchedule};
@@ -77,6 +85,11 @@ pub struct PbmParams {
     pub allow_extrapolation: bool,
     /// Reports to compute.
     pub reports: ReportRequest,
+    /// Where the two materials enter (default [`FeedInlets::Mixed`]: both over the whole
+    /// inlet slice).
+    pub feed_inlets: FeedInlets,
+    /// Capacity closure (default `None`: compartments hold any number of particles).
+    pub capacity: Option<Capacity>,
 }
 
 impl Default for PbmParams {
@@ -88,6 +101,8 @@ impl Default for PbmParams {
             dt_s: 0.1,
             allow_extrapolation: false,
             reports: ReportRequest::default(),
+            feed_inlets: FeedInlets::Mixed,
+            capacity: None,
         }
     }
 }
@@ -145,6 +160,9 @@ pub fn simulate(
     positive("dt_s", params.dt_s)?;
     positive("t_end_s", scenario.t_end_s)?;
     params.integrator.validate()?;
+    if let Some(c) = &params.capacity {
+        c.validate()?;
+    }
     scenario.feed.validate()?;
     for v in scenario.initial_per_compartment {
         if !(v.is_finite() && v >= 0.0) {
@@ -199,6 +217,13 @@ pub fn simulate(
     let initial_total =
         (scenario.initial_per_compartment[0] + scenario.initial_per_compartment[1]) * n as f64;
     let mut stepper = Stepper::new(params.integrator);
+    let shares = comp.feed_shares(&params.feed_inlets, ns)?;
+    // Capacity closure: N_max per compartment and the factors of the last gating.
+    let n_max = match &params.capacity {
+        Some(c) => Some(c.max_particles(&comp)?),
+        None => None,
+    };
+    let mut g = vec![1.0; if n_max.is_some() { n } else { 0 }];
 
     // Breakpoints.
     let mut cuts = vec![0.0];
@@ -246,6 +271,7 @@ pub fn simulate(
                         && close(l.prev_rpm, q.prev_rpm)
                         && l.t_since_change_s >= horizon
                 });
+            let mut refilled = false;
             if reuse {
                 health.field_reuses += 1;
             } else {
@@ -264,7 +290,18 @@ pub fn simulate(
                 comp.velocity_from_field(&fu, &mut cu);
                 gen.fill(&comp, &cu, params.face_velocity);
                 gen_id += 1;
+                refilled = true;
                 last_eval = Some(q);
+            }
+            if let Some(nm) = &n_max {
+                let (changed, fill) = capacity::inflow_factors(nm, &state, nr, &mut g)?;
+                health.max_fill_ratio = health.max_fill_ratio.max(fill);
+                if changed || refilled {
+                    gen.set_inflow_factors(&g)?;
+                    if !refilled {
+                        gen_id += 1;
+                    }
+                }
             }
             if records.is_empty() {
                 records.push(report::record(
@@ -308,6 +345,7 @@ pub fn simulate(
             let src = Source {
                 inlet: comp.inlet(),
                 rates: &rates,
+                shares: &shares,
             };
             stats += stepper.advance(&gen, gen_id, src, &mut state, h, t0)?;
             for s in 0..2 {

@@ -11,7 +11,10 @@
 //!
 //! a plug flow along the axis, a solid-body swirl about it (`s`, rad/s per rpm) and an
 //! optional downward drift (`c`, m/s per rpm). Cells outside an optional housing radius are
-//! inactive.
+//! inactive. Single cells can be given their own velocity per rpm, `u = u_cell · r`
+//! ([`TestField::with_cell_velocity`]), or be marked inactive
+//! ([`TestField::with_inactive`]): enough to build "trap" compartments, whose own normal
+//! velocity points into walls on every face, as cell-averaged DEM fields have them.
 //!
 //! ```
 //! use pbm::test_field::TestField;
@@ -36,6 +39,7 @@ pub struct TestField {
     rpm_range: (f64, f64),
     horizon_s: f64,
     active: Vec<bool>,
+    cell_velocity: Vec<Option<[f64; 3]>>,
     /// Number of `velocity_into` calls so far.
     pub evaluations: usize,
 }
@@ -54,6 +58,7 @@ impl TestField {
             rpm_range: (30.0, 300.0),
             horizon_s: 5.0,
             active: vec![true; n],
+            cell_velocity: vec![None; n],
             evaluations: 0,
         }
     }
@@ -109,6 +114,25 @@ impl TestField {
     /// Settling horizon (s).
     pub fn with_horizon(mut self, horizon_s: f64) -> Self {
         self.horizon_s = horizon_s;
+        self
+    }
+
+    /// Give flat cell `cell` its own velocity per rpm `u_per_rpm` (m/s/rpm, x, y, z) in place
+    /// of the analytic one: `u = u_per_rpm · r`. A cell index off the mesh is ignored.
+    pub fn with_cell_velocity(mut self, cell: usize, u_per_rpm: [f64; 3]) -> Self {
+        if let Some(slot) = self.cell_velocity.get_mut(cell) {
+            *slot = Some(u_per_rpm);
+        }
+        self
+    }
+
+    /// Mark the flat cells `cells` inactive (walls). Indices off the mesh are ignored.
+    pub fn with_inactive(mut self, cells: &[usize]) -> Self {
+        for &c in cells {
+            if let Some(a) = self.active.get_mut(c) {
+                *a = false;
+            }
+        }
         self
     }
 
@@ -168,6 +192,12 @@ impl VelocityField for TestField {
                 out[c] = 0.0;
                 out[n + c] = 0.0;
                 out[2 * n + c] = 0.0;
+                continue;
+            }
+            if let Some(u) = self.cell_velocity[c] {
+                out[c] = u[0] * r;
+                out[n + c] = u[1] * r;
+                out[2 * n + c] = u[2] * r;
                 continue;
             }
             let (ix, iy, iz) = m.coords(c);
