@@ -179,6 +179,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             "housing_radius_m": housing,
             "feed": feed,
             "rsd_min_particles": params.reports.rsd_min_particles,
+            "feed_inlets": params.feed_inlets,
+            "capacity": params.capacity,
         },
         "runs": run_reports,
         "timing_s": {
@@ -390,7 +392,8 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
                 particles: r.particles,
             }),
         },
-        ..PbmParams::default()
+        feed_inlets: sc.inlets()?,
+        capacity: sc.capacity(ds.and_then(particle_diameter))?,
     };
     Ok(Prepared {
         src,
@@ -399,6 +402,20 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         feed,
         campaign,
     })
+}
+
+/// Diameter (m) of the DEM particles of a dataset: twice the deck's `r` parameter, when all
+/// campaigns agree.
+pub fn particle_diameter(ds: &Dataset) -> Option<f64> {
+    let r: Vec<f64> = ds
+        .campaigns
+        .iter()
+        .filter_map(|c| c.provenance.parameters.get("r").copied())
+        .collect();
+    let first = *r.first()?;
+    r.iter()
+        .all(|&x| (x - first).abs() <= 1e-12)
+        .then_some(2.0 * first)
 }
 
 fn positive_t_end(sc: &Loaded, t: f64) -> Result<f64, scenario::ScenarioError> {

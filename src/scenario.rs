@@ -151,6 +151,30 @@ pub struct PbmSpec {
     /// Initial particles of material 1 and 2 per compartment (default empty).
     #[serde(default)]
     pub initial_per_compartment: [f64; 2],
+    /// Where the feed enters: `side_by_side` (material 1 at y < `y_split_m`, material 2
+    /// above, as the DEM deck's two feeders; the default with the dataset's own feed) or
+    /// `mixed` (both over the whole inlet slice; the default with a `[feed]` table).
+    pub inlets: Option<String>,
+    /// The plane between the two feeders (m, default 0).
+    pub y_split_m: Option<f64>,
+    /// Compartment-capacity closure (default off; `true`: the dataset's particle size and
+    /// φ = 0.6).
+    pub capacity: Option<CapacitySpec>,
+}
+
+/// Compartment capacity `N_max = φ V / v_p` (see `pbm::capacity`).
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+pub enum CapacitySpec {
+    /// `false`: no closure (`true`: the defaults).
+    Switch(bool),
+    /// `{ particle_diameter_m, packing_fraction }`.
+    Table {
+        /// Particle diameter (m); default: the dataset's DEM particles.
+        particle_diameter_m: Option<f64>,
+        /// Packing fraction of a full compartment (default 0.6).
+        packing_fraction: Option<f64>,
+    },
 }
 
 impl Default for PbmSpec {
@@ -161,6 +185,9 @@ impl Default for PbmSpec {
             mesh: None,
             housing_radius_m: None,
             initial_per_compartment: [0.0; 2],
+            inlets: None,
+            y_split_m: None,
+            capacity: None,
         }
     }
 }
@@ -466,6 +493,57 @@ impl Loaded {
                 "expected upwind or average",
             )),
         }
+    }
+
+    /// The feed inlets: explicit, or side by side with the dataset's own feed and mixed
+    /// with a scenario's `[feed]`.
+    pub fn inlets(&self) -> Result<pbm::mesh::FeedInlets, ScenarioError> {
+        let y = self.file.pbm.y_split_m.unwrap_or(0.0);
+        if !y.is_finite() {
+            return Err(self.err("pbm.y_split_m", y, "must be finite (m)"));
+        }
+        let side = pbm::mesh::FeedInlets::SideBySide { y_split_m: y };
+        match self.file.pbm.inlets.as_deref() {
+            None if self.file.feed.is_none() => Ok(side),
+            None | Some("mixed") => Ok(pbm::mesh::FeedInlets::Mixed),
+            Some("side_by_side") => Ok(side),
+            Some(o) => Err(self.err(
+                "pbm.inlets",
+                format!("{o:?}"),
+                "expected side_by_side or mixed",
+            )),
+        }
+    }
+
+    /// The capacity closure; `default_diameter_m` is the dataset's particle size.
+    pub fn capacity(
+        &self,
+        default_diameter_m: Option<f64>,
+    ) -> Result<Option<pbm::capacity::Capacity>, ScenarioError> {
+        let (d, phi) = match &self.file.pbm.capacity {
+            None | Some(CapacitySpec::Switch(false)) => return Ok(None),
+            Some(CapacitySpec::Switch(true)) => (None, None),
+            Some(CapacitySpec::Table {
+                particle_diameter_m,
+                packing_fraction,
+            }) => (*particle_diameter_m, *packing_fraction),
+        };
+        let Some(d) = d.or(default_diameter_m) else {
+            if self.file.pbm.capacity.is_some() {
+                return Err(self.err(
+                    "pbm.capacity.particle_diameter_m",
+                    "(missing)",
+                    "the ROM source records no particle size",
+                ));
+            }
+            return Ok(None);
+        };
+        let d = self.positive("pbm.capacity.particle_diameter_m", d)?;
+        let phi = phi.unwrap_or(0.6);
+        if !(phi.is_finite() && phi > 0.0 && phi <= 1.0) {
+            return Err(self.err("pbm.capacity.packing_fraction", phi, "must lie in (0, 1]"));
+        }
+        Ok(Some(pbm::capacity::Capacity::sphere(d, phi)))
     }
 
     /// The feed: the scenario's, or `default` (the dataset's campaign feed).
