@@ -884,6 +884,17 @@ fn plot_runs(
         let mut s: Vec<Series> = Vec::new();
         let l1 = series(&frac, " outlet");
         let l2 = series(&feedf, " feed");
+        // The feed first, so the (smoother) outlet is drawn over it.
+        if !matches!(feed.fraction, FeedFraction::Constant(_)) {
+            for (l, k) in &l2 {
+                s.push(Series {
+                    label: l,
+                    x: &ts[*k],
+                    y: &feedf[*k],
+                    dashed: false,
+                });
+            }
+        }
         for (l, k) in &l1 {
             s.push(Series {
                 label: l,
@@ -891,16 +902,6 @@ fn plot_runs(
                 y: &frac[*k],
                 dashed: false,
             });
-        }
-        if !matches!(feed.fraction, FeedFraction::Constant(_)) {
-            for (l, k) in &l2 {
-                s.push(Series {
-                    label: l,
-                    x: &ts[*k],
-                    y: &feedf[*k],
-                    dashed: true,
-                });
-            }
         }
         plot::line_plot(
             &staged.path().join("outlet_composition.png"),
