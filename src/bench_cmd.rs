@@ -43,36 +43,7 @@ struct IntegratorsArgs {
 }
 
 fn print(rows: &[WorkPrecisionRow]) {
-    println!(
-        "{:<16} {:<28} {:>12} {:>12} {:>12} {:>9} {:>11}",
-        "integrator",
-        "step / tolerance",
-        "holdup err",
-        "outlet err",
-        "min count",
-        "steps",
-        "wall (ms)"
-    );
-    for r in rows {
-        match &r.failed {
-            None => println!(
-                "{:<16} {:<28} {:>12.2e} {:>12.2e} {:>12.2e} {:>9} {:>11.1}",
-                r.integrator,
-                r.setting,
-                r.holdup_rel_error,
-                r.outlet_fraction_error,
-                r.min_count,
-                r.substeps,
-                r.wall_s * 1e3
-            ),
-            Some(e) => println!(
-                "{:<16} {:<28} failed after {:.1} ms: {e}",
-                r.integrator,
-                r.setting,
-                r.wall_s * 1e3
-            ),
-        }
-    }
+    print!("{}", pbm::sim::format_work_precision(rows));
 }
 
 /// Run `derom bench`.

@@ -8,36 +8,7 @@ use pbm::prelude::*;
 use pbm::sim::default_cases;
 
 fn print(rows: &[WorkPrecisionRow]) {
-    println!(
-        "{:<16} {:<28} {:>12} {:>12} {:>12} {:>9} {:>10}",
-        "integrator",
-        "step / tolerance",
-        "holdup err",
-        "outlet err",
-        "min count",
-        "steps",
-        "wall (ms)"
-    );
-    for r in rows {
-        match &r.failed {
-            None => println!(
-                "{:<16} {:<28} {:>12.3e} {:>12.3e} {:>12.3e} {:>9} {:>10.1}",
-                r.integrator,
-                r.setting,
-                r.holdup_rel_error,
-                r.outlet_fraction_error,
-                r.min_count,
-                r.substeps,
-                r.wall_s * 1e3
-            ),
-            Some(e) => println!(
-                "{:<16} {:<28} failed after {:.1} ms: {e}",
-                r.integrator,
-                r.setting,
-                r.wall_s * 1e3
-            ),
-        }
-    }
+    print!("{}", pbm::sim::format_work_precision(rows));
 }
 
 fn main() -> Result<(), pbm::PbmError> {

@@ -501,6 +501,44 @@ pub fn work_precision(
     Ok(rows)
 }
 
+/// The work-precision table as text, one row per case (wall times in ms).
+pub fn format_work_precision(rows: &[WorkPrecisionRow]) -> String {
+    use std::fmt::Write as _;
+    let mut s = format!(
+        "{:<16} {:<28} {:>12} {:>12} {:>12} {:>9} {:>11}\n",
+        "integrator",
+        "step / tolerance",
+        "holdup err",
+        "outlet err",
+        "min count",
+        "steps",
+        "wall (ms)"
+    );
+    for r in rows {
+        let _ = match &r.failed {
+            None => writeln!(
+                s,
+                "{:<16} {:<28} {:>12.2e} {:>12.2e} {:>12.2e} {:>9} {:>11.1}",
+                r.integrator,
+                r.setting,
+                r.holdup_rel_error,
+                r.outlet_fraction_error,
+                r.min_count,
+                r.substeps,
+                r.wall_s * 1e3
+            ),
+            Some(e) => writeln!(
+                s,
+                "{:<16} {:<28} failed after {:.1} ms: {e}",
+                r.integrator,
+                r.setting,
+                r.wall_s * 1e3
+            ),
+        };
+    }
+    s
+}
+
 /// The cases of the default table for coupling step `dt_s`: backward Euler at `dt`, `dt/4`,
 /// `dt/16`; Dopri5 at rtol 10⁻³, 10⁻⁶, 10⁻⁹; explicit Euler at `dt/10`, `dt/100`.
 pub fn default_cases(dt_s: f64) -> Vec<Integrator> {
