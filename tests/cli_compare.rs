@@ -1,24 +1,13 @@
 //! End-to-end test of `derom compare` on a small synthetic dataset (an analytic field named
 //! `synthetic-*`, not DEM data).
 
-use std::process::Command;
-
-use rom::synthetic::{dataset, SyntheticSpec};
-
-fn derom() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_derom"))
-}
+mod common;
+use common::derom;
 
 #[test]
 fn compare_writes_figures_and_rmses_and_refuses_a_bad_snapshot() {
     let dir = tempfile::tempdir().unwrap();
-    let ds = dataset(&SyntheticSpec {
-        mesh: (2, 4, 4),
-        samples_per_level: 15,
-        ..Default::default()
-    });
-    let p = dir.path().join("synthetic.drds");
-    ds.write(&p).unwrap();
+    let (_, p) = common::synthetic(dir.path(), (2, 4, 4), 15);
     let out = dir.path().join("cmp");
     let o = derom()
         .args(["compare", "--json", "--at", "3:0.5", "-o"])

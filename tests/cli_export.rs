@@ -1,33 +1,15 @@
 //! End-to-end tests of `derom export` on a small synthetic dataset (an analytic field
 //! named `synthetic-test`, not DEM data).
 
-use std::process::Command;
+mod common;
+use common::derom;
 
 use rom::cv::Folds;
-use rom::synthetic::{dataset, SyntheticSpec};
-use rom::Dataset;
-
-fn derom() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_derom"))
-}
-
-/// A small synthetic dataset file and the dataset as read back from it (the JSON header
-/// need not round-trip every `f64` bit, so the file is the reference).
-fn synthetic(dir: &std::path::Path) -> (Dataset, std::path::PathBuf) {
-    let ds = dataset(&SyntheticSpec {
-        mesh: (2, 3, 4),
-        samples_per_level: 6,
-        ..Default::default()
-    });
-    let p = dir.join("synthetic.drds");
-    ds.write(&p).unwrap();
-    (Dataset::read(&p).unwrap(), p)
-}
 
 #[test]
 fn export_csv_round_trips_the_synthetic_dataset_and_validate_folds() {
     let tmp = tempfile::tempdir().unwrap();
-    let (ds, path) = synthetic(tmp.path());
+    let (ds, path) = common::synthetic(tmp.path(), (2, 3, 4), 6);
     let out_dir = tmp.path().join("exp");
     let out = derom()
         .args(["export", "--format", "csv", "--json", "-o"])
@@ -145,7 +127,7 @@ fn export_csv_round_trips_the_synthetic_dataset_and_validate_folds() {
 #[test]
 fn export_bad_format_or_folds_exits_2() {
     let tmp = tempfile::tempdir().unwrap();
-    let (_, path) = synthetic(tmp.path());
+    let (_, path) = common::synthetic(tmp.path(), (2, 3, 4), 6);
     let out = derom()
         .args(["export", "--format", "parquet", "-o"])
         .arg(tmp.path().join("x"))

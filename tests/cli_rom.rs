@@ -1,29 +1,13 @@
 //! End-to-end tests of `derom fit` and `derom validate` on a small synthetic dataset
 //! (an analytic field named `synthetic-test`, not DEM data).
 
-use std::process::Command;
-
-use rom::synthetic::{dataset, SyntheticSpec};
-
-fn derom() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_derom"))
-}
-
-fn write_dataset(dir: &std::path::Path) -> std::path::PathBuf {
-    let ds = dataset(&SyntheticSpec {
-        mesh: (2, 4, 4),
-        samples_per_level: 15,
-        ..Default::default()
-    });
-    let p = dir.join("synthetic.drds");
-    ds.write(&p).unwrap();
-    p
-}
+mod common;
+use common::derom;
 
 #[test]
 fn validate_prints_both_input_sets_and_a_default() {
     let dir = tempfile::tempdir().unwrap();
-    let ds = write_dataset(dir.path());
+    let ds = common::synthetic(dir.path(), (2, 4, 4), 15).1;
     let out = derom()
         .args(["validate", "--json", "--folds", "5"])
         .arg(&ds)
@@ -52,7 +36,7 @@ fn validate_prints_both_input_sets_and_a_default() {
 #[test]
 fn fit_writes_a_loadable_model() {
     let dir = tempfile::tempdir().unwrap();
-    let ds = write_dataset(dir.path());
+    let ds = common::synthetic(dir.path(), (2, 4, 4), 15).1;
     let model = dir.path().join("m.drom");
     let out = derom()
         .args(["fit", "--inputs", "paper", "--json", "-o"])

@@ -1,25 +1,8 @@
 //! End-to-end tests of `derom tradeoff` on a small synthetic dataset (an analytic field
 //! named `synthetic-test`, not DEM data).
 
-use std::process::Command;
-
-use rom::synthetic::{dataset, SyntheticSpec};
-
-fn derom() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_derom"))
-}
-
-/// A small synthetic dataset file.
-fn synthetic(dir: &std::path::Path) -> std::path::PathBuf {
-    let ds = dataset(&SyntheticSpec {
-        mesh: (2, 4, 4),
-        samples_per_level: 10,
-        ..Default::default()
-    });
-    let p = dir.join("synthetic.drds");
-    ds.write(&p).unwrap();
-    p
-}
+mod common;
+use common::derom;
 
 fn finite(v: &serde_json::Value, what: &str) -> f64 {
     let x = v
@@ -32,7 +15,7 @@ fn finite(v: &serde_json::Value, what: &str) -> f64 {
 #[test]
 fn tradeoff_json_has_finite_fields_and_components_grow_with_variance() {
     let tmp = tempfile::tempdir().unwrap();
-    let ds = synthetic(tmp.path());
+    let ds = common::synthetic(tmp.path(), (2, 4, 4), 10).1;
     let out_dir = tmp.path().join("trade");
     let out = derom()
         .args([
@@ -131,7 +114,7 @@ fn tradeoff_json_has_finite_fields_and_components_grow_with_variance() {
 #[test]
 fn tradeoff_bad_variance_exits_2_naming_the_flag() {
     let tmp = tempfile::tempdir().unwrap();
-    let ds = synthetic(tmp.path());
+    let ds = common::synthetic(tmp.path(), (2, 4, 4), 10).1;
     for bad in ["1.5", "0.9,0", "abc"] {
         let out = derom()
             .args(["tradeoff", "--variance", bad, "--folds", "3", "-o"])
