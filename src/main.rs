@@ -8,16 +8,16 @@ mod bench_cmd;
 mod compare_cmd;
 mod dem_cmd;
 mod export_cmd;
-mod plot;
 mod output;
+mod plot;
 mod rom_cmd;
 mod rom_source;
 mod run_cmd;
 mod scenario;
+mod tradeoff_cmd;
 mod uncertainty;
 mod validation;
 mod vtk;
-mod tradeoff_cmd;
 
 /// Dynamic reduced-order models of powder blenders from stored DEM results.
 #[derive(Parser)]
