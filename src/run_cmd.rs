@@ -1070,7 +1070,14 @@ fn plot_velocity(staged: &Staged, src: &RomSource, r: &RunSpec) -> anyhow::Resul
 }
 
 fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &std::path::Path) {
-    println!(
+    use std::io::Write as _;
+    // A closed stdout (e.g. `| head`) is not an error of the run: the result is written.
+    let mut o = std::io::stdout().lock();
+    macro_rules! out {
+        ($o:expr, $($t:tt)*) => { let _ = writeln!($o, $($t)*); };
+    }
+    out!(
+        o,
         "scenario {}: ROM {} ({}; {}), {} run(s), {:.2} s in all",
         sc.name,
         src.path.display(),
@@ -1085,7 +1092,7 @@ fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &std::path::
     );
     let f = |v: &Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.4}"));
     for r in report["runs"].as_array().into_iter().flatten() {
-        println!(
+        out!(o,
             "  {}: hold-up {:.0} particles at {} s (mean of the last 10 s {:.0}); outlet fraction {}; outlet RSD {}; mass balance {:.1e}; min count {:.2e}",
             r["label"].as_str().unwrap_or("?"),
             r["final"]["holdup_particles"].as_f64().unwrap_or(f64::NAN),
@@ -1097,7 +1104,8 @@ fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &std::path::
             r["health"]["min_count"].as_f64().unwrap_or(f64::NAN),
         );
         if r.get("rtd").is_some() {
-            println!(
+            out!(
+                o,
                 "    RTD: τ = {} s, σ²/τ² = {}, Pe = {}, {} blade passes, recovered {}",
                 f(&r["rtd"]["mean_residence_time_s"]),
                 f(&r["rtd"]["sigma2_over_tau2"]),
@@ -1107,7 +1115,8 @@ fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &std::path::
             );
         }
         if r.get("vrr").is_some() {
-            println!(
+            out!(
+                o,
                 "    VRR: {} from the RTD, {} direct",
                 f(&r["vrr"]["from_rtd"]),
                 f(&r["vrr"]["direct"])
@@ -1115,7 +1124,7 @@ fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &std::path::
         }
         if r.get("compare_dem").is_some() {
             let c = &r["compare_dem"];
-            println!(
+            out!(o,
                 "    against the DEM: hold-up RMSE {} (DEM mean {}), outlet-fraction RMSE {}, outlet-slice RSD RMSE {}",
                 f(&c["holdup_particles"]["rmse"]),
                 f(&c["holdup_particles"]["dem_mean"]),
@@ -1124,5 +1133,5 @@ fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &std::path::
             );
         }
     }
-    println!("wrote {}", dir.display());
+    out!(o, "wrote {}", dir.display());
 }
