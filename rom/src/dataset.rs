@@ -499,7 +499,10 @@ impl Dataset {
                     format!("{:?}", first.mesh),
                 ));
             }
-            if d.sample_interval_s.to_bits() != first.sample_interval_s.to_bits() {
+            // The interval is the median spacing of each run's frames: equal to round-off.
+            if (d.sample_interval_s - first.sample_interval_s).abs()
+                > 1e-9 * first.sample_interval_s.abs()
+            {
                 return Err(differs(
                     "sample_interval_s",
                     d.sample_interval_s.to_string(),
