@@ -131,7 +131,9 @@ pub struct OrdinaryKriging {
     y: Vec<Vec<f64>>,
     variogram: Fitted,
     nugget_ratio: f64,
-    llt: Llt<f64>,
+    /// Cholesky factor of `K`; a model loaded with its saved solution rebuilds it on the
+    /// first variance or weight query.
+    llt: std::sync::OnceLock<Llt<f64>>,
     /// `K⁻¹ 1`.
     k1: Vec<f64>,
     /// `1' K⁻¹ 1`.
@@ -143,7 +145,27 @@ pub struct OrdinaryKriging {
     axes: Vec<Axis>,
 }
 
-/// Everything needed to rebuild a fitted model (the factorisation is recomputed on load).
+/// The solved system of a fitted model, saved so that a loaded model predicts without
+/// factorising `K` again (an `O(N³)` cost: seconds at N = 5,000).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KrigingSolution {
+    /// `K⁻¹ 1`.
+    pub k1: Vec<f64>,
+    /// `1' K⁻¹ 1`.
+    pub one_k_one: f64,
+    /// `α`, output-major.
+    pub alpha: Vec<f64>,
+    /// GLS means.
+    pub mean: Vec<f64>,
+    /// ML sills.
+    pub sill: Vec<f64>,
+}
+
+/// Everything needed to rebuild a fitted model. With `solution` (written by [`parts`]
+/// since model files carry it) the factorisation is deferred to the first query that needs
+/// it; without it (older files) it is recomputed on load.
+///
+/// [`parts`]: OrdinaryKriging::parts
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KrigingParts {
     /// Input dimensions.
@@ -158,6 +180,9 @@ pub struct KrigingParts {
     pub variogram: Fitted,
     /// Nugget ratio used.
     pub nugget_ratio: f64,
+    /// The solved system (absent in older files).
+    #[serde(default)]
+    pub solution: Option<KrigingSolution>,
 }
 
 impl OrdinaryKriging {
@@ -236,10 +261,11 @@ impl OrdinaryKriging {
             y: ys.to_vec(),
             nugget_ratio: vg.nugget_ratio().max(p.min_nugget_ratio),
             variogram: vg,
+            solution: None,
         })
     }
 
-    /// Rebuild from saved parts (factorises `K` again).
+    /// Rebuild from saved parts: with a saved solution, without factorising `K`.
     pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
         let KrigingParts {
             dims,
@@ -248,6 +274,7 @@ impl OrdinaryKriging {
             y,
             variogram,
             nugget_ratio,
+            solution,
         } = parts;
         let n = x.len() / dims.max(1);
         let axes: Vec<Axis> = (0..dims)
@@ -261,58 +288,36 @@ impl OrdinaryKriging {
                 Axis { values, index }
             })
             .collect();
-        let mut eta = nugget_ratio.max(0.0);
-        // Per-axis tables of ρ_m between distinct values: K_ij is then a product of table
-        // look-ups, Σ_d n_d² kernel evaluations instead of N² · d.
-        let tables: Vec<Vec<f64>> = axes
-            .iter()
-            .enumerate()
-            .map(|(k, ax)| {
-                let m = ax.values.len();
-                let a = variogram.ranges[k];
-                (0..m * m)
-                    .map(|ab| {
-                        variogram
-                            .model
-                            .rho((ax.values[ab / m] - ax.values[ab % m]).abs() / a)
-                    })
-                    .collect()
-            })
-            .collect();
-        let llt = loop {
-            let kmat = Mat::from_fn(n, n, |i, j| {
-                let mut r = 1.0;
-                for (ax, tab) in axes.iter().zip(&tables) {
-                    let m = ax.values.len();
-                    r *= tab[ax.index[i] as usize * m + ax.index[j] as usize];
-                }
-                if i == j {
-                    r + eta
-                } else {
-                    r
-                }
-            });
-            match kmat.llt(Side::Lower) {
-                Ok(l)
-                    if l.L()
-                        .diagonal()
-                        .column_vector()
-                        .iter()
-                        .all(|v| *v > 0.0 && v.is_finite()) =>
-                {
-                    break l
-                }
-                _ if eta < MAX_JITTER_RATIO => eta = (eta * 10.0).max(MIN_NUGGET_RATIO),
-                _ => {
-                    return Err(RomError::Singular {
-                        what: "Kriging covariance",
-                        msg: format!(
-                            "Cholesky failed with nugget ratio {eta:e} (duplicate inputs?)"
-                        ),
-                    })
-                }
+        if let Some(sol) = solution {
+            let n_out = y.len();
+            if sol.k1.len() != n
+                || sol.alpha.len() != n * n_out
+                || sol.mean.len() != n_out
+                || sol.sill.len() != n_out
+            {
+                return Err(RomError::DimensionMismatch {
+                    what: "saved Kriging solution",
+                    expected: n * n_out,
+                    found: sol.alpha.len(),
+                });
             }
-        };
+            return Ok(OrdinaryKriging {
+                dims,
+                scaler,
+                x,
+                y,
+                variogram,
+                nugget_ratio,
+                llt: std::sync::OnceLock::new(),
+                k1: sol.k1,
+                one_k_one: sol.one_k_one,
+                alpha: sol.alpha,
+                mean: sol.mean,
+                sill: sol.sill,
+                axes,
+            });
+        }
+        let (llt, eta) = factor(&axes, &variogram, n, nugget_ratio)?;
         let ones = Mat::from_fn(n, 1, |_, _| 1.0);
         let k1m = llt.solve(&ones);
         let k1: Vec<f64> = (0..n).map(|i| k1m[(i, 0)]).collect();
@@ -355,7 +360,7 @@ impl OrdinaryKriging {
             y,
             variogram,
             nugget_ratio: eta,
-            llt,
+            llt: llt_once(llt),
             k1,
             one_k_one,
             alpha,
@@ -374,6 +379,13 @@ impl OrdinaryKriging {
             y: self.y.clone(),
             variogram: self.variogram.clone(),
             nugget_ratio: self.nugget_ratio,
+            solution: Some(KrigingSolution {
+                k1: self.k1.clone(),
+                one_k_one: self.one_k_one,
+                alpha: self.alpha.clone(),
+                mean: self.mean.clone(),
+                sill: self.sill.clone(),
+            }),
         }
     }
 
@@ -495,9 +507,18 @@ impl OrdinaryKriging {
         (w, -gap / self.one_k_one)
     }
 
+    /// `K⁻¹ r`. A loaded model factors `K` here on first use, at the nugget ratio that
+    /// factored at fit time; should that ever fail, the result is NaN (so is the variance).
     fn solve(&self, r: &[f64]) -> Vec<f64> {
+        let llt = match self.llt.get() {
+            Some(l) => l,
+            None => match factor(&self.axes, &self.variogram, r.len(), self.nugget_ratio) {
+                Ok((l, _)) => self.llt.get_or_init(|| l),
+                Err(_) => return vec![f64::NAN; r.len()],
+            },
+        };
         let rm = Mat::from_fn(r.len(), 1, |i, _| r[i]);
-        let q = self.llt.solve(&rm);
+        let q = llt.solve(&rm);
         (0..r.len()).map(|i| q[(i, 0)]).collect()
     }
 
@@ -508,6 +529,75 @@ impl OrdinaryKriging {
         let gap = 1.0 - q.iter().sum::<f64>();
         (1.0 - rq + gap * gap / self.one_k_one).max(0.0)
     }
+}
+
+/// Assemble `K` (plus the nugget ratio on the diagonal) from the per-axis correlation
+/// tables and factor it, raising the ratio tenfold from `nugget_ratio` (floored at
+/// [`MIN_NUGGET_RATIO`]) up to [`MAX_JITTER_RATIO`] until the Cholesky factor is finite and
+/// positive. Returns the factor and the ratio used.
+fn factor(
+    axes: &[Axis],
+    variogram: &Fitted,
+    n: usize,
+    nugget_ratio: f64,
+) -> Result<(Llt<f64>, f64)> {
+    let mut eta = nugget_ratio.max(0.0);
+    // Per-axis tables of ρ_m between distinct values: K_ij is then a product of table
+    // look-ups, Σ_d n_d² kernel evaluations instead of N² · d.
+    let tables: Vec<Vec<f64>> = axes
+        .iter()
+        .enumerate()
+        .map(|(k, ax)| {
+            let m = ax.values.len();
+            let a = variogram.ranges[k];
+            (0..m * m)
+                .map(|ab| {
+                    variogram
+                        .model
+                        .rho((ax.values[ab / m] - ax.values[ab % m]).abs() / a)
+                })
+                .collect()
+        })
+        .collect();
+    let llt = loop {
+        let kmat = Mat::from_fn(n, n, |i, j| {
+            let mut r = 1.0;
+            for (ax, tab) in axes.iter().zip(&tables) {
+                let m = ax.values.len();
+                r *= tab[ax.index[i] as usize * m + ax.index[j] as usize];
+            }
+            if i == j {
+                r + eta
+            } else {
+                r
+            }
+        });
+        match kmat.llt(Side::Lower) {
+            Ok(l)
+                if l.L()
+                    .diagonal()
+                    .column_vector()
+                    .iter()
+                    .all(|v| *v > 0.0 && v.is_finite()) =>
+            {
+                break l
+            }
+            _ if eta < MAX_JITTER_RATIO => eta = (eta * 10.0).max(MIN_NUGGET_RATIO),
+            _ => {
+                return Err(RomError::Singular {
+                    what: "Kriging covariance",
+                    msg: format!("Cholesky failed with nugget ratio {eta:e} (duplicate inputs?)"),
+                })
+            }
+        }
+    };
+    Ok((llt, eta))
+}
+
+fn llt_once(l: Llt<f64>) -> std::sync::OnceLock<Llt<f64>> {
+    let c = std::sync::OnceLock::new();
+    let _ = c.set(l);
+    c
 }
 
 /// Dot product with four independent accumulators (lets the compiler vectorise).
@@ -544,6 +634,40 @@ mod tests {
             .map(|p| (3.0 * p[0]).sin() + p[1] * p[1])
             .collect();
         (x, y)
+    }
+
+    #[test]
+    fn a_model_rebuilt_from_its_saved_solution_predicts_the_same_without_refactoring() {
+        let (x, y) = design(60, 3);
+        let ok = OrdinaryKriging::fit(&x, 2, &[y.clone(), y], &KrigingParams::default()).unwrap();
+        let saved = ok.parts();
+        let loaded = OrdinaryKriging::assemble(saved.clone()).unwrap();
+        assert!(loaded.llt.get().is_none(), "no factorisation on load");
+        let refactored = OrdinaryKriging::assemble(KrigingParts {
+            solution: None,
+            ..saved
+        })
+        .unwrap();
+        let mut ws = Workspace::default();
+        for q in [[0.3, 0.7], [1.5, -0.2], [0.05, 0.95]] {
+            let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
+            ok.predict_into(&q, &mut ws, &mut a);
+            loaded.predict_into(&q, &mut ws, &mut b);
+            assert_eq!(a, b, "the saved solution is the fitted one");
+            let (fa, va) = ok.predict_with_variance(&q);
+            let (fb, vb) = loaded.predict_with_variance(&q);
+            let (fc, vc) = refactored.predict_with_variance(&q);
+            assert_eq!(fa, fb);
+            for k in 0..2 {
+                assert!((va[k] - vb[k]).abs() <= 1e-12 * va[k].abs().max(1e-300));
+                assert!((fa[k] - fc[k]).abs() <= 1e-10 * fa[k].abs().max(1.0));
+                assert!((va[k] - vc[k]).abs() <= 1e-10 * va[k].abs().max(1e-12));
+            }
+        }
+        assert!(
+            loaded.llt.get().is_some(),
+            "factored on the first variance query"
+        );
     }
 
     #[test]
