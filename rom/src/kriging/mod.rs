@@ -653,11 +653,12 @@ mod tests {
             let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
             ok.predict_into(&q, &mut ws, &mut a);
             loaded.predict_into(&q, &mut ws, &mut b);
-            assert_eq!(a, b, "the saved solution is the fitted one");
+            // Bit-identical: the saved solution is the fitted one.
+            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
             let (fa, va) = ok.predict_with_variance(&q);
             let (fb, vb) = loaded.predict_with_variance(&q);
             let (fc, vc) = refactored.predict_with_variance(&q);
-            assert_eq!(fa, fb);
+            assert!(fa.iter().zip(&fb).all(|(x, y)| x.to_bits() == y.to_bits()));
             for k in 0..2 {
                 assert!((va[k] - vb[k]).abs() <= 1e-12 * va[k].abs().max(1e-300));
                 assert!((fa[k] - fc[k]).abs() <= 1e-10 * fa[k].abs().max(1.0));
