@@ -248,44 +248,48 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
     }
 
     // PLS weights (Fig. 7).
-    let pls_json = rom.pls.as_ref().map(|(pls, cols)| {
-        let x: Vec<f64> = (1..=cols.len()).map(|j| j as f64).collect();
-        let w: Vec<Vec<f64>> = (0..pls.weights.ncols())
-            .map(|c| {
-                (0..pls.weights.nrows())
-                    .map(|j| pls.weights[(j, c)])
-                    .collect()
-            })
-            .collect();
-        let labels: Vec<String> = (0..w.len())
-            .map(|c| format!("latent component {}", c + 1))
-            .collect();
-        let names: Vec<String> = cols
-            .iter()
-            .map(|&(c, s)| format!("t_{}{}", ["x", "y", "z"][c], s + 1))
-            .collect();
-        let _ = plot::line_plot(
-            &staged.path().join("pls_weights.png"),
-            &LinePlot {
-                title: &format!("PLS weights on the leading scores: {}", names.join(", ")),
-                x_label: "regressor (1 = t_x1, 2 = t_x2, 3 = t_y1, ...)",
-                y_label: "weight (-)",
-                series: w
-                    .iter()
-                    .zip(&labels)
-                    .map(|(y, l)| Series {
-                        label: l,
-                        x: &x,
-                        y,
-                        dashed: false,
-                    })
-                    .collect(),
-                bands: vec![],
-                log_x: false,
-            },
-        );
-        json!({"regressors": names, "weights": w, "vip": pls.vip})
-    });
+    let pls_json = rom
+        .pls
+        .as_ref()
+        .map(|(pls, cols)| -> anyhow::Result<serde_json::Value> {
+            let x: Vec<f64> = (1..=cols.len()).map(|j| j as f64).collect();
+            let w: Vec<Vec<f64>> = (0..pls.weights.ncols())
+                .map(|c| {
+                    (0..pls.weights.nrows())
+                        .map(|j| pls.weights[(j, c)])
+                        .collect()
+                })
+                .collect();
+            let labels: Vec<String> = (0..w.len())
+                .map(|c| format!("latent component {}", c + 1))
+                .collect();
+            let names: Vec<String> = cols
+                .iter()
+                .map(|&(c, s)| format!("t_{}{}", ["x", "y", "z"][c], s + 1))
+                .collect();
+            plot::line_plot(
+                &staged.path().join("pls_weights.png"),
+                &LinePlot {
+                    title: &format!("PLS weights on the leading scores: {}", names.join(", ")),
+                    x_label: "regressor (1 = t_x1, 2 = t_x2, 3 = t_y1, ...)",
+                    y_label: "weight (-)",
+                    series: w
+                        .iter()
+                        .zip(&labels)
+                        .map(|(y, l)| Series {
+                            label: l,
+                            x: &x,
+                            y,
+                            dashed: false,
+                        })
+                        .collect(),
+                    bands: vec![],
+                    log_x: false,
+                },
+            )?;
+            Ok(json!({"regressors": names, "weights": w, "vip": pls.vip}))
+        })
+        .transpose()?;
 
     // Full blender: the PBM over the held-out segment's campaign.
     let pbm_json = if mesh.geometry == "full-blender" {

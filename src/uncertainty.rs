@@ -79,13 +79,12 @@ impl<'a, 'c> Member<'a, 'c> {
         }
     }
 
-    fn z(&self, q: Query, c: usize, a: usize) -> f64 {
+    /// Seed of the draws of member `member` of the ensemble `seed` in the segment of `q`.
+    fn stream(seed: u64, member: u64, q: Query) -> u64 {
         let seg = q.prev_rpm.to_bits().rotate_left(17) ^ q.rpm.to_bits();
-        let stream = self
-            .seed
-            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add(self.member);
-        pbm::schedule::normal(stream ^ seg, (c as u64) << 32 | a as u64)
+        seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(member)
+            ^ seg
     }
 }
 
@@ -108,19 +107,28 @@ impl VelocityField for Member<'_, '_> {
 
     fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> rom::Result<FieldStatus> {
         let st = self.pred.predict_into(q, out)?;
-        let (qc, _) = self.rom.check_query(q)?;
-        let sd = self.cache.get(self.rom, qc)?.clone();
-        let n = self.rom.mesh.n_cells();
+        let Self {
+            pred,
+            rom,
+            cache,
+            seed,
+            member,
+            cells,
+            drawn,
+        } = self;
+        let (qc, _) = rom.check_query(q)?;
+        let stream = Self::stream(*seed, *member, qc);
+        let sd = cache.get(rom, qc)?;
+        let n = rom.mesh.n_cells();
         for (c, sdc) in sd.iter().enumerate() {
-            self.drawn.clear();
-            self.drawn.extend_from_slice(&self.pred.scores()[c]);
+            drawn.clear();
+            drawn.extend_from_slice(&pred.scores()[c]);
             for (a, s) in sdc.iter().enumerate() {
-                let z = self.z(qc, c, a);
-                self.drawn[a] += s * z;
+                drawn[a] += s * pbm::schedule::normal(stream, (c as u64) << 32 | a as u64);
             }
-            self.rom.pca[c].reconstruct_into(&self.drawn, &mut self.cells);
-            for (j, &cell) in self.rom.active.iter().enumerate() {
-                out[c * n + cell] = self.cells[j];
+            rom.pca[c].reconstruct_into(drawn, cells);
+            for (j, &cell) in rom.active.iter().enumerate() {
+                out[c * n + cell] = cells[j];
             }
         }
         Ok(st)
