@@ -4,6 +4,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+use derom::scenario;
+
 mod bench_cmd;
 mod compare_cmd;
 mod dem_cmd;
@@ -13,7 +15,6 @@ mod plot;
 mod rom_cmd;
 mod rom_source;
 mod run_cmd;
-mod scenario;
 mod tradeoff_cmd;
 mod uncertainty;
 mod validation;

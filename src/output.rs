@@ -16,7 +16,8 @@ pub struct Staged {
     done: bool,
 }
 
-fn pid_alive(pid: u32) -> bool {
+/// Whether process `pid` is running (Linux: `/proc/PID` exists).
+pub(crate) fn pid_alive(pid: u32) -> bool {
     Path::new(&format!("/proc/{pid}")).exists()
 }
 
@@ -98,7 +99,13 @@ impl Staged {
         if let Some(d) = p.parent() {
             std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
         }
-        std::fs::write(&p, bytes).with_context(|| format!("writing {}", p.display()))
+        std::fs::write(&p, bytes).with_context(|| {
+            format!(
+                "writing {} (staged in {}; the earlier result is kept)",
+                self.final_dir.join(name).display(),
+                self.tmp.display()
+            )
+        })
     }
 
     /// Move the finished folder into place (replacing an earlier one).

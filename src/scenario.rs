@@ -32,6 +32,16 @@
 //! outlet_rsd = true
 //! rtd = { pulse_t_s = 200.0 }
 //! ```
+// Readers of outside data: no panic may be reachable from a file's content.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -370,16 +380,37 @@ pub struct Loaded {
     pub file: ScenarioFile,
 }
 
+/// 1-based line of byte `offset` (clamped to the text).
 fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].matches('\n').count() + 1
+    let head = text.as_bytes().get(..offset).unwrap_or(text.as_bytes());
+    head.iter().filter(|&&b| b == b'\n').count() + 1
 }
 
-/// Read and parse a scenario file.
+/// Largest scenario file read (bytes). A scenario is written by hand: a few kB.
+pub const MAX_SCENARIO_BYTES: u64 = 1 << 20;
+
+/// Read and parse a scenario file (at most [`MAX_SCENARIO_BYTES`]).
 pub fn load(path: &Path) -> Result<Loaded, ScenarioError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| ScenarioError(format!("{}: cannot read: {e}", path.display())))?;
-    let file: ScenarioFile = toml::from_str(&text).map_err(|e| {
-        let line = e.span().map_or(1, |s| line_of(&text, s.start));
+    use std::io::Read;
+    let cannot =
+        |e: &dyn std::fmt::Display| ScenarioError(format!("{}: cannot read: {e}", path.display()));
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_SCENARIO_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(|e| cannot(&e))?;
+    if bytes.len() as u64 > MAX_SCENARIO_BYTES {
+        return Err(cannot(&format!(
+            "larger than {MAX_SCENARIO_BYTES} bytes: not a scenario file"
+        )));
+    }
+    let text = String::from_utf8(bytes).map_err(|_| cannot(&"not UTF-8 text"))?;
+    parse(&text, path)
+}
+
+/// Parse scenario text; `path` names it in errors and anchors its relative paths.
+pub fn parse(text: &str, path: &Path) -> Result<Loaded, ScenarioError> {
+    let file: ScenarioFile = toml::from_str(text).map_err(|e| {
+        let line = e.span().map_or(1, |s| line_of(text, s.start));
         let msg = e.message().replace('\n', " ");
         ScenarioError(format!("{}:{line}: {}", path.display(), msg.trim()))
     })?;
@@ -631,6 +662,7 @@ impl Loaded {
     /// finite and ≥ 0, no ramp on the last point, the last point before `t_end_s`.
     pub fn schedule(&self, t_end_s: f64) -> Result<RpmSchedule, ScenarioError> {
         let s = &self.file.schedule;
+        let mut prev: Option<&StepSpec> = None;
         for (i, p) in s.iter().enumerate() {
             if !(p.t_s.is_finite() && p.t_s >= 0.0) {
                 return Err(self.err(
@@ -639,17 +671,14 @@ impl Loaded {
                     "must be finite and >= 0",
                 ));
             }
-            if i > 0 && p.t_s <= s[i - 1].t_s {
+            if let Some(q) = prev.filter(|q| p.t_s <= q.t_s) {
                 return Err(self.err(
                     &format!("schedule[{i}].t_s"),
                     p.t_s,
-                    &format!(
-                        "times must increase (schedule[{}].t_s = {})",
-                        i - 1,
-                        s[i - 1].t_s
-                    ),
+                    &format!("times must increase (schedule[{}].t_s = {})", i - 1, q.t_s),
                 ));
             }
+            prev = Some(p);
             if !(p.rpm.is_finite() && p.rpm >= 0.0) {
                 return Err(self.err(
                     &format!("schedule[{i}].rpm"),

@@ -76,3 +76,134 @@ fn malformed_dataset_exits_2_with_one_line_naming_the_file() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn a_full_disk_while_saving_a_model_or_merging_keeps_the_earlier_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = common::synthetic(dir.path(), (2, 4, 4), 15).1;
+    let model = dir.path().join("m.drom");
+    let o = derom()
+        .args(["fit", "--inputs", "paper", "-o"])
+        .arg(&model)
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let before = std::fs::read(&model).unwrap();
+    assert!(
+        before.len() > 8 * 1024,
+        "the model must outgrow the 8 KiB limit"
+    );
+    // The same fit with files limited to 8 KiB: the save fails like a full disk.
+    let o = common::derom_with_file_limit(8)
+        .args(["fit", "--inputs", "history", "-o"])
+        .arg(&model)
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("m.drom") && err.contains("File too large"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&model).unwrap(),
+        before,
+        "earlier model changed"
+    );
+    let left = common::names_in(dir.path());
+    assert_eq!(
+        left,
+        ["m.drom", "synthetic.drds"],
+        "temporary files left: {left:?}"
+    );
+
+    // `derom dem merge` onto a dataset, under the same limit.
+    let ds_before = std::fs::read(&ds).unwrap();
+    let other = dir.path().join("other.drds");
+    let mut d = rom::Dataset::read(&ds).unwrap();
+    for c in &mut d.campaigns {
+        c.name.push_str("-2");
+    }
+    d.write(&other).unwrap();
+    let o = common::derom_with_file_limit(8)
+        .args(["dem", "merge"])
+        .arg(&ds)
+        .arg(&other)
+        .arg("-o")
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("synthetic.drds") && err.contains("File too large"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&ds).unwrap(),
+        ds_before,
+        "earlier dataset changed"
+    );
+    let left = common::names_in(dir.path());
+    assert_eq!(left, ["m.drom", "other.drds", "synthetic.drds"], "{left:?}");
+    // Without the limit the same commands succeed.
+    let o = derom()
+        .args(["dem", "merge"])
+        .arg(&ds)
+        .arg(&other)
+        .arg("-o")
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(rom::Dataset::read(&ds).unwrap().campaigns.len(), 2);
+}
+
+#[test]
+fn files_of_another_format_version_name_both_versions() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = common::synthetic(dir.path(), (2, 4, 4), 15).1;
+    let model = dir.path().join("m.drom");
+    let o = derom()
+        .args(["fit", "--inputs", "paper", "-o"])
+        .arg(&model)
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The version is the little-endian u32 after the 8-byte magic, in both formats.
+    let bump = |p: &std::path::Path, v: u32| {
+        let mut b = std::fs::read(p).unwrap();
+        b[8..12].copy_from_slice(&v.to_le_bytes());
+        let q = p.with_extension(format!("v{v}"));
+        std::fs::write(&q, b).unwrap();
+        q
+    };
+    for v in [0u32, 2] {
+        let newer_or_older = if v > 1 { "newer" } else { "older" };
+        let bad_ds = bump(&ds, v);
+        let o = derom()
+            .args(["validate", "--folds", "3"])
+            .arg(&bad_ds)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(
+            err.contains(&format!("format version {v}"))
+                && err.contains("reads version 1")
+                && err.contains(newer_or_older),
+            "{err}"
+        );
+        let bad_model = bump(&model, v);
+        let e = rom::model::Rom::load(&bad_model).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("format version {v}")) && e.contains("reads version 1"),
+            "{e}"
+        );
+    }
+}

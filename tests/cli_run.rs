@@ -195,8 +195,10 @@ fn an_unwritable_output_folder_is_a_clear_error() {
     assert!(err.contains("blocker"), "{err}");
 }
 
-#[test]
-fn a_killed_run_leaves_the_earlier_result_and_the_next_run_cleans_up() {
+/// A long run into a folder holding an earlier result, stopped by `signal` once its
+/// temporary folder exists: the earlier result stays byte-identical, nothing half-written
+/// carries a final name, and the next run succeeds and removes the leftovers.
+fn interrupted_run_keeps_the_earlier_result(signal: &str) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("res");
     let sc = write_scenario(
@@ -207,7 +209,7 @@ fn a_killed_run_leaves_the_earlier_result_and_the_next_run_cleans_up() {
     let o = run_in(dir.path(), &sc, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let before = std::fs::read(out.join("report.json")).unwrap();
-    // A long run, killed midway (SIGKILL: no clean-up of its own).
+    let before_names = listing(&out);
     let long = write_scenario(
         dir.path(),
         "long",
@@ -236,9 +238,19 @@ fn a_killed_run_leaves_the_earlier_result_and_the_next_run_cleans_up() {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     std::thread::sleep(std::time::Duration::from_millis(300));
-    child.kill().unwrap();
-    child.wait().unwrap();
+    let st = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let status = child.wait().unwrap();
+    assert!(!status.success(), "the run was not interrupted");
     assert_eq!(std::fs::read(out.join("report.json")).unwrap(), before);
+    assert_eq!(
+        listing(&out),
+        before_names,
+        "files appeared in the final folder"
+    );
     let left = listing(dir.path());
     assert!(left.iter().all(|n| !n.starts_with(".res.old")), "{left:?}");
     // The next run succeeds and removes the dead process's temporary folder.
@@ -246,6 +258,62 @@ fn a_killed_run_leaves_the_earlier_result_and_the_next_run_cleans_up() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let left = listing(dir.path());
     assert!(left.iter().all(|n| !n.starts_with('.')), "{left:?}");
+}
+
+#[test]
+fn a_killed_run_leaves_the_earlier_result_and_the_next_run_cleans_up() {
+    interrupted_run_keeps_the_earlier_result("-KILL");
+}
+
+#[test]
+fn an_interrupted_run_sigint_leaves_the_earlier_result() {
+    interrupted_run_keeps_the_earlier_result("-INT");
+}
+
+#[test]
+fn a_run_that_fills_the_disk_fails_in_one_line_and_keeps_the_earlier_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("res");
+    let body = "t_end_s = 5.0\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n[reports]\nfields = { every_s = 0.1 }\n";
+    let sc = write_scenario(dir.path(), "frames", body);
+    let o = run_in(dir.path(), &sc, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let before = std::fs::read(out.join("report.json")).unwrap();
+    let before_names = listing(&out);
+    // Files limited to 4 KiB: a VTK frame (8 KiB) or the time series (7 KiB) outgrows it,
+    // as on a full disk.
+    let o = common_limit(4)
+        .current_dir(dir.path())
+        .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
+        .args(["run", "--json", "--no-plots"])
+        .arg(&sc)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("File too large"), "{err}");
+    assert_eq!(std::fs::read(out.join("report.json")).unwrap(), before);
+    assert_eq!(listing(&out), before_names);
+    let left = listing(dir.path());
+    assert!(
+        left.iter().all(|n| !n.starts_with('.')),
+        "temporary folder left: {left:?}"
+    );
+    // With room again, the same run succeeds.
+    let o = run_in(dir.path(), &sc, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// `derom` under a file-size limit (see `tests/common`).
+fn common_limit(kib: u64) -> Command {
+    let mut c = Command::new("bash");
+    c.arg("-c")
+        .arg(format!("ulimit -f {kib}; trap '' XFSZ; exec \"$0\" \"$@\""))
+        .arg(env!("CARGO_BIN_EXE_derom"));
+    c
 }
 
 #[test]

@@ -125,7 +125,18 @@ impl Mesh {
         Some(self.index(idx[0], idx[1], idx[2]))
     }
 
-    fn check(&self, path: &Path) -> Result<()> {
+    /// Check the dimensions (at least one cell each, at most 2^24 cells, so that
+    /// [`Mesh::n_cells`] cannot overflow) and the box; `path` names the source in errors.
+    #[cfg_attr(
+        not(test),
+        deny(
+            clippy::unwrap_used,
+            clippy::expect_used,
+            clippy::indexing_slicing,
+            clippy::panic
+        )
+    )]
+    pub(crate) fn check(&self, path: &Path) -> Result<()> {
         if self.nx == 0 || self.ny == 0 || self.nz == 0 {
             return Err(RomError::format(
                 path,
@@ -133,11 +144,15 @@ impl Mesh {
                 "every dimension needs at least one cell",
             ));
         }
-        if self.n_cells() > 1 << 24 {
+        let n_cells = self
+            .nx
+            .checked_mul(self.ny)
+            .and_then(|n| n.checked_mul(self.nz));
+        if n_cells.is_none_or(|n| n > 1 << 24) {
             return Err(RomError::format(path, "mesh", "more than 2^24 cells"));
         }
-        for k in 0..3 {
-            if !(self.lo[k].is_finite() && self.hi[k].is_finite() && self.hi[k] > self.lo[k]) {
+        for (k, (lo, hi)) in self.lo.iter().zip(&self.hi).enumerate() {
+            if !(lo.is_finite() && hi.is_finite() && hi > lo) {
                 return Err(RomError::format(
                     path,
                     "mesh.lo/hi",
@@ -545,10 +560,19 @@ impl Dataset {
     }
 
     /// Check every invariant the downstream code relies on; `path` names the source in errors.
+    #[cfg_attr(
+        not(test),
+        deny(
+            clippy::unwrap_used,
+            clippy::expect_used,
+            clippy::indexing_slicing,
+            clippy::panic
+        )
+    )]
     pub fn validate(&self, path: &Path) -> Result<()> {
         self.mesh.check(path)?;
         let n = self.n_cells();
-        if self.cells.len() != self.samples.len() * n {
+        if self.samples.len().checked_mul(n) != Some(self.cells.len()) {
             return Err(RomError::format(
                 path,
                 "cells",
@@ -566,14 +590,14 @@ impl Dataset {
                 "must be finite and > 0",
             ));
         }
-        let exits_total: u64 = self.campaigns.iter().map(|c| c.n_exits).sum();
-        if exits_total != self.exits.len() as u64 {
+        if n_exits_total(&self.campaigns) != Some(self.exits.len() as u64) {
             return Err(RomError::format(
                 path,
                 "exits",
                 "count differs from campaigns' n_exits",
             ));
         }
+        let mut prev: Option<&SampleMeta> = None;
         for (i, s) in self.samples.iter().enumerate() {
             let f = |field: &str| format!("samples[{i}].{field}");
             if s.campaign as usize >= self.campaigns.len() {
@@ -600,8 +624,7 @@ impl Dataset {
                     "rpm and time since change must be >= 0",
                 ));
             }
-            if i > 0 {
-                let p = &self.samples[i - 1];
+            if let Some(p) = prev {
                 if p.campaign == s.campaign && s.t_s <= p.t_s {
                     return Err(RomError::format(
                         path,
@@ -617,6 +640,7 @@ impl Dataset {
                     ));
                 }
             }
+            prev = Some(s);
         }
         for (k, c) in self.cells.iter().enumerate() {
             if c.mean_u
@@ -635,6 +659,14 @@ impl Dataset {
                     path,
                     format!("cells[{k}]"),
                     "negative variance",
+                ));
+            }
+            // `CellStats::total` adds the two counts in u32.
+            if c.count[0].checked_add(c.count[1]).is_none() {
+                return Err(RomError::format(
+                    path,
+                    format!("cells[{k}]"),
+                    "particle count overflows u32",
                 ));
             }
         }
@@ -694,15 +726,26 @@ impl Dataset {
     }
 
     /// Read and validate a dataset from any reader; `path` names it in errors.
+    #[cfg_attr(
+        not(test),
+        deny(
+            clippy::unwrap_used,
+            clippy::expect_used,
+            clippy::indexing_slicing,
+            clippy::panic
+        )
+    )]
     pub fn read_from(mut r: impl Read, path: &Path) -> Result<Dataset> {
         let fmt = |field: &str, msg: String| RomError::format(path, field, msg);
-        let mut head = [0u8; 12];
-        r.read_exact(&mut head)
+        let mut magic = [0u8; 8];
+        let mut version = [0u8; 4];
+        r.read_exact(&mut magic)
+            .and_then(|()| r.read_exact(&mut version))
             .map_err(|e| fmt("magic", format!("cannot read the 12-byte preamble: {e}")))?;
-        if &head[0..8] != MAGIC {
+        if &magic != MAGIC {
             return Err(fmt("magic", "not a derom dataset (bad magic)".into()));
         }
-        let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
+        let version = u32::from_le_bytes(version);
         if version != FORMAT_VERSION {
             return Err(RomError::Version {
                 path: path.into(),
@@ -740,36 +783,47 @@ impl Dataset {
             ));
         }
         h.mesh.check(path)?;
-        let n_rec = h.samples.len() * h.mesh.n_cells();
+        let n_rec = h
+            .samples
+            .len()
+            .checked_mul(h.mesh.n_cells())
+            .ok_or_else(|| {
+                fmt(
+                    "cells",
+                    format!(
+                        "{} samples x {} cells overflows the record count",
+                        h.samples.len(),
+                        h.mesh.n_cells()
+                    ),
+                )
+            })?;
         let mut cells = Vec::new();
-        let mut rec = [0u8; 32];
-        let f32_at = |b: &[u8], o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-        let u32_at = |b: &[u8], o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+        // One cell record: eight little-endian 4-byte words.
+        let mut rec = [[0u8; 4]; 8];
         for k in 0..n_rec {
-            gz.read_exact(&mut rec)
+            gz.read_exact(rec.as_flattened_mut())
                 .map_err(|e| fmt("cells", format!("record {k} of {n_rec}: {e}")))?;
+            let [n1, n2, mx, my, mz, vx, vy, vz] = rec;
             cells.push(CellStats {
-                count: [u32_at(&rec, 0), u32_at(&rec, 4)],
-                mean_u: [f32_at(&rec, 8), f32_at(&rec, 12), f32_at(&rec, 16)],
-                var_u: [f32_at(&rec, 20), f32_at(&rec, 24), f32_at(&rec, 28)],
+                count: [u32::from_le_bytes(n1), u32::from_le_bytes(n2)],
+                mean_u: [mx, my, mz].map(f32::from_le_bytes),
+                var_u: [vx, vy, vz].map(f32::from_le_bytes),
             });
         }
-        let n_exits: u64 = h.campaigns.iter().map(|c| c.n_exits).sum();
+        let n_exits = n_exits_total(&h.campaigns)
+            .ok_or_else(|| fmt("exits", "the campaigns' n_exits overflow u64".into()))?;
         let mut exits = Vec::new();
-        let mut rec = [0u8; 24];
+        // One exit record: six little-endian 4-byte words (two f64 in two words each).
+        let mut rec = [[0u8; 4]; 6];
         for k in 0..n_exits {
-            gz.read_exact(&mut rec)
+            gz.read_exact(rec.as_flattened_mut())
                 .map_err(|e| fmt("exits", format!("record {k} of {n_exits}: {e}")))?;
-            let f64_at = |o: usize| {
-                let mut b = [0u8; 8];
-                b.copy_from_slice(&rec[o..o + 8]);
-                f64::from_le_bytes(b)
-            };
+            let [entry_lo, entry_hi, exit_lo, exit_hi, material, campaign] = rec;
             exits.push(ExitRecord {
-                entry_s: f64_at(0),
-                exit_s: f64_at(8),
-                material: u32_at(&rec, 16),
-                campaign: u32_at(&rec, 20),
+                entry_s: f64_le(entry_lo, entry_hi),
+                exit_s: f64_le(exit_lo, exit_hi),
+                material: u32::from_le_bytes(material),
+                campaign: u32::from_le_bytes(campaign),
             });
         }
         let mut rest = [0u8; 1];
@@ -792,6 +846,19 @@ impl Dataset {
         ds.validate(path)?;
         Ok(ds)
     }
+}
+
+/// The little-endian f64 whose low four bytes are `lo` and high four bytes `hi`.
+fn f64_le(lo: [u8; 4], hi: [u8; 4]) -> f64 {
+    let ([a, b, c, d], [e, f, g, h]) = (lo, hi);
+    f64::from_le_bytes([a, b, c, d, e, f, g, h])
+}
+
+/// Total exit records of `campaigns`, `None` when the sum overflows u64.
+fn n_exits_total(campaigns: &[Campaign]) -> Option<u64> {
+    campaigns
+        .iter()
+        .try_fold(0u64, |sum, c| sum.checked_add(c.n_exits))
 }
 
 /// Eq. 8: `RSD = σ / C̄` of `values`, with the sample standard deviation (`N − 1`).
@@ -997,6 +1064,49 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("exceeds"), "{e}");
+    }
+
+    #[test]
+    fn mesh_whose_cell_count_overflows_is_refused() {
+        // 2^22 cells per axis: nx·ny·nz = 2^66 overflowed usize (a panic in debug builds,
+        // a wrapped count of 0 in release) before the check was done in checked arithmetic.
+        let mut ds = small();
+        ds.mesh.nx = 1 << 22;
+        ds.mesh.ny = 1 << 22;
+        ds.mesh.nz = 1 << 22;
+        let e = Dataset::read_from(&bytes(&ds)[..], Path::new("m.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("mesh") && e.contains("2^24"), "{e}");
+        assert!(ds.validate(Path::new("m")).is_err());
+    }
+
+    #[test]
+    fn exit_counts_whose_sum_overflows_are_refused() {
+        // Two campaigns claiming u64::MAX and 3 exits: the sum overflowed u64 (a panic in
+        // debug builds; in release it wrapped to 2, the records present, and validated).
+        let mut ds = small();
+        let mut c = ds.campaigns[0].clone();
+        c.name.push_str("-b");
+        ds.campaigns.push(c);
+        ds.campaigns[0].n_exits = u64::MAX;
+        ds.campaigns[1].n_exits = 3;
+        let e = Dataset::read_from(&bytes(&ds)[..], Path::new("x.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exits") && e.contains("overflow"), "{e}");
+        assert!(ds.validate(Path::new("x")).is_err());
+    }
+
+    #[test]
+    fn cell_counts_whose_total_overflows_are_refused() {
+        // `CellStats::total` (used by every RSD and `totals`) adds the counts in u32.
+        let mut ds = small();
+        ds.cells[3].count = [u32::MAX, 1];
+        let e = Dataset::read_from(&bytes(&ds)[..], Path::new("c.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cells[3]") && e.contains("overflows"), "{e}");
     }
 
     #[test]

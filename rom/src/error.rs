@@ -25,7 +25,10 @@ pub enum RomError {
         msg: String,
     },
     /// A file written by another format version.
-    #[error("{path}: format version {found}, this derom reads version {expected}")]
+    #[error(
+        "{path}: format version {found}, but this derom reads version {expected}: {}",
+        version_advice(.found, .expected)
+    )]
     Version {
         /// The file.
         path: PathBuf,
@@ -121,5 +124,14 @@ impl RomError {
             path: path.into(),
             err,
         }
+    }
+}
+
+/// What to do about a file of another format version.
+fn version_advice(found: &u32, expected: &u32) -> &'static str {
+    if found > expected {
+        "it was written by a newer derom; read it with that version"
+    } else {
+        "it was written by an older derom; rewrite it (re-ingest a dataset, refit a model)"
     }
 }

@@ -486,6 +486,10 @@ pub const MODEL_MAGIC: &[u8; 8] = b"DEROMMD\n";
 /// Fitted-model format version.
 pub const MODEL_VERSION: u32 = 1;
 
+/// Most decompressed JSON bytes a model file may hold (1 GiB). The cached full-blender
+/// model is about 5 MB compressed.
+pub const MAX_MODEL_JSON_BYTES: u64 = 1 << 30;
+
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RomFile {
@@ -669,11 +673,27 @@ impl Rom {
     /// Load a model saved by [`Rom::save`].
     pub fn load(path: &Path) -> Result<Rom> {
         let f = std::fs::File::open(path).map_err(|e| RomError::io(path, e))?;
-        let mut r = std::io::BufReader::new(f);
+        Self::read_from(std::io::BufReader::new(f), path)
+    }
+
+    /// [`Rom::load`] from any reader; `path` names it in errors. At most
+    /// [`MAX_MODEL_JSON_BYTES`] of decompressed JSON are read, so a corrupt or hostile file
+    /// (a gzip bomb) cannot make the reader allocate more than that bound plus the model it
+    /// describes.
+    #[cfg_attr(
+        not(test),
+        deny(
+            clippy::unwrap_used,
+            clippy::expect_used,
+            clippy::indexing_slicing,
+            clippy::panic
+        )
+    )]
+    pub fn read_from(mut r: impl Read, path: &Path) -> Result<Rom> {
         let mut head = [0u8; 12];
         r.read_exact(&mut head)
             .map_err(|e| RomError::format(path, "magic", e.to_string()))?;
-        if &head[..8] != MODEL_MAGIC {
+        if head.get(..8) != Some(MODEL_MAGIC.as_slice()) {
             return Err(RomError::format(
                 path,
                 "magic",
@@ -688,13 +708,25 @@ impl Rom {
                 expected: MODEL_VERSION,
             });
         }
-        let gz = flate2::read::GzDecoder::new(r);
-        let file: RomFile = serde_json::from_reader(gz)
+        let mut json = Vec::new();
+        flate2::read::GzDecoder::new(r)
+            .take(MAX_MODEL_JSON_BYTES + 1)
+            .read_to_end(&mut json)
+            .map_err(|e| RomError::format(path, "model", e.to_string()))?;
+        if json.len() as u64 > MAX_MODEL_JSON_BYTES {
+            return Err(RomError::format(
+                path,
+                "model",
+                format!("more than {MAX_MODEL_JSON_BYTES} bytes of JSON once decompressed"),
+            ));
+        }
+        let file: RomFile = serde_json::from_slice(&json)
             .map_err(|e| RomError::format(path, "model", e.to_string()))?;
         let bad = |f: &str, m: &str| RomError::format(path, f, m);
         if file.format != "derom-model" {
             return Err(bad("format", "expected \"derom-model\""));
         }
+        file.mesh.check(path)?;
         let n = file.mesh.n_cells();
         if file.pca.len() != 3
             || file.active.iter().any(|&c| c >= n)
@@ -702,13 +734,21 @@ impl Rom {
         {
             return Err(bad("pca/active", "inconsistent with the mesh"));
         }
+        // Reconstruction reads `mean` and `scale` per variable, T² `score_var` per score.
+        for (c, p) in file.pca.iter().enumerate() {
+            p.check()
+                .map_err(|m| RomError::format(path, format!("pca[{c}]"), m))?;
+        }
         let d = file.params.inputs.dims();
         if file.input_lo.len() != d || file.input_hi.len() != d || file.t2_limit.len() != 3 {
             return Err(bad("inputs", "input ranges do not match the input set"));
         }
         let mut groups = Vec::with_capacity(file.groups.len());
         for (c, first, parts) in file.groups {
-            if c >= 3 || parts.dims != d || first + parts.y.len() > file.pca[c].n_components() {
+            let n_components = file.pca.get(c).map(Pca::n_components);
+            let end = first.checked_add(parts.y.len());
+            let inside = matches!((end, n_components), (Some(e), Some(nc)) if e <= nc);
+            if c >= 3 || parts.dims != d || !inside {
                 return Err(bad("groups", "score group outside its component"));
             }
             groups.push(ScoreGroup {
@@ -717,7 +757,31 @@ impl Rom {
                 kriging: OrdinaryKriging::assemble(parts)?,
             });
         }
+        if file
+            .rsd
+            .as_ref()
+            .is_some_and(|r| r.dims != d || r.y.len() != 1)
+        {
+            return Err(bad(
+                "rsd",
+                "the RSD model needs the input set and one output",
+            ));
+        }
         let rsd = file.rsd.map(OrdinaryKriging::assemble).transpose()?;
+        if let Some((pls, cols)) = &file.pls {
+            // `rsd_from_scores` reads score `a` of component `c` for every column, then
+            // `predict_row` the PLS means and coefficients of those columns.
+            let in_scores = cols
+                .iter()
+                .all(|&(c, a)| file.pca.get(c).is_some_and(|p| a < p.n_components()));
+            let shaped = pls.x_mean.len() == cols.len()
+                && pls.coef.nrows() == cols.len()
+                && pls.coef.ncols() == pls.y_mean.len()
+                && !pls.y_mean.is_empty();
+            if !(in_scores && shaped) {
+                return Err(bad("pls", "columns or shapes inconsistent with the scores"));
+            }
+        }
         Ok(Rom {
             params: file.params,
             mesh: file.mesh,
@@ -865,6 +929,69 @@ mod tests {
             "{e}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The bytes of `rom` saved, with its JSON changed by `edit`.
+    fn edited_model(rom: &Rom, edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+        use std::io::Write;
+        let dir = std::env::temp_dir().join(format!("derom-model-edit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("m.drom");
+        rom.save(&p).unwrap();
+        let saved = std::fs::read(&p).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        let mut json = Vec::new();
+        flate2::read::GzDecoder::new(&saved[12..])
+            .read_to_end(&mut json)
+            .unwrap();
+        let mut v: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        edit(&mut v);
+        let mut gz =
+            flate2::write::GzEncoder::new(saved[..12].to_vec(), flate2::Compression::fast());
+        gz.write_all(&serde_json::to_vec(&v).unwrap()).unwrap();
+        gz.finish().unwrap()
+    }
+
+    #[test]
+    fn inconsistent_model_files_are_refused() {
+        let (_, rom) = fitted();
+        assert!(rom.pls.is_some() && rom.rsd.is_some() && !rom.groups.is_empty());
+        let load = |b: Vec<u8>| Rom::read_from(&b[..], Path::new("m.drom"));
+        assert!(load(edited_model(&rom, |_| {})).is_ok());
+        let err = |b: Vec<u8>| load(b).err().map(|e| e.to_string()).unwrap_or_default();
+        // 2^22 cells per axis: the cell count overflowed (a panic in debug builds).
+        let e = err(edited_model(&rom, |v| {
+            for k in ["nx", "ny", "nz"] {
+                v["mesh"][k] = (1u64 << 22).into();
+            }
+        }));
+        assert!(e.contains("mesh") && e.contains("2^24"), "{e}");
+        // A score group starting at usize::MAX: `first + len` overflowed.
+        let e = err(edited_model(&rom, |v| v["groups"][0][1] = u64::MAX.into()));
+        assert!(e.contains("groups"), "{e}");
+        // A PLS column naming a score that does not exist: the model loaded, then
+        // `rsd_from_scores` indexed past the scores.
+        let e = err(edited_model(&rom, |v| {
+            v["pls"][1][0] = serde_json::json!([0, 999]);
+        }));
+        assert!(e.contains("pls"), "{e}");
+        let e = err(edited_model(&rom, |v| {
+            v["pls"][1][0] = serde_json::json!([7, 0]);
+        }));
+        assert!(e.contains("pls"), "{e}");
+        // PCA means shorter than the loadings: reconstruction indexed past them.
+        let e = err(edited_model(&rom, |v| {
+            v["pca"][1]["mean"].as_array_mut().unwrap().pop();
+        }));
+        assert!(e.contains("pca"), "{e}");
+        // An RSD model with two outputs and no saved solution (so it is refitted on load):
+        // it loaded, then `Predictor::rsd` wrote two outputs into a buffer of one.
+        let e = err(edited_model(&rom, |v| {
+            v["rsd"]["solution"] = serde_json::Value::Null;
+            let y0 = v["rsd"]["y"][0].clone();
+            v["rsd"]["y"].as_array_mut().unwrap().push(y0);
+        }));
+        assert!(e.contains("rsd"), "{e}");
     }
 
     #[test]

@@ -170,6 +170,40 @@ impl Pca {
         self.loadings.nrows()
     }
 
+    /// Check a PCA read from a file: vector lengths agree with the loadings (`k` means and
+    /// scales, at least `α` explained fractions, `α` score variances), scales are finite and
+    /// `> 0`, everything else finite. Returns what is wrong.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let (k, a) = (self.n_vars(), self.n_components());
+        if self.mean.len() != k || self.scale.len() != k {
+            return Err(format!(
+                "{} means and {} scales for {k} variables",
+                self.mean.len(),
+                self.scale.len()
+            ));
+        }
+        if self.explained.len() < a || self.score_var.len() != a {
+            return Err(format!(
+                "{} explained fractions and {} score variances for {a} components",
+                self.explained.len(),
+                self.score_var.len()
+            ));
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        let all_finite = finite(&self.mean)
+            && finite(&self.explained)
+            && finite(&self.score_var)
+            && finite(&self.singular_values);
+        if !all_finite || self.scale.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err("non-finite values or scales <= 0".into());
+        }
+        let p = self.loadings.as_ref();
+        if !(0..a).all(|j| (0..k).all(|i| p[(i, j)].is_finite())) {
+            return Err("non-finite loadings".into());
+        }
+        Ok(())
+    }
+
     /// Cumulative explained variance of the kept components.
     pub fn explained_kept(&self) -> f64 {
         self.explained[..self.n_components()].iter().sum()

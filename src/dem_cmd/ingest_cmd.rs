@@ -1,10 +1,11 @@
 //! `derom dem ingest`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use rom::dem::binning;
 use rom::dem::ingest::{self, IngestOptions, Source};
+use sha2::{Digest, Sha256};
 
 /// Arguments of `derom dem ingest`.
 #[derive(clap::Args)]
@@ -65,6 +66,37 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         mask_min_particles: a.mask_min_particles,
         relabel_at_change: a.relabel_at_change,
     };
+    let state = ResumeState::open(&a.output)?;
+    let multi = sources.len() > 1;
+    let checkpoints: Vec<PathBuf> = sources
+        .iter()
+        .map(|s| state.checkpoint(s, &opts))
+        .collect::<anyhow::Result<_>>()?;
+    let resumable: Vec<bool> = checkpoints.iter().map(|c| multi && c.is_file()).collect();
+    if state.interrupted {
+        let names: Vec<&str> = sources
+            .iter()
+            .zip(&resumable)
+            .filter(|(_, &r)| r)
+            .map(|(s, _)| s.manifest.name.as_str())
+            .collect();
+        if names.is_empty() {
+            eprintln!(
+                "derom: an earlier ingest into {} was interrupted before it finished a \
+                 campaign; starting over",
+                a.output.display()
+            );
+        } else {
+            eprintln!(
+                "derom: resuming an interrupted ingest into {}: {} of {} campaigns ({}) from \
+                 its checkpoints, the rest read again",
+                a.output.display(),
+                names.len(),
+                sources.len(),
+                names.join(", ")
+            );
+        }
+    }
     let total: usize = sources.iter().map(|s| s.dump_files.len()).sum();
     let bar = if a.progress {
         let b = indicatif::ProgressBar::new(total as u64);
@@ -78,21 +110,51 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
     } else {
         None
     };
-    let mut on_progress = |p: &ingest::Progress| {
-        if let Some(b) = &bar {
-            b.set_position(p.files_done as u64);
-            b.set_message(format!(
-                "{} t = {:.2} s",
-                sources[p.campaign].manifest.name, p.t_s
-            ));
+    // One campaign at a time: with several, each finished campaign is checkpointed, so an
+    // interrupted ingest resumes after the last finished one; the dataset is their union.
+    let mut parts = Vec::with_capacity(sources.len());
+    let mut report = ingest::IngestReport::default();
+    let mut files_before = 0usize;
+    for ((src, ck), &resume) in sources.iter().zip(&checkpoints).zip(&resumable) {
+        if resume {
+            let ds = rom::Dataset::read(ck).map_err(one_line)?;
+            eprintln!("{}: resumed from {}", src.manifest.name, ck.display());
+            parts.push((ds, ck.clone()));
+        } else {
+            let mut on_progress = |p: &ingest::Progress| {
+                if let Some(b) = &bar {
+                    b.set_position((files_before + p.files_done) as u64);
+                    b.set_message(format!("{} t = {:.2} s", src.manifest.name, p.t_s));
+                }
+            };
+            let result = ingest::ingest(std::slice::from_ref(src), &opts, &mut on_progress);
+            let (ds, rep) = match result {
+                Ok(r) => r,
+                Err(e) => {
+                    if let Some(b) = &bar {
+                        b.finish_and_clear();
+                    }
+                    return Err(one_line(e));
+                }
+            };
+            if multi {
+                ds.write(ck).map_err(one_line)?;
+            }
+            report.campaigns.extend(rep.campaigns);
+            report.warnings.extend(rep.warnings);
+            parts.push((ds, src.manifest_path.clone()));
         }
-    };
-    let result = ingest::ingest(&sources, &opts, &mut on_progress);
+        files_before += src.dump_files.len();
+    }
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let (ds, report) = result.map_err(one_line)?;
+    let ds = match parts.as_slice() {
+        [(one, _)] => one.clone(),
+        _ => rom::Dataset::merge(&opts.name, &parts).map_err(one_line)?,
+    };
     ds.write(&a.output).map_err(one_line)?;
+    state.finish();
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
@@ -128,6 +190,119 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         ds.campaigns.len()
     );
     Ok(())
+}
+
+/// What an ingest into `output` keeps while it runs: the folder `.NAME.ingest/` beside the
+/// output, holding `pid` (the process writing) and, when several campaigns are ingested, one
+/// checkpoint dataset per finished campaign, named by a SHA-256 key of everything that
+/// campaign's binned data depends on (manifest text and path, schedule, the names, sizes and
+/// modification times of its dump, outflow and log files, the binning options and the
+/// dataset format version). A checkpoint whose inputs changed has another key and is not
+/// used. The folder is removed once the dataset is written; a run that is killed leaves it
+/// for the next run, which resumes or says that it starts over.
+struct ResumeState {
+    dir: PathBuf,
+    /// An earlier ingest into this output was interrupted (its process is gone).
+    interrupted: bool,
+}
+
+impl ResumeState {
+    fn open(output: &Path) -> anyhow::Result<ResumeState> {
+        let name = output
+            .file_name()
+            .with_context(|| format!("output {} has no file name", output.display()))?;
+        let parent = output
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        let dir = parent.join(format!(".{}.ingest", name.to_string_lossy()));
+        let pid_file = dir.join("pid");
+        let mut interrupted = false;
+        if dir.is_dir() {
+            let pid = std::fs::read_to_string(&pid_file)
+                .ok()
+                .and_then(|t| t.trim().parse::<u32>().ok());
+            match pid {
+                Some(p) if p != std::process::id() && crate::output::pid_alive(p) => {
+                    anyhow::bail!(
+                        "another derom dem ingest (pid {p}) is writing {}; wait for it, or \
+                         remove {} if it is not an ingest",
+                        output.display(),
+                        dir.display()
+                    )
+                }
+                _ => interrupted = true,
+            }
+        }
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::write(&pid_file, std::process::id().to_string())
+            .with_context(|| format!("cannot write {}", pid_file.display()))?;
+        Ok(ResumeState { dir, interrupted })
+    }
+
+    /// The checkpoint file of `src` ingested with `opts`.
+    fn checkpoint(&self, src: &Source, opts: &IngestOptions) -> anyhow::Result<PathBuf> {
+        let mut h = Sha256::new();
+        h.update(b"derom-ingest-checkpoint-1\0");
+        h.update(rom::dataset::FORMAT_VERSION.to_le_bytes());
+        let manifest = std::fs::read(&src.manifest_path)
+            .with_context(|| format!("cannot read {}", src.manifest_path.display()))?;
+        h.update(&manifest);
+        let canon =
+            std::fs::canonicalize(&src.manifest_path).unwrap_or_else(|_| src.manifest_path.clone());
+        h.update(canon.to_string_lossy().as_bytes());
+        h.update(format!("{:?}", src.schedule).as_bytes());
+        h.update(
+            format!(
+                "{:?} {} {} {}",
+                opts.mesh_dims,
+                opts.rsd_min_particles,
+                opts.mask_min_particles,
+                opts.relabel_at_change
+            )
+            .as_bytes(),
+        );
+        let files = src
+            .dump_files
+            .iter()
+            .chain(&src.outflow)
+            .chain(std::iter::once(&src.log));
+        for f in files {
+            h.update(f.to_string_lossy().as_bytes());
+            if let Ok(m) = std::fs::metadata(f) {
+                let mtime = m
+                    .modified()
+                    .ok()
+                    .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                    .map_or(0, |d| d.as_nanos());
+                h.update(m.len().to_le_bytes());
+                h.update(mtime.to_le_bytes());
+            }
+        }
+        let key: String = h.finalize()[..8]
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        let stem: String = src
+            .manifest
+            .name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        Ok(self.dir.join(format!("{stem}-{key}.drds")))
+    }
+
+    /// The dataset is written: the state is no longer needed.
+    fn finish(self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }
 
 /// A [`rom::RomError`] as one message: its text already names the file and the cause, so the

@@ -29,3 +29,66 @@ pub fn synthetic(
     ds.write(&p).unwrap();
     (Dataset::read(&p).unwrap(), p)
 }
+
+/// `derom ARGS` under a file-size limit of `kib` KiB (`ulimit -f`), with SIGXFSZ ignored so
+/// that a write past the limit fails with `EFBIG` ("File too large") as on a full disk,
+/// instead of killing the process.
+pub fn derom_with_file_limit(kib: u64) -> Command {
+    let mut c = Command::new("bash");
+    c.arg("-c")
+        .arg(format!("ulimit -f {kib}; trap '' XFSZ; exec \"$0\" \"$@\""))
+        .arg(env!("CARGO_BIN_EXE_derom"));
+    c
+}
+
+/// Names in `dir`, sorted.
+pub fn names_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Schedule of the tiny real run in `tests/data/dem` (rpm 0 from 0.1 s, 30 from 0.2 s).
+pub const TINY_SCHEDULE: &str =
+    "t_end_s = 0.45\n[[step]]\nt_s = 0.1\nrpm = 0.0\n[[step]]\nt_s = 0.2\nrpm = 30.0\n";
+
+/// `tests/data/dem`: real output of the tiny LIGGGHTS deck.
+pub fn data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dem")
+}
+
+/// A campaign folder `dir/name` holding copies of the real frames, log and outflow file,
+/// its schedule and its manifest; returns the manifest.
+pub fn campaign(dir: &Path, name: &str) -> PathBuf {
+    let c = dir.join(name);
+    std::fs::create_dir_all(&c).unwrap();
+    for f in [
+        "frame_2000.dump",
+        "frame_4000.dump",
+        "frame_10000.dump",
+        "log.liggghts",
+        "outflow.txt",
+    ] {
+        std::fs::copy(data_dir().join(f), c.join(f)).unwrap();
+    }
+    std::fs::write(c.join("s.toml"), TINY_SCHEDULE).unwrap();
+    let m = c.join("campaign.toml");
+    std::fs::write(
+        &m,
+        format!(
+            "name = \"{name}\"\ngeometry = \"periodic-section\"\ndeck = \"tiny.in\"\n\
+             deck_sha256 = \"00\"\nschedule = \"s.toml\"\ndt_s = 5e-5\n\
+             dump = \"frame_*.dump\"\nlog = \"log.liggghts\"\noutflow = \"outflow.txt\"\n\
+             wall_time_s = 1.0\nseed = 3\nengine_version = \"LIGGGHTS-PUBLIC 3.8.0\"\n\
+             command = \"liggghts -in tiny.in\"\nnotes = \"test\"\n"
+        ),
+    )
+    .unwrap();
+    m
+}

@@ -6,6 +6,16 @@
 //! but counted in [`BinCounts`], so nothing is lost without a trace. Means and variances are
 //! computed in two passes in f64 (mean first, then the mean squared deviation) and stored as
 //! f32; an empty cell has zero mean and variance.
+// Readers of outside data: no panic may be reachable from a file's content.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
 
 use rayon::prelude::*;
 
@@ -94,14 +104,11 @@ pub fn parse_dims(s: &str) -> Result<[usize; 3]> {
         name: "mesh",
         msg: format!("{s:?}: expected NXxNYxNZ, like 6x6x6"),
     };
-    if parts.len() != 3 {
+    let &[nx, ny, nz] = parts.as_slice() else {
         return Err(bad());
-    }
-    let mut d = [0usize; 3];
-    for (k, p) in parts.iter().enumerate() {
-        d[k] = p.trim().parse().map_err(|_| bad())?;
-    }
-    Ok(d)
+    };
+    let dim = |p: &str| p.trim().parse::<usize>().map_err(|_| bad());
+    Ok([dim(nx)?, dim(ny)?, dim(nz)?])
 }
 
 /// What happened to the particles of one frame.
@@ -161,11 +168,16 @@ impl Acc {
             a[1] += b[1];
         }
         for (a, b) in self.s.iter_mut().zip(&o.s) {
-            for k in 0..3 {
-                a[k] += b[k];
-            }
+            add3(a, b);
         }
         self
+    }
+}
+
+/// `a += b` componentwise.
+fn add3(a: &mut [f64; 3], b: &[f64; 3]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += y;
     }
 }
 
@@ -189,11 +201,15 @@ pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
     }
     // Pass 1: counts and velocity sums.
     let pass1 = |acc: &mut Acc, p: &Particle, c: &std::result::Result<Option<usize>, ()>| {
+        // `cell_of` places only types 1 and 2, always in a cell of the mesh.
         if let Ok(Some(c)) = *c {
-            let m = (p.atom_type - 1) as usize;
-            acc.n[c][m] += 1;
-            for k in 0..3 {
-                acc.s[c][k] += p.vel[k];
+            if let (Some(n), Some(s)) = (acc.n.get_mut(c), acc.s.get_mut(c)) {
+                match p.atom_type {
+                    1 => n[0] += 1,
+                    2 => n[1] += 1,
+                    _ => {}
+                }
+                add3(s, &p.vel);
             }
         }
     };
@@ -233,9 +249,11 @@ pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
     let pass2 =
         |acc: &mut Vec<[f64; 3]>, p: &Particle, c: &std::result::Result<Option<usize>, ()>| {
             if let Ok(Some(c)) = *c {
-                for k in 0..3 {
-                    let d = p.vel[k] - mean[c][k];
-                    acc[c][k] += d * d;
+                if let (Some(a), Some(m)) = (acc.get_mut(c), mean.get(c)) {
+                    for ((x, v), mu) in a.iter_mut().zip(&p.vel).zip(m) {
+                        let d = v - mu;
+                        *x += d * d;
+                    }
                 }
             }
         };
@@ -254,9 +272,7 @@ pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
                 || vec![[0.0; 3]; nc],
                 |mut a, b| {
                     for (x, y) in a.iter_mut().zip(&b) {
-                        for k in 0..3 {
-                            x[k] += y[k];
-                        }
+                        add3(x, y);
                     }
                     a
                 },
@@ -268,21 +284,24 @@ pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
         }
         a
     };
-    let cells = (0..nc)
-        .map(|c| {
-            let n = sums.n[c];
+    let cells = sums
+        .n
+        .iter()
+        .zip(&mean)
+        .zip(&dev)
+        .map(|((&n, m), d)| {
             let t = f64::from(n[0] + n[1]);
-            let var = |k: usize| {
+            let var = |x: f64| {
                 if t > 0.0 {
-                    (dev[c][k] / t) as f32
+                    (x / t) as f32
                 } else {
                     0.0
                 }
             };
             CellStats {
                 count: n,
-                mean_u: [mean[c][0] as f32, mean[c][1] as f32, mean[c][2] as f32],
-                var_u: [var(0), var(1), var(2)],
+                mean_u: m.map(|x| x as f32),
+                var_u: d.map(var),
             }
         })
         .collect();

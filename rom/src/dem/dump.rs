@@ -23,6 +23,16 @@
 //! The reader holds one frame at a time. It never trusts a count from the file for an
 //! allocation: at most [`MAX_PREALLOC`] particles are reserved before they are read, and a
 //! line longer than [`MAX_LINE_BYTES`] is refused.
+// Readers of outside data: no panic may be reachable from a file's content.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read};
@@ -94,10 +104,15 @@ struct ColumnMap {
 
 impl ColumnMap {
     fn parse(names: &[&str]) -> std::result::Result<ColumnMap, String> {
-        let mut idx = [usize::MAX; 9];
+        let mut slot = vec![None; names.len()];
         for (k, req) in REQUIRED.iter().enumerate() {
-            match names.iter().position(|n| n == req) {
-                Some(p) => idx[k] = p,
+            // `position` finds a column of `names`, so `get_mut` always finds its slot.
+            match names
+                .iter()
+                .position(|n| n == req)
+                .and_then(|p| slot.get_mut(p))
+            {
+                Some(s) => *s = Some(k),
                 None => {
                     return Err(format!(
                         "ITEM: ATOMS lacks column `{req}` (need {}; found {})",
@@ -106,10 +121,6 @@ impl ColumnMap {
                     ))
                 }
             }
-        }
-        let mut slot = vec![None; names.len()];
-        for (k, &c) in idx.iter().enumerate() {
-            slot[c] = Some(k);
         }
         Ok(ColumnMap {
             slot,
@@ -151,7 +162,12 @@ impl Lines {
     /// Open `path`, decompressing gzip (detected by its magic bytes).
     pub(crate) fn open(path: &Path) -> Result<Lines> {
         let f = File::open(path).map_err(|e| RomError::io(path, e))?;
-        let mut br = BufReader::with_capacity(1 << 16, f);
+        Self::sniff(path, f)
+    }
+
+    /// Lines of `source`, decompressed when it starts with the gzip magic.
+    pub(crate) fn sniff(path: &Path, source: impl Read + Send + 'static) -> Result<Lines> {
+        let mut br = BufReader::with_capacity(1 << 16, source);
         let magic = br.fill_buf().map_err(|e| RomError::io(path, e))?;
         let reader: Box<dyn BufRead + Send> = if magic.starts_with(&[0x1f, 0x8b]) {
             Box::new(BufReader::with_capacity(
@@ -230,6 +246,15 @@ impl DumpReader {
         }
     }
 
+    /// Read dump text, plain or gzip (detected by its magic bytes), from any byte source;
+    /// `name` labels it in errors.
+    pub fn from_source(name: &Path, source: impl Read + Send + 'static) -> Result<DumpReader> {
+        Ok(DumpReader {
+            lines: Lines::sniff(name, source)?,
+            done: false,
+        })
+    }
+
     /// The file this reader reads.
     pub fn path(&self) -> &Path {
         self.lines.path()
@@ -248,13 +273,9 @@ impl DumpReader {
 
     fn expect_item(&mut self, item: &str) -> Result<String> {
         let l = self.expect_line(&format!("`ITEM: {item}`"))?;
-        let rest = l
-            .trim_start()
-            .strip_prefix("ITEM:")
-            .map(str::trim_start)
-            .filter(|r| r.starts_with(item));
-        match rest {
-            Some(r) => Ok(r[item.len()..].trim().to_string()),
+        let rest = l.trim_start().strip_prefix("ITEM:").map(str::trim_start);
+        match rest.and_then(|r| r.strip_prefix(item)) {
+            Some(r) => Ok(r.trim().to_string()),
             None => Err(self
                 .lines
                 .err(format!("expected `ITEM: {item}`, found {:?}", clip(&l)))),
@@ -325,16 +346,21 @@ impl DumpReader {
         let mut lo = [0.0; 3];
         let mut hi = [0.0; 3];
         let mut tilt = [0.0; 3];
-        for k in 0..3 {
+        let axes = lo.iter_mut().zip(hi.iter_mut()).zip(tilt.iter_mut());
+        for (k, ((lo_k, hi_k), tilt_k)) in axes.enumerate() {
             let l = self.expect_line("a box bounds line")?;
             let v: Vec<&str> = l.split_whitespace().collect();
-            let need = if triclinic { 3 } else { 2 };
-            if v.len() != need {
-                return Err(self.lines.err(format!(
-                    "expected {need} numbers (box bounds of axis {k}), found {:?}",
-                    clip(&l)
-                )));
-            }
+            let (a, b, c) = match (v.as_slice(), triclinic) {
+                (&[a, b], false) => (a, b, None),
+                (&[a, b, c], true) => (a, b, Some(c)),
+                _ => {
+                    let need = if triclinic { 3 } else { 2 };
+                    return Err(self.lines.err(format!(
+                        "expected {need} numbers (box bounds of axis {k}), found {:?}",
+                        clip(&l)
+                    )));
+                }
+            };
             let num = |s: &str| -> Result<f64> {
                 s.parse::<f64>()
                     .ok()
@@ -344,10 +370,10 @@ impl DumpReader {
                             .err(format!("box bound {s:?} is not a finite number"))
                     })
             };
-            lo[k] = num(v[0])?;
-            hi[k] = num(v[1])?;
-            if triclinic {
-                tilt[k] = num(v[2])?;
+            *lo_k = num(a)?;
+            *hi_k = num(b)?;
+            if let Some(c) = c {
+                *tilt_k = num(c)?;
             }
         }
         let cols_text = self.expect_item("ATOMS")?;
@@ -395,13 +421,20 @@ impl Iterator for DumpReader {
 }
 
 fn parse_atom(line: &str, map: &ColumnMap) -> std::result::Result<Particle, String> {
-    // Fields of interest by column; the rest is skipped.
-    let mut fields: [&str; 9] = [""; 9];
+    // Fields of interest by column, each with its column name; the rest is skipped.
+    let mut fields: [(&str, &str); 9] = REQUIRED.map(|name| (name, ""));
     let mut n = 0usize;
     for (c, w) in line.split_whitespace().enumerate() {
         n = c + 1;
-        if let Some(&Some(k)) = map.slot.get(c) {
-            fields[k] = w;
+        // `slot` holds indices into `REQUIRED`, the same length as `fields`.
+        if let Some(f) = map
+            .slot
+            .get(c)
+            .copied()
+            .flatten()
+            .and_then(|k| fields.get_mut(k))
+        {
+            f.1 = w;
         }
     }
     if n != map.n_cols {
@@ -410,38 +443,32 @@ fn parse_atom(line: &str, map: &ColumnMap) -> std::result::Result<Particle, Stri
             map.n_cols
         ));
     }
-    let int = |k: usize| -> std::result::Result<u64, String> {
-        let s = fields[k];
+    let int = |(name, s): (&str, &str)| -> std::result::Result<u64, String> {
         s.parse::<u64>().or_else(|_| {
             // Some writers print integers in float form ("12.0"); accept exact ones.
             s.parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite() && *v >= 0.0 && v.fract() == 0.0 && *v < 9.0e15)
                 .map(|v| v as u64)
-                .ok_or_else(|| {
-                    format!(
-                        "column `{}` = {s:?} is not a non-negative integer",
-                        REQUIRED[k]
-                    )
-                })
+                .ok_or_else(|| format!("column `{name}` = {s:?} is not a non-negative integer"))
         })
     };
-    let num = |k: usize| -> std::result::Result<f64, String> {
-        let s = fields[k];
+    let num = |(name, s): (&str, &str)| -> std::result::Result<f64, String> {
         s.parse::<f64>()
             .ok()
             .filter(|v| v.is_finite())
-            .ok_or_else(|| format!("column `{}` = {s:?} is not a finite number", REQUIRED[k]))
+            .ok_or_else(|| format!("column `{name}` = {s:?} is not a finite number"))
     };
-    let atom_type = int(1)?;
+    let [id, ty, x, y, z, vx, vy, vz, radius] = fields;
+    let atom_type = int(ty)?;
     let atom_type =
         u32::try_from(atom_type).map_err(|_| format!("atom type {atom_type} too large"))?;
     Ok(Particle {
-        id: int(0)?,
+        id: int(id)?,
         atom_type,
-        pos: [num(2)?, num(3)?, num(4)?],
-        vel: [num(5)?, num(6)?, num(7)?],
-        radius: num(8)?,
+        pos: [num(x)?, num(y)?, num(z)?],
+        vel: [num(vx)?, num(vy)?, num(vz)?],
+        radius: num(radius)?,
     })
 }
 
@@ -449,11 +476,12 @@ fn clip(s: &str) -> String {
     if s.len() <= 80 {
         s.to_string()
     } else {
-        let mut end = 80;
-        while !s.is_char_boundary(end) {
-            end -= 1;
-        }
-        format!("{}...", &s[..end])
+        // The longest prefix of at most 80 bytes that ends on a character boundary.
+        let head = (0..=80)
+            .rev()
+            .find_map(|end| s.get(..end))
+            .unwrap_or_default();
+        format!("{head}...")
     }
 }
 
@@ -477,10 +505,9 @@ pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
             ));
         }
     }
-    let Some(star) = name.find('*') else {
+    let Some((prefix, suffix)) = name.split_once('*') else {
         return Ok(vec![pattern.to_path_buf()]);
     };
-    let (prefix, suffix) = (&name[..star], &name[star + 1..]);
     if suffix.contains('*') {
         return Err(RomError::format(pattern, "dump", "more than one `*`"));
     }
@@ -515,39 +542,42 @@ pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
 /// Natural order: digit runs compare as numbers (of any length), other text bytewise.
 fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
     use std::cmp::Ordering;
-    let (a, b) = (a.as_bytes(), b.as_bytes());
-    let (mut i, mut j) = (0, 0);
-    while i < a.len() && j < b.len() {
-        if a[i].is_ascii_digit() && b[j].is_ascii_digit() {
-            let si = i;
-            while i < a.len() && a[i].is_ascii_digit() {
-                i += 1;
-            }
-            let sj = j;
-            while j < b.len() && b[j].is_ascii_digit() {
-                j += 1;
-            }
-            let da = trim_zeros(&a[si..i]);
-            let db = trim_zeros(&b[sj..j]);
+    let (mut a, mut b) = (a.as_bytes(), b.as_bytes());
+    while let (Some((&ca, ra)), Some((&cb, rb))) = (a.split_first(), b.split_first()) {
+        if ca.is_ascii_digit() && cb.is_ascii_digit() {
+            let (da, ra) = split_digits(a);
+            let (db, rb) = split_digits(b);
+            let (da, db) = (trim_zeros(da), trim_zeros(db));
             let o = da.len().cmp(&db.len()).then_with(|| da.cmp(db));
             if o != Ordering::Equal {
                 return o;
             }
+            (a, b) = (ra, rb);
         } else {
-            let o = a[i].cmp(&b[j]);
+            let o = ca.cmp(&cb);
             if o != Ordering::Equal {
                 return o;
             }
-            i += 1;
-            j += 1;
+            (a, b) = (ra, rb);
         }
     }
-    (a.len() - i).cmp(&(b.len() - j))
+    a.len().cmp(&b.len())
 }
 
-fn trim_zeros(d: &[u8]) -> &[u8] {
-    let k = d.iter().position(|&c| c != b'0').unwrap_or(d.len());
-    &d[k..]
+/// The leading run of ASCII digits of `s` and the rest.
+fn split_digits(s: &[u8]) -> (&[u8], &[u8]) {
+    let n = s
+        .iter()
+        .position(|c| !c.is_ascii_digit())
+        .unwrap_or(s.len());
+    s.split_at_checked(n).unwrap_or((s, &[]))
+}
+
+fn trim_zeros(mut d: &[u8]) -> &[u8] {
+    while let [b'0', rest @ ..] = d {
+        d = rest;
+    }
+    d
 }
 
 /// Frames of several dump files in sequence, one file open at a time.

@@ -57,6 +57,16 @@
 //! the frame just after it was counted, or four-digit rounding). LIGGGHTS lists a counted
 //! particle until the next neighbour-list build deletes it: such a particle in the frames
 //! after its outflow time is the same particle, not a new one.
+// Readers of outside data: no panic may be reachable from a file's content.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -124,7 +134,7 @@ impl Manifest {
         let m: Manifest = toml::from_str(text).map_err(|e| {
             let line = e
                 .span()
-                .map(|sp| text[..sp.start.min(text.len())].matches('\n').count() + 1);
+                .map(|sp| text.bytes().take(sp.start).filter(|&b| b == b'\n').count() + 1);
             let field = line.map_or_else(|| "manifest".to_string(), |l| format!("line {l}"));
             RomError::format(path, field, e.message().trim().replace('\n', " "))
         })?;
@@ -363,10 +373,10 @@ pub fn ingest(
         let mut run = CampaignRun::new(src, ci32, &ds.mesh)?;
         run.relabel = opts.relabel_at_change.then(Relabel::default);
         for batch in batches(&src.dump_files) {
-            if batch.len() == 1 {
-                let mut r = DumpReader::open(&batch[0])?;
+            if let [only] = batch.as_slice() {
+                let mut r = DumpReader::open(only)?;
                 while let Some(f) = r.next_frame()? {
-                    run.frame(f, &batch[0], &mut ds)?;
+                    run.frame(f, only, &mut ds)?;
                 }
             } else {
                 let parsed: Vec<Result<Vec<Frame>>> = batch
@@ -400,7 +410,7 @@ pub fn ingest(
                 format!(
                     "none of the {} frames lies in the schedule's [{}, {}] s at dt_s = {} s",
                     rep.frames_read,
-                    src.schedule.steps[0].t_s,
+                    src.schedule.steps.first().map_or(f64::NAN, |s| s.t_s),
                     src.schedule.t_end_s,
                     src.manifest.dt_s
                 ),
@@ -480,7 +490,7 @@ fn nominal_step(ds: &Dataset, campaign: u32) -> f64 {
         .filter(|s| s.campaign == campaign)
         .map(|s| s.t_s)
         .collect();
-    let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    let mut d: Vec<f64> = t.iter().zip(t.iter().skip(1)).map(|(a, b)| b - a).collect();
     d.sort_by(f64::total_cmp);
     d.get(d.len() / 2).copied().unwrap_or(0.0)
 }
@@ -489,16 +499,14 @@ fn nominal_step(ds: &Dataset, campaign: u32) -> f64 {
 fn nominal_interval(ds: &Dataset) -> Option<f64> {
     let mut d: Vec<f64> = ds
         .samples
-        .windows(2)
-        .filter(|w| w[0].campaign == w[1].campaign)
-        .map(|w| w[1].t_s - w[0].t_s)
+        .iter()
+        .zip(ds.samples.iter().skip(1))
+        .filter(|(a, b)| a.campaign == b.campaign)
+        .map(|(a, b)| b.t_s - a.t_s)
         .filter(|x| *x > 0.0)
         .collect();
-    if d.is_empty() {
-        return None;
-    }
     d.sort_by(f64::total_cmp);
-    Some(d[d.len() / 2])
+    d.get(d.len() / 2).copied()
 }
 
 /// A warning when the four significant digits of the outflow times are coarser than half
@@ -665,8 +673,13 @@ impl<'a> CampaignRun<'a> {
             match self.alive.remove(&r.id) {
                 Some((ty, entry)) => {
                     self.lingering.insert(r.id);
-                    if ty == 1 || ty == 2 {
-                        count[(ty - 1) as usize] += 1;
+                    let slot = match ty {
+                        1 => Some(&mut count[0]),
+                        2 => Some(&mut count[1]),
+                        _ => None,
+                    };
+                    if let Some(n) = slot {
+                        *n += 1;
                         let exit_s = if r.time_s < entry {
                             self.rep.exits_clamped += 1;
                             entry
@@ -727,7 +740,14 @@ impl<'a> CampaignRun<'a> {
         // Schedule window, with a tolerance of a thousandth of a time step.
         let sched = &self.src.schedule;
         let eps = 1e-3 * m.dt_s;
-        if t < sched.steps[0].t_s - eps {
+        let Some(first_step) = sched.steps.first() else {
+            return Err(RomError::format(
+                &self.src.manifest_path,
+                "schedule",
+                "a schedule needs at least one step",
+            ));
+        };
+        if t < first_step.t_s - eps {
             self.rep.skipped_before += 1;
             return Ok(());
         }
@@ -753,7 +773,9 @@ impl<'a> CampaignRun<'a> {
         }
         let tl = t + eps;
         let k = sched.step_index(tl);
-        let mut since = (t - sched.steps[k].t_s).max(0.0);
+        // `step_index` is an index of the (non-empty) steps.
+        let step_t = sched.steps.get(k).map_or(first_step.t_s, |s| s.t_s);
+        let mut since = (t - step_t).max(0.0);
         if since < eps {
             since = 0.0;
         }
@@ -895,9 +917,15 @@ pub fn outlet_windows(ds: &Dataset, window_s: f64) -> Result<Vec<OutletWindow>> 
             if q <= 0.0 || !q.is_finite() {
                 continue;
             }
+            // q > 0, so the window index `ceil(q) - 1` does not underflow.
             let k = q.ceil() as usize - 1;
-            if k < n_win && (e.material == 1 || e.material == 2) {
-                counts[k][(e.material - 1) as usize] += 1;
+            let slot = counts.get_mut(k).and_then(|c| match e.material {
+                1 => Some(&mut c[0]),
+                2 => Some(&mut c[1]),
+                _ => None,
+            });
+            if let Some(n) = slot {
+                *n += 1;
             }
         }
         for (k, c) in counts.into_iter().enumerate() {
@@ -968,13 +996,18 @@ pub fn outlet_stream_rsd(ds: &Dataset, window_s: f64) -> Result<Vec<StreamRsd>> 
 
 /// Time span `(a, b]` (s) covered by samples `start..end` of one campaign: from the previous
 /// sample of the same campaign (or one sampling interval before the first) to the last.
+/// A bound whose sample does not exist (`start` or `end - 1` past the samples) is NaN.
 pub fn segment_span(ds: &Dataset, start: usize, end: usize) -> (f64, f64) {
-    let s = &ds.samples[start];
-    let a = match start.checked_sub(1).map(|i| &ds.samples[i]) {
+    let Some(s) = ds.samples.get(start) else {
+        return (f64::NAN, f64::NAN);
+    };
+    let a = match start.checked_sub(1).and_then(|i| ds.samples.get(i)) {
         Some(p) if p.campaign == s.campaign => p.t_s,
         _ => s.t_s - ds.sample_interval_s,
     };
-    (a, ds.samples[end.max(start + 1) - 1].t_s)
+    // `start` indexes a sample, so `start + 1` does not overflow.
+    let last = ds.samples.get(end.max(start + 1) - 1);
+    (a, last.map_or(f64::NAN, |l| l.t_s))
 }
 
 /// Residence times of the particles that left during one constant-rpm segment.
@@ -1015,10 +1048,14 @@ pub fn rtd_per_segment(ds: &Dataset) -> Vec<SegmentRtd> {
                 .iter()
                 .filter(|e| e.campaign == seg.campaign && e.exit_s > a && e.exit_s <= b)
             {
-                if e.material == 1 || e.material == 2 {
-                    let m = (e.material - 1) as usize;
-                    n[m] += 1;
-                    sum[m] += e.exit_s - e.entry_s;
+                let m = match e.material {
+                    1 => Some((&mut n[0], &mut sum[0])),
+                    2 => Some((&mut n[1], &mut sum[1])),
+                    _ => None,
+                };
+                if let Some((count, total)) = m {
+                    *count += 1;
+                    *total += e.exit_s - e.entry_s;
                 }
             }
             let mean = |s: f64, k: u64| (k > 0).then(|| s / k as f64);
@@ -1339,5 +1376,20 @@ mod tests {
         let r = stream_rsd_of(&[w([1, 3]), w([3, 1]), w([0, 0])]).unwrap();
         assert!((r - 0.125f64.sqrt() / 0.5).abs() < 1e-12);
         assert!(stream_rsd_of(&[w([1, 1])]).is_none());
+    }
+
+    #[test]
+    fn segment_span_outside_the_samples_is_nan() {
+        let ds = crate::synthetic::dataset(&crate::synthetic::SyntheticSpec::default());
+        let n = ds.n_samples();
+        let (a, b) = segment_span(&ds, n, n + 1);
+        assert!(a.is_nan() && b.is_nan());
+        let (a, b) = segment_span(&ds, 1, n + 5);
+        assert_eq!(a, ds.samples[0].t_s);
+        assert!(b.is_nan());
+        assert_eq!(
+            segment_span(&ds, 1, 3),
+            (ds.samples[0].t_s, ds.samples[2].t_s)
+        );
     }
 }

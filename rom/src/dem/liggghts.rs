@@ -24,6 +24,16 @@
 //! assert!(inc.contains("variable rpm equal 60"));
 //! assert!(inc.contains("run 20000 upto post no"));
 //! ```
+// Readers of outside data: no panic may be reachable from a file's content.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
 
 use std::fmt::Write as _;
 
@@ -56,38 +66,49 @@ pub fn schedule_include(schedule: &Schedule, dt: f64) -> Result<String> {
             msg: format!("must be finite and > 0, got {dt}"),
         });
     }
+    let Some(first) = schedule.steps.first() else {
+        return Err(RomError::InvalidParameter {
+            name: "schedule",
+            msg: "a schedule needs at least one step".into(),
+        });
+    };
     let n = schedule.steps.len();
     let mut bounds = Vec::with_capacity(n + 1);
     for s in &schedule.steps {
         bounds.push(steps_of(s.t_s, dt)?);
     }
-    bounds.push(steps_of(schedule.t_end_s, dt)?);
-    for k in 0..n {
-        if bounds[k + 1] <= bounds[k] {
+    let end_step = steps_of(schedule.t_end_s, dt)?;
+    bounds.push(end_step);
+    // `(start, end)` time step of each schedule step.
+    let spans: Vec<(u64, u64)> = bounds
+        .iter()
+        .copied()
+        .zip(bounds.iter().copied().skip(1))
+        .collect();
+    for (k, &(s0, s1)) in spans.iter().enumerate() {
+        if s1 <= s0 {
             return Err(RomError::InvalidParameter {
                 name: "schedule",
                 msg: format!("step {k} is shorter than one time step of {dt} s"),
             });
         }
     }
+    let start_step = spans.first().map_or(end_step, |s| s.0);
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "# rpm schedule: {n} steps, t = {} .. {} s, dt = {} s (steps {} .. {})",
-        num(schedule.steps[0].t_s),
+        "# rpm schedule: {n} steps, t = {} .. {} s, dt = {} s (steps {start_step} .. {end_step})",
+        num(first.t_s),
         num(schedule.t_end_s),
         num(dt),
-        bounds[0],
-        bounds[n]
     );
-    let _ = writeln!(out, "variable schedule_end_step equal {}", bounds[n]);
-    if bounds[0] > 0 {
+    let _ = writeln!(out, "variable schedule_end_step equal {end_step}");
+    if start_step > 0 {
         let _ = writeln!(out, "# blades at rest until the first step");
         let _ = writeln!(out, "variable rpm equal 0");
-        let _ = writeln!(out, "run {} upto post no", bounds[0]);
+        let _ = writeln!(out, "run {start_step} upto post no");
     }
-    for (k, s) in schedule.steps.iter().enumerate() {
-        let (s0, s1) = (bounds[k], bounds[k + 1]);
+    for (k, (s, &(s0, s1))) in schedule.steps.iter().zip(&spans).enumerate() {
         let next = schedule.steps.get(k + 1);
         match next {
             Some(nx) if s.ramp => {
@@ -190,5 +211,16 @@ mod tests {
         assert_eq!(f.steps.len(), 20);
         assert!((f.steps[1].t_s - 21.0).abs() < 1e-12);
         assert!(schedule_include(&f, 8e-5).is_ok());
+    }
+
+    #[test]
+    fn schedule_without_steps_is_an_error() {
+        // `Schedule::validate` refuses it, but the fields are public.
+        let s = Schedule {
+            t_end_s: 1.0,
+            steps: Vec::new(),
+        };
+        let e = schedule_include(&s, 1e-4).unwrap_err().to_string();
+        assert!(e.contains("at least one step"), "{e}");
     }
 }

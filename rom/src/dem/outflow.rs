@@ -9,6 +9,16 @@
 //! columns, which are ignored. LIGGGHTS prints every number with `%4.4g`, so times carry four
 //! significant digits: 0.01 s resolution below 100 s, 0.1 s up to 1000 s. Only MPI rank 0
 //! writes the file, so a run on several ranks lists only rank 0's particles.
+// Readers of outside data: no panic may be reachable from a file's content.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
 
 use std::path::Path;
 
@@ -34,7 +44,22 @@ pub struct OutflowRecord {
 /// one-rank run). The header line must name the `time` column; a file written without
 /// `writeTime` is refused because its rows cannot be placed in time.
 pub fn read_outflow(path: &Path) -> Result<Vec<OutflowRecord>> {
-    let mut lines = Lines::open(path)?;
+    read_lines(Lines::open(path)?)
+}
+
+/// [`read_outflow`] on any reader; `name` labels it in errors. Lines longer than
+/// [`crate::dem::dump::MAX_LINE_BYTES`] are refused, so memory is bounded by one line plus
+/// the records read.
+pub fn read_outflow_from(
+    name: &Path,
+    reader: Box<dyn std::io::BufRead + Send>,
+) -> Result<Vec<OutflowRecord>> {
+    read_lines(Lines::from_reader(name, reader))
+}
+
+fn read_lines(mut lines: Lines) -> Result<Vec<OutflowRecord>> {
+    let path = lines.path().to_path_buf();
+    let path = path.as_path();
     let mut out = Vec::new();
     let mut have_header = false;
     while let Some(l) = lines.next_line()? {
@@ -74,34 +99,38 @@ pub fn read_outflow(path: &Path) -> Result<Vec<OutflowRecord>> {
 const COLS: [&str; 9] = ["id", "time", "diameter", "x", "y", "z", "u", "v", "w"];
 
 fn parse_row(line: &str) -> std::result::Result<OutflowRecord, String> {
-    let mut v = [0.0f64; 9];
-    let mut id = 0u64;
+    let mut words = line.split_whitespace();
     let mut n = 0;
-    for (k, w) in line.split_whitespace().take(9).enumerate() {
-        n = k + 1;
-        if k == 0 {
-            id = w
-                .parse::<u64>()
-                .map_err(|_| format!("column `id` = {w:?} is not a non-negative integer"))?;
-        } else {
-            v[k] = w
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| format!("column `{}` = {w:?} is not a finite number", COLS[k]))?;
+    let id = match words.next() {
+        Some(w) => {
+            n = 1;
+            w.parse::<u64>()
+                .map_err(|_| format!("column `id` = {w:?} is not a non-negative integer"))?
         }
+        None => 0,
+    };
+    // Columns 1..9 by name; column 0 (`id`) is parsed above.
+    let mut v = [0.0f64; 9];
+    for ((x, name), w) in v.iter_mut().zip(COLS).skip(1).zip(words.by_ref()) {
+        n += 1;
+        *x = w
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("column `{name}` = {w:?} is not a finite number"))?;
     }
     if n < 9 {
         return Err(format!(
             "expected at least 9 columns (id time diameter x y z u v w), found {n}"
         ));
     }
+    let [_, time_s, diameter, x, y, z, u, v, w] = v;
     Ok(OutflowRecord {
         id,
-        time_s: v[1],
-        diameter: v[2],
-        pos: [v[3], v[4], v[5]],
-        vel: [v[6], v[7], v[8]],
+        time_s,
+        diameter,
+        pos: [x, y, z],
+        vel: [u, v, w],
     })
 }
 

@@ -12,6 +12,16 @@
 //! ```
 //! Step `k` holds from `t_s[k]` to `t_s[k+1]` (the last to `t_end_s`). Times must be
 //! strictly increasing and rpm finite and non-negative.
+// Readers of outside data: no panic may be reachable from a file's content.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
 
 use std::path::Path;
 
@@ -37,7 +47,7 @@ impl Schedule {
         let s: Schedule = toml::from_str(text).map_err(|e| {
             let line = e
                 .span()
-                .map(|r| 1 + text[..r.start.min(text.len())].matches('\n').count());
+                .map(|r| 1 + text.bytes().take(r.start).filter(|&b| b == b'\n').count());
             let field = line.map_or_else(|| "schedule".to_string(), |l| format!("line {l}"));
             RomError::format(path, field, e.message().replace('\n', " "))
         })?;
@@ -53,13 +63,14 @@ impl Schedule {
 
     /// Check ordering and values.
     pub fn validate(&self, path: &Path) -> Result<()> {
-        if self.steps.is_empty() {
+        let Some(last) = self.steps.last() else {
             return Err(RomError::format(
                 path,
                 "step",
                 "a schedule needs at least one step",
             ));
-        }
+        };
+        let mut prev: Option<&ScheduleStep> = None;
         for (k, s) in self.steps.iter().enumerate() {
             if !(s.t_s.is_finite() && s.rpm.is_finite() && s.rpm >= 0.0) {
                 return Err(RomError::format(
@@ -68,15 +79,16 @@ impl Schedule {
                     "t_s and rpm must be finite, rpm >= 0",
                 ));
             }
-            if k > 0 && s.t_s <= self.steps[k - 1].t_s {
+            if let Some(p) = prev.filter(|p| s.t_s <= p.t_s) {
                 return Err(RomError::format(
                     path,
                     format!("step[{k}].t_s"),
-                    format!("{} is not after {}", s.t_s, self.steps[k - 1].t_s),
+                    format!("{} is not after {}", s.t_s, p.t_s),
                 ));
             }
+            prev = Some(s);
         }
-        if !(self.t_end_s.is_finite() && self.t_end_s > self.steps[self.steps.len() - 1].t_s) {
+        if !(self.t_end_s.is_finite() && self.t_end_s > last.t_s) {
             return Err(RomError::format(
                 path,
                 "t_end_s",
@@ -91,10 +103,13 @@ impl Schedule {
         self.steps.iter().rposition(|s| s.t_s <= t).unwrap_or(0)
     }
 
-    /// Blade speed at time `t` (rpm), ramps interpolated.
+    /// Blade speed at time `t` (rpm), ramps interpolated; 0 for a schedule without steps
+    /// (which [`Schedule::validate`] refuses).
     pub fn rpm_at(&self, t: f64) -> f64 {
         let k = self.step_index(t);
-        let s = &self.steps[k];
+        let Some(s) = self.steps.get(k) else {
+            return 0.0;
+        };
         match self.steps.get(k + 1) {
             Some(n) if s.ramp => {
                 s.rpm + (n.rpm - s.rpm) * ((t - s.t_s) / (n.t_s - s.t_s)).clamp(0.0, 1.0)
@@ -105,23 +120,20 @@ impl Schedule {
 
     /// `(previous rpm, time since the last change)` at `t`: the change is the start of the
     /// step in force; the previous rpm is the rpm just before it (the first step's own rpm
-    /// for the first step).
+    /// for the first step). `(0, 0)` for a schedule without steps (which
+    /// [`Schedule::validate`] refuses).
     pub fn history_at(&self, t: f64) -> (f64, f64) {
         let k = self.step_index(t);
-        let s = &self.steps[k];
-        let prev = if k == 0 {
-            s.rpm
-        } else {
-            self.rpm_at_end_of(k - 1)
+        let Some(s) = self.steps.get(k) else {
+            return (0.0, 0.0);
+        };
+        let prev = match k.checked_sub(1).and_then(|j| self.steps.get(j)) {
+            // The rpm at the end of step k - 1: the rpm a ramp reaches, else its own.
+            Some(p) if p.ramp => s.rpm,
+            Some(p) => p.rpm,
+            None => s.rpm,
         };
         (prev, (t - s.t_s).max(0.0))
-    }
-
-    fn rpm_at_end_of(&self, k: usize) -> f64 {
-        match (self.steps[k].ramp, self.steps.get(k + 1)) {
-            (true, Some(n)) => n.rpm,
-            _ => self.steps[k].rpm,
-        }
     }
 }
 
@@ -261,5 +273,17 @@ mod tests {
         assert!((s.rpm_at(5.0) - 240.0).abs() < 1e-12);
         let (prev, t) = s.history_at(6.5);
         assert!((prev - 240.0).abs() < 1e-12 && (t - 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn schedule_without_steps_is_refused_and_reads_as_rest() {
+        let s = Schedule {
+            t_end_s: 1.0,
+            steps: Vec::new(),
+        };
+        assert!(s.validate(Path::new("s")).is_err());
+        assert!(s.rpm_at(0.5).abs() < 1e-12);
+        let (prev, t) = s.history_at(0.5);
+        assert!(prev.abs() < 1e-12 && t.abs() < 1e-12);
     }
 }

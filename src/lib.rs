@@ -1,0 +1,7 @@
+//! Library half of the `derom` package: the scenario reader, shared by the `derom` binary,
+//! and the entry points through which every reader of outside data is fuzzed
+//! ([`fuzz`], driven by the targets in `fuzz/` and replayed by `tests/fuzz_replay.rs`).
+#![warn(missing_docs)]
+
+pub mod fuzz;
+pub mod scenario;
