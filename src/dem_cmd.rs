@@ -4,6 +4,7 @@ use clap::Subcommand;
 
 mod geometry_cmd;
 mod ingest_cmd;
+mod levels_cmd;
 
 /// DEM subcommands.
 #[derive(Subcommand)]
@@ -16,6 +17,8 @@ pub enum DemCmd {
     Ingest(ingest_cmd::IngestArgs),
     /// Join datasets on the same mesh into one (each campaign keeps its provenance).
     Merge(MergeArgs),
+    /// Hold-up per constant-rpm segment of a dataset, and whether it settled.
+    Levels(levels_cmd::LevelsArgs),
 }
 
 /// Arguments of `derom dem merge`.
@@ -67,5 +70,6 @@ pub fn run(cmd: DemCmd) -> anyhow::Result<()> {
         DemCmd::Schedule(a) => geometry_cmd::run_schedule(a),
         DemCmd::Ingest(a) => ingest_cmd::run(a),
         DemCmd::Merge(a) => run_merge(a),
+        DemCmd::Levels(a) => levels_cmd::run(a),
     }
 }

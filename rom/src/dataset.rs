@@ -43,6 +43,10 @@ pub const MAGIC: &[u8; 8] = b"DEROMDS\n";
 pub const FORMAT_VERSION: u32 = 1;
 /// Largest JSON header accepted (bytes); a bigger claim is refused before allocating.
 pub const MAX_HEADER_BYTES: u64 = 256 << 20;
+/// Most cell records (samples × cells) accepted: 2^28, 8 GiB in memory. The stored
+/// full-blender dataset holds 1.1e6. Records are read one at a time, so memory grows only
+/// with the records a file really holds, and a decompression bomb stops at this bound.
+pub const MAX_CELL_RECORDS: u64 = 1 << 28;
 /// Default Eq. 8 threshold: cells with more than this many particles enter the RSD.
 pub const DEFAULT_RSD_MIN_PARTICLES: u32 = 30;
 /// Default state-space mask: cells with fewer than this many particles are masked.
@@ -797,6 +801,17 @@ impl Dataset {
                     ),
                 )
             })?;
+        if n_rec as u64 > MAX_CELL_RECORDS {
+            return Err(fmt(
+                "cells",
+                format!(
+                    "{} samples x {} cells = {n_rec} records exceeds the {MAX_CELL_RECORDS}-record \
+                     limit",
+                    h.samples.len(),
+                    h.mesh.n_cells()
+                ),
+            ));
+        }
         let mut cells = Vec::new();
         // One cell record: eight little-endian 4-byte words.
         let mut rec = [[0u8; 4]; 8];
@@ -1079,6 +1094,21 @@ mod tests {
             .to_string();
         assert!(e.contains("mesh") && e.contains("2^24"), "{e}");
         assert!(ds.validate(Path::new("m")).is_err());
+    }
+
+    #[test]
+    fn a_header_claiming_more_than_the_record_limit_is_refused_before_reading_records() {
+        // 2^24 cells x 17 samples = 2^28 + 2^24 records: refused from the header alone.
+        let mut ds = small();
+        ds.mesh.nx = 256;
+        ds.mesh.ny = 256;
+        ds.mesh.nz = 256;
+        let s0 = ds.samples[0].clone();
+        ds.samples = vec![s0; 17];
+        let e = Dataset::read_from(&bytes(&ds)[..], Path::new("big.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("big.drds") && e.contains("record limit"), "{e}");
     }
 
     #[test]

@@ -1,0 +1,168 @@
+//! `derom dem levels DATASET`: hold-up per constant-rpm segment and whether it settled.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+/// Arguments of `derom dem levels`.
+#[derive(clap::Args)]
+pub struct LevelsArgs {
+    /// Dataset (`.drds`).
+    #[arg(value_name = "DATASET.drds")]
+    pub dataset: PathBuf,
+    /// Window of the mean hold-up at the end of each segment (s).
+    #[arg(long, default_value_t = 10.0)]
+    pub mean_window_s: f64,
+    /// Window of the drift at the end of each segment (s): the mean over its last third
+    /// against the mean over its first third (see [`drift`]).
+    #[arg(long, default_value_t = 15.0)]
+    pub drift_window_s: f64,
+    /// A segment is settled when |drift| is at most this (fraction).
+    #[arg(long, default_value_t = 0.02)]
+    pub tolerance: f64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One segment's statistics.
+#[derive(Debug, serde::Serialize)]
+pub struct Level {
+    /// Campaign name.
+    pub campaign: String,
+    /// Blade speed (rpm).
+    pub rpm: f64,
+    /// Duration of the segment (s).
+    pub duration_s: f64,
+    /// Mean particles in the mesh over the last `mean_window_s`.
+    pub holdup_mean: f64,
+    /// Relative drift over the last `drift_window_s` (see [`drift`]); `None` when the
+    /// segment is shorter than the window.
+    pub drift: Option<f64>,
+    /// `|drift| ≤ tolerance`.
+    pub settled: bool,
+    /// Fewest and most outlet-slice cells holding more than the dataset's RSD threshold
+    /// over the last `mean_window_s`.
+    pub outlet_cells_above_threshold: (usize, usize),
+}
+
+/// Drift of the series `h` (one value per sample) over its last `w` samples: the mean of
+/// the last `w/3` samples against the mean of the first `w/3` of the window, relative to
+/// the latter: `(mean_end − mean_start) / mean_start`. At a settled level it is zero up to
+/// the sampling noise; a level still filling or draining shows its trend.
+pub fn drift(h: &[f64], w: usize) -> Option<f64> {
+    let third = w / 3;
+    if third == 0 || h.len() < w {
+        return None;
+    }
+    let win = h.get(h.len() - w..)?;
+    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
+    let (a, b) = (mean(win.get(..third)?), mean(win.get(w - third..)?));
+    (a > 0.0).then(|| (b - a) / a)
+}
+
+/// Statistics of every segment of `ds`.
+pub fn levels(ds: &rom::Dataset, a: &LevelsArgs) -> Vec<Level> {
+    let dt = ds.sample_interval_s;
+    let n_mean = ((a.mean_window_s / dt).round() as usize).max(1);
+    let n_drift = ((a.drift_window_s / dt).round() as usize).max(3);
+    let totals: Vec<f64> = (0..ds.n_samples())
+        .map(|k| {
+            ds.sample_cells(k)
+                .iter()
+                .map(|c| f64::from(c.total()))
+                .sum()
+        })
+        .collect();
+    let m = &ds.mesh;
+    let outlet = m.nx.saturating_sub(1);
+    let thr = ds.rsd_min_particles;
+    ds.segments()
+        .iter()
+        .map(|s| {
+            let h = &totals[s.start..s.end];
+            let tail = &h[h.len().saturating_sub(n_mean)..];
+            let cells: Vec<usize> = (s.end.saturating_sub(n_mean).max(s.start)..s.end)
+                .map(|k| {
+                    let c = ds.sample_cells(k);
+                    (0..m.ny * m.nz)
+                        .filter(|&j| c[outlet * m.ny * m.nz + j].total() > thr)
+                        .count()
+                })
+                .collect();
+            let d = drift(h, n_drift);
+            Level {
+                campaign: ds.campaigns[s.campaign as usize].name.clone(),
+                rpm: s.rpm,
+                duration_s: (s.end - s.start) as f64 * dt,
+                holdup_mean: tail.iter().sum::<f64>() / tail.len().max(1) as f64,
+                drift: d,
+                settled: d.is_some_and(|d| d.abs() <= a.tolerance),
+                outlet_cells_above_threshold: (
+                    cells.iter().copied().min().unwrap_or(0),
+                    cells.iter().copied().max().unwrap_or(0),
+                ),
+            }
+        })
+        .collect()
+}
+
+/// Run `derom dem levels`.
+pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
+    let ds = rom::Dataset::read(&a.dataset)
+        .with_context(|| format!("reading dataset {}", a.dataset.display()))?;
+    let lv = levels(&ds, &a);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&lv)?);
+        return Ok(());
+    }
+    println!(
+        "| campaign | rpm | duration (s) | hold-up (mean of last {} s) | drift over last {} s | settled (±{} %) | outlet cells > {} |",
+        a.mean_window_s,
+        a.drift_window_s,
+        a.tolerance * 100.0,
+        ds.rsd_min_particles
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for l in &lv {
+        println!(
+            "| {} | {:.2} | {:.1} | {:.0} | {} | {} | {}–{} |",
+            l.campaign,
+            l.rpm,
+            l.duration_s,
+            l.holdup_mean,
+            l.drift
+                .map_or("–".into(), |d| format!("{:+.1} %", d * 100.0)),
+            if l.settled { "yes" } else { "no" },
+            l.outlet_cells_above_threshold.0,
+            l.outlet_cells_above_threshold.1
+        );
+    }
+    let settled: Vec<String> = lv
+        .iter()
+        .filter(|l| l.settled)
+        .map(|l| format!("{:.1}", l.rpm))
+        .collect();
+    println!(
+        "\n{} of {} segments settled: {} rpm",
+        settled.len(),
+        lv.len(),
+        settled.join(", ")
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::drift;
+
+    #[test]
+    fn drift_of_a_constant_is_zero_and_of_a_ramp_its_slope() {
+        assert_eq!(drift(&[5.0; 30], 15), Some(0.0));
+        // 1, 2, ..., 30, window 15 (16..=30): first third mean 18, last third mean 28.
+        let ramp: Vec<f64> = (1..=30).map(f64::from).collect();
+        let d = drift(&ramp, 15).unwrap();
+        assert!((d - 10.0 / 18.0).abs() < 1e-12, "{d}");
+        assert_eq!(drift(&ramp[..10], 15), None);
+    }
+}
