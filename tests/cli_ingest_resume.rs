@@ -91,8 +91,7 @@ fn an_interrupted_ingest_of_two_campaigns_resumes_after_the_finished_one() {
             .iter()
             .any(|f| f.starts_with("tiny-a-") && f.ends_with(".drds"))
     });
-    child.kill().unwrap();
-    child.wait().unwrap();
+    common::signal_and_wait(&mut child, "-KILL");
     assert!(
         !out.exists(),
         "a killed ingest left a dataset under the final name"
@@ -137,9 +136,14 @@ fn an_interrupted_ingest_of_one_campaign_says_it_starts_over() {
     let out = out_dir.join("ref.drds");
     let pipe = b.parent().unwrap().join("frame_10000.dump");
     make_pipe(&pipe);
-    let mut child = ingest(&[&b], &out).spawn().unwrap();
+    let mut child = common::sigint_default(&mut ingest(&[&b], &out))
+        .spawn()
+        .unwrap();
     let pid = out_dir.join(".ref.drds.ingest").join("pid");
-    wait_for(&mut child, "resume state", || pid.is_file());
+    let me = child.id().to_string();
+    wait_for(&mut child, "resume state", || {
+        std::fs::read_to_string(&pid).is_ok_and(|p| p == me)
+    });
     // Another ingest into the same output while the first one runs is refused.
     let o = ingest(&[&b], &out).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
@@ -147,12 +151,8 @@ fn an_interrupted_ingest_of_one_campaign_says_it_starts_over() {
     assert!(err.contains("another derom dem ingest"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     // SIGINT: the default action ends the process where it stands.
-    let st = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
-    child.wait().unwrap();
+    let status = common::signal_and_wait(&mut child, "-INT");
+    assert!(!status.success());
     assert!(!out.exists());
 
     restore(&pipe);

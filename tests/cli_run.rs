@@ -2,6 +2,8 @@
 //! run on the stored full-blender DEM data whose report must satisfy conservation laws and
 //! Little's law.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -215,15 +217,14 @@ fn interrupted_run_keeps_the_earlier_result(signal: &str) {
         "long",
         "t_end_s = 5.0\n[pbm]\nmesh = [24, 24, 24]\nintegrator = { kind = \"backward_euler\" }\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n[reports]\nfields = { every_s = 0.5 }\n",
     );
-    let mut child = derom()
-        .current_dir(dir.path())
+    let mut cmd = derom();
+    cmd.current_dir(dir.path())
         .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
         .args(["run", "--no-plots"])
         .arg(&long)
         .arg("-o")
-        .arg(&out)
-        .spawn()
-        .unwrap();
+        .arg(&out);
+    let mut child = common::sigint_default(&mut cmd).spawn().unwrap();
     let tmp_prefix = ".res.tmp-";
     let t0 = std::time::Instant::now();
     while !listing(dir.path())
@@ -238,12 +239,7 @@ fn interrupted_run_keeps_the_earlier_result(signal: &str) {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     std::thread::sleep(std::time::Duration::from_millis(300));
-    let st = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
-    let status = child.wait().unwrap();
+    let status = common::signal_and_wait(&mut child, signal);
     assert!(!status.success(), "the run was not interrupted");
     assert_eq!(std::fs::read(out.join("report.json")).unwrap(), before);
     assert_eq!(
@@ -282,7 +278,7 @@ fn a_run_that_fills_the_disk_fails_in_one_line_and_keeps_the_earlier_result() {
     let before_names = listing(&out);
     // Files limited to 4 KiB: a VTK frame (8 KiB) or the time series (7 KiB) outgrows it,
     // as on a full disk.
-    let o = common_limit(4)
+    let o = common::derom_with_file_limit(4)
         .current_dir(dir.path())
         .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
         .args(["run", "--json", "--no-plots"])
@@ -305,15 +301,6 @@ fn a_run_that_fills_the_disk_fails_in_one_line_and_keeps_the_earlier_result() {
     // With room again, the same run succeeds.
     let o = run_in(dir.path(), &sc, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-}
-
-/// `derom` under a file-size limit (see `tests/common`).
-fn common_limit(kib: u64) -> Command {
-    let mut c = Command::new("bash");
-    c.arg("-c")
-        .arg(format!("ulimit -f {kib}; trap '' XFSZ; exec \"$0\" \"$@\""))
-        .arg(env!("CARGO_BIN_EXE_derom"));
-    c
 }
 
 #[test]

@@ -236,7 +236,10 @@ impl ResumeState {
         }
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
-        std::fs::write(&pid_file, std::process::id().to_string())
+        // Written whole and renamed into place: a concurrent reader never sees it empty.
+        let tmp = dir.join(format!("pid.tmp-{}", std::process::id()));
+        std::fs::write(&tmp, std::process::id().to_string())
+            .and_then(|()| std::fs::rename(&tmp, &pid_file))
             .with_context(|| format!("cannot write {}", pid_file.display()))?;
         Ok(ResumeState { dir, interrupted })
     }

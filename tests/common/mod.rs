@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, Command, ExitStatus};
 
 use rom::synthetic::{dataset, SyntheticSpec};
 use rom::Dataset;
@@ -91,4 +91,41 @@ pub fn campaign(dir: &Path, name: &str) -> PathBuf {
     )
     .unwrap();
     m
+}
+
+/// `cmd` with SIGINT at its default action in the child. A shell without job control starts
+/// background commands with SIGINT ignored, and an ignored signal stays ignored across
+/// `exec`, so a test that interrupts its child must reset it to test anything.
+pub fn sigint_default(cmd: &mut Command) -> &mut Command {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: `signal` is async-signal-safe, and the closure runs in the child between
+    // fork and exec, touching nothing else.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        })
+    }
+}
+
+/// Send `signal` (`-INT`, `-KILL`, ...) to `child` and wait for it at most 60 s; a child
+/// that outlives that is killed and the test fails.
+pub fn signal_and_wait(child: &mut Child, signal: &str) -> ExitStatus {
+    let st = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success(), "kill {signal} failed");
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if t0.elapsed() > std::time::Duration::from_secs(60) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the child did not stop within 60 s of kill {signal}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
 }
