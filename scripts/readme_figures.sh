@@ -7,9 +7,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
-D=target/release/derom
 OUT=out/figures
 mkdir -p "$OUT"
+# A copy of the binary, so that a rebuild elsewhere cannot change it midway.
+cp "${CARGO_TARGET_DIR:-target}/release/derom" "$OUT/derom"
+D=$OUT/derom
 PAT=${1:-.}
 
 fig() {
