@@ -111,11 +111,16 @@ pub fn sigint_default(cmd: &mut Command) -> &mut Command {
 /// Send `signal` (`-INT`, `-KILL`, ...) to `child` and wait for it at most 60 s; a child
 /// that outlives that is killed and the test fails.
 pub fn signal_and_wait(child: &mut Child, signal: &str) -> ExitStatus {
-    let st = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success(), "kill {signal} failed");
+    let sig = match signal {
+        "-INT" => libc::SIGINT,
+        "-KILL" => libc::SIGKILL,
+        "-TERM" => libc::SIGTERM,
+        other => panic!("unknown signal {other}"),
+    };
+    let pid = libc::pid_t::try_from(child.id()).unwrap();
+    // SAFETY: kill(2) with a pid this test spawned and has not yet reaped.
+    let rc = unsafe { libc::kill(pid, sig) };
+    assert_eq!(rc, 0, "kill {signal} failed");
     let t0 = std::time::Instant::now();
     loop {
         if let Some(s) = child.try_wait().unwrap() {
