@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use common::{campaign, data_dir, derom};
+use common::{campaign, data_dir, derom, names_in};
 
 /// Replace `file` by a named pipe nobody writes: a reader opening it blocks.
 fn make_pipe(file: &Path) {
@@ -48,18 +48,6 @@ fn wait_for(child: &mut Child, what: &str, cond: impl Fn() -> bool) {
     }
 }
 
-fn files_in(dir: &Path) -> Vec<String> {
-    let Ok(rd) = std::fs::read_dir(dir) else {
-        return Vec::new();
-    };
-    let mut v: Vec<String> = rd
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
-
 fn read(p: &Path) -> rom::Dataset {
     rom::Dataset::read(p).unwrap()
 }
@@ -76,7 +64,7 @@ fn an_interrupted_ingest_of_two_campaigns_resumes_after_the_finished_one() {
     std::fs::create_dir_all(reference.parent().unwrap()).unwrap();
     let o = ingest(&[&a, &b], &reference).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(files_in(reference.parent().unwrap()) == ["out.drds"]);
+    assert!(names_in(reference.parent().unwrap()) == ["out.drds"]);
 
     // Interrupted while reading the second campaign (SIGKILL: no clean-up of its own).
     let out_dir = tmp.path().join("work");
@@ -87,7 +75,7 @@ fn an_interrupted_ingest_of_two_campaigns_resumes_after_the_finished_one() {
     let state = out_dir.join(".out.drds.ingest");
     let mut child = ingest(&[&a, &b], &out).spawn().unwrap();
     wait_for(&mut child, "checkpoint of tiny-a", || {
-        files_in(&state)
+        names_in(&state)
             .iter()
             .any(|f| f.starts_with("tiny-a-") && f.ends_with(".drds"))
     });
@@ -97,9 +85,9 @@ fn an_interrupted_ingest_of_two_campaigns_resumes_after_the_finished_one() {
         "a killed ingest left a dataset under the final name"
     );
     assert!(
-        files_in(&out_dir).iter().all(|f| f.starts_with('.')),
+        names_in(&out_dir).iter().all(|f| f.starts_with('.')),
         "{:?}",
-        files_in(&out_dir)
+        names_in(&out_dir)
     );
 
     // The rerun says it resumes, reads only the second campaign again, and writes the
@@ -117,7 +105,7 @@ fn an_interrupted_ingest_of_two_campaigns_resumes_after_the_finished_one() {
     assert_eq!(got.cells, want.cells);
     assert_eq!(got.exits, want.exits);
     assert_eq!(
-        files_in(&out_dir),
+        names_in(&out_dir),
         ["out.drds"],
         "the resume state is removed"
     );
@@ -167,5 +155,5 @@ fn an_interrupted_ingest_of_one_campaign_says_it_starts_over() {
     assert_eq!(got.samples, want.samples);
     assert_eq!(got.cells, want.cells);
     assert_eq!(got.exits, want.exits);
-    assert_eq!(files_in(&out_dir), ["ref.drds"]);
+    assert_eq!(names_in(&out_dir), ["ref.drds"]);
 }

@@ -77,11 +77,10 @@ fn malformed_dataset_exits_2_with_one_line_naming_the_file() {
     assert_eq!(out.status.code(), Some(2));
 }
 
-#[test]
-fn a_full_disk_while_saving_a_model_or_merging_keeps_the_earlier_file() {
-    let dir = tempfile::tempdir().unwrap();
-    let ds = common::synthetic(dir.path(), (2, 4, 4), 15).1;
-    let model = dir.path().join("m.drom");
+/// A small synthetic dataset in `dir` and a model fitted to it by `derom fit` (paper inputs).
+fn fitted_model(dir: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let ds = common::synthetic(dir, (2, 4, 4), 15).1;
+    let model = dir.join("m.drom");
     let o = derom()
         .args(["fit", "--inputs", "paper", "-o"])
         .arg(&model)
@@ -89,6 +88,13 @@ fn a_full_disk_while_saving_a_model_or_merging_keeps_the_earlier_file() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    (ds, model)
+}
+
+#[test]
+fn a_full_disk_while_saving_a_model_or_merging_keeps_the_earlier_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ds, model) = fitted_model(dir.path());
     let before = std::fs::read(&model).unwrap();
     assert!(
         before.len() > 8 * 1024,
@@ -165,15 +171,7 @@ fn a_full_disk_while_saving_a_model_or_merging_keeps_the_earlier_file() {
 #[test]
 fn files_of_another_format_version_name_both_versions() {
     let dir = tempfile::tempdir().unwrap();
-    let ds = common::synthetic(dir.path(), (2, 4, 4), 15).1;
-    let model = dir.path().join("m.drom");
-    let o = derom()
-        .args(["fit", "--inputs", "paper", "-o"])
-        .arg(&model)
-        .arg(&ds)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (ds, model) = fitted_model(dir.path());
     // The version is the little-endian u32 after the 8-byte magic, in both formats.
     let bump = |p: &std::path::Path, v: u32| {
         let mut b = std::fs::read(p).unwrap();
