@@ -16,11 +16,7 @@ use common::campaign;
 const LIMIT_KIB: u64 = 96 * 1024;
 
 fn derom_limited() -> Command {
-    let mut c = Command::new("bash");
-    c.arg("-c")
-        .arg(format!("ulimit -v {LIMIT_KIB}; exec \"$0\" \"$@\""))
-        .arg(env!("CARGO_BIN_EXE_derom"));
-    c
+    common::derom_after(&format!("ulimit -v {LIMIT_KIB}"))
 }
 
 fn ingest_fails_with(manifest: &Path, out: &Path, needle: &str) {

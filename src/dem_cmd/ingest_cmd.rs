@@ -149,9 +149,11 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let ds = match parts.as_slice() {
-        [(one, _)] => one.clone(),
-        _ => rom::Dataset::merge(&opts.name, &parts).map_err(one_line)?,
+    let ds = if parts.len() == 1 {
+        // One campaign: its dataset is the result (no copy through a merge).
+        parts.swap_remove(0).0
+    } else {
+        rom::Dataset::merge(&opts.name, &parts).map_err(one_line)?
     };
     ds.write(&a.output).map_err(one_line)?;
     state.finish();

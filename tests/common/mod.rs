@@ -30,15 +30,21 @@ pub fn synthetic(
     (Dataset::read(&p).unwrap(), p)
 }
 
+/// `derom ARGS` run by bash after the shell commands `setup` (limits, traps), which apply
+/// to derom through `exec`.
+pub fn derom_after(setup: &str) -> Command {
+    let mut c = Command::new("bash");
+    c.arg("-c")
+        .arg(format!("{setup}; exec \"$0\" \"$@\""))
+        .arg(env!("CARGO_BIN_EXE_derom"));
+    c
+}
+
 /// `derom ARGS` under a file-size limit of `kib` KiB (`ulimit -f`), with SIGXFSZ ignored so
 /// that a write past the limit fails with `EFBIG` ("File too large") as on a full disk,
 /// instead of killing the process.
 pub fn derom_with_file_limit(kib: u64) -> Command {
-    let mut c = Command::new("bash");
-    c.arg("-c")
-        .arg(format!("ulimit -f {kib}; trap '' XFSZ; exec \"$0\" \"$@\""))
-        .arg(env!("CARGO_BIN_EXE_derom"));
-    c
+    derom_after(&format!("ulimit -f {kib}; trap '' XFSZ"))
 }
 
 /// Names in `dir`, sorted.
