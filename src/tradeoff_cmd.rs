@@ -81,6 +81,34 @@ pub struct TradeoffArgs {
     /// Print one machine-readable JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// How the Kriging nugget ratio is chosen: `leave-one-out` (default) or `variogram`
+    /// (the least-squares fit's, as before the leave-one-out rule), to compare the two.
+    #[arg(long, value_enum, default_value = "leave-one-out")]
+    pub nugget: NuggetArg,
+    /// Candidate variogram families, comma-separated (default: the Kriging default,
+    /// spherical and exponential).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub families: Vec<FamilyArg>,
+}
+
+/// `--nugget` of `derom tradeoff`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum NuggetArg {
+    /// Leave-one-out cross-validation on the training set.
+    LeaveOneOut,
+    /// The least-squares variogram fit.
+    Variogram,
+}
+
+/// `--families` of `derom tradeoff`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FamilyArg {
+    /// Spherical.
+    Spherical,
+    /// Exponential.
+    Exponential,
+    /// Gaussian.
+    Gaussian,
 }
 
 /// PMSE of one quantity in both forms.
@@ -241,7 +269,22 @@ fn measure(
     } else {
         0.0
     };
-    let params = opts.params(inputs);
+    let mut params = opts.params(inputs);
+    params.kriging.nugget = match a.nugget {
+        NuggetArg::LeaveOneOut => rom::kriging::NuggetRule::LeaveOneOut,
+        NuggetArg::Variogram => rom::kriging::NuggetRule::Variogram,
+    };
+    if !a.families.is_empty() {
+        params.kriging.models = a
+            .families
+            .iter()
+            .map(|f| match f {
+                FamilyArg::Spherical => rom::kriging::variogram::Model::Spherical,
+                FamilyArg::Exponential => rom::kriging::variogram::Model::Exponential,
+                FamilyArg::Gaussian => rom::kriging::variogram::Model::Gaussian,
+            })
+            .collect();
+    }
     let t0 = Instant::now();
     let rom = params.fit(ds, None)?;
     let fit_time_s = t0.elapsed().as_secs_f64();

@@ -19,7 +19,12 @@
 //! semivariogram of a group of scores: by default the scores of one velocity component
 //! ([`Grouping::PerComponent`]), or each score alone ([`Grouping::PerScore`]). Sharing the
 //! correlation within a component means one factorisation per component instead of one per
-//! score, which is what makes a fit plus 10-fold cross-validation take seconds.
+//! score, which is what makes a fit plus 10-fold cross-validation take seconds. Under the
+//! default leave-one-out nugget rule ([`crate::kriging::NuggetRule`]) the three components
+//! of [`Grouping::PerComponent`] share one family and one set of ranges (fitted to the
+//! semivariogram pooled over all their scores) and each component gets its own nugget ratio,
+//! chosen from one eigendecomposition by the smoothing-aware leave-one-out error of its
+//! scores ([`loo_smoothing_shifts`], [`crate::kriging::loo`]).
 //!
 //! **Out of range.** An rpm outside the fitted range is refused ([`RomError::OutOfRange`])
 //! unless `allow_extrapolation` is set; a time since change past the longest fitted one is
@@ -35,7 +40,8 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{Component, Dataset, Mesh};
 use crate::error::{Result, RomError};
 use crate::field::{FieldStatus, Query, VelocityField};
-use crate::kriging::{KrigingParams, KrigingParts, OrdinaryKriging, Workspace};
+use crate::kriging::loo::LooShifts;
+use crate::kriging::{KrigingParams, KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
 use crate::pca::{Pca, PcaParams};
 use crate::pls::{Pls, PlsParams};
 use crate::savgol::SavGol;
@@ -277,6 +283,91 @@ pub fn smooth_within_segments(
     Ok(())
 }
 
+/// Smoothing-aware leave-one-out shifts of training scores, for choosing the Kriging
+/// nugget ([`crate::kriging::loo`]). `raw[c]` holds the PCA transform of component `c`'s
+/// *unsmoothed* training state (rows × scores, rows in the order of `rows`); the result
+/// holds, per component, for every row `i`, how the smoothed scores of the rows of its
+/// segment move when the segment is smoothed again without row `i`:
+/// `δ_j⁽ⁱ⁾ = (W⁽⁻ⁱ⁾ t_raw)_j − (W t_raw)_j` (the Savitzky–Golay weights sum to one, so the
+/// PCA mean cancels and scores can be smoothed like the fields).
+///
+/// Only the rows whose window held `i` move (any other keeps its window and weights).
+/// Their new windows lie within `window + 1` rows of `i`, so each `W⁽⁻ⁱ⁾` is computed on
+/// the part of the segment within `2 window + 1` rows of `i` (a window near the segment's
+/// ends is then still taken against the same end); the weights depend on the times only
+/// and serve every component.
+pub fn loo_smoothing_shifts(
+    ds: &Dataset,
+    rows: &[usize],
+    sg: &SavGol,
+    raw: &[Mat<f64>],
+) -> Result<Vec<LooShifts>> {
+    let seg = ds.segment_of_sample();
+    let w = sg.window;
+    let mut out: Vec<LooShifts> = raw
+        .iter()
+        .map(|t| LooShifts {
+            n_out: t.ncols(),
+            ..LooShifts::default()
+        })
+        .collect();
+    let apply = |t: &Mat<f64>, weights: &(usize, Vec<f64>), orig: &dyn Fn(usize) -> usize, c| {
+        weights
+            .1
+            .iter()
+            .enumerate()
+            .map(|(j, wj)| wj * t[(orig(weights.0 + j), c)])
+            .sum::<f64>()
+    };
+    let mut start = 0;
+    while start < rows.len() {
+        let mut end = start + 1;
+        while end < rows.len() && seg[rows[end]] == seg[rows[start]] {
+            end += 1;
+        }
+        let times: Vec<f64> = rows[start..end]
+            .iter()
+            .map(|&r| ds.samples[r].t_s)
+            .collect();
+        let full = sg.weights(&times)?;
+        for i in start..end {
+            // Rows whose window held i.
+            let moved: Vec<usize> = (i.saturating_sub(w).max(start)..(i + w + 1).min(end))
+                .filter(|&r| {
+                    let (first, wr) = &full[r - start];
+                    (start + first..start + first + wr.len()).contains(&i)
+                })
+                .filter(|&r| r != i)
+                .collect();
+            if moved.is_empty() {
+                continue;
+            }
+            let lo = i.saturating_sub(2 * w + 1).max(start);
+            let hi = (i + 2 * w + 2).min(end);
+            let kept: Vec<usize> = (lo..hi).filter(|&r| r != i).collect();
+            let t: Vec<f64> = kept.iter().map(|&r| times[r - start]).collect();
+            let local = sg.weights(&t)?;
+            for &r in &moved {
+                let pos = kept.partition_point(|&q| q < r);
+                for (sh, tc) in out.iter_mut().zip(raw) {
+                    let delta: Vec<f64> = (0..tc.ncols())
+                        .map(|c| {
+                            apply(tc, &local[pos], &|q| kept[q], c)
+                                - apply(tc, &full[r - start], &|q| start + q, c)
+                        })
+                        .collect();
+                    if delta.iter().any(|v| *v != 0.0) {
+                        sh.pairs.push((i as u32, r as u32));
+                        sh.delta.extend(delta);
+                    }
+                }
+            }
+        }
+        start = end;
+    }
+    Ok(out)
+}
+
 /// Active cells of the training rows (see the module docs).
 pub fn active_cells(ds: &Dataset, rows: &[usize], mask_min: u32, fraction: f64) -> Vec<usize> {
     let n = ds.n_cells();
@@ -381,11 +472,41 @@ impl RomParams {
             .collect::<Result<_>>()?;
         let d = self.inputs.dims();
         let x = inputs_of(ds, rows, self.inputs);
-        let mut jobs: Vec<(usize, usize, usize)> = Vec::new();
-        for (c, t) in scores.iter().enumerate() {
-            match self.grouping {
-                Grouping::PerComponent => jobs.push((c, 0, t.ncols())),
-                Grouping::PerScore => jobs.extend((0..t.ncols()).map(|a| (c, a, 1))),
+        // The smoothed scores' leave-one-out shifts, for the nugget choice (the RSD is not
+        // smoothed and needs none).
+        let shifts: Vec<Option<LooShifts>> = match (&self.savgol, self.kriging.nugget) {
+            (Some(sg), NuggetRule::LeaveOneOut) if !self.kriging.zero_nugget => {
+                let unsmoothed = RomParams {
+                    savgol: None,
+                    ..self.clone()
+                };
+                let raw = training_state(ds, rows, &unsmoothed)?;
+                let t: Vec<Mat<f64>> = pca
+                    .iter()
+                    .zip(&raw.z)
+                    .map(|(p, z)| p.transform(z.as_ref()))
+                    .collect::<Result<_>>()?;
+                loo_smoothing_shifts(ds, rows, sg, &t)?
+                    .into_iter()
+                    .map(Some)
+                    .collect()
+            }
+            _ => vec![None; scores.len()],
+        };
+        // Fitting units: groups of scores `(component, first, count)` fitted together by
+        // [`OrdinaryKriging::fit_groups`] (one shared correlation under the leave-one-out
+        // nugget rule).
+        let mut jobs: Vec<Vec<(usize, usize, usize)>> = Vec::new();
+        match self.grouping {
+            Grouping::PerComponent => jobs.push(
+                (0..scores.len())
+                    .map(|c| (c, 0, scores[c].ncols()))
+                    .collect(),
+            ),
+            Grouping::PerScore => {
+                for (c, t) in scores.iter().enumerate() {
+                    jobs.extend((0..t.ncols()).map(|a| vec![(c, a, 1)]));
+                }
             }
         }
         let rsd_min = self.rsd_min_particles.unwrap_or(ds.rsd_min_particles);
@@ -396,17 +517,39 @@ impl RomParams {
         let (groups, rsd) = rayon::join(
             || {
                 jobs.par_iter()
-                    .map(|&(c, first, n)| {
-                        let ys: Vec<Vec<f64>> = (first..first + n)
-                            .map(|a| (0..rows.len()).map(|i| scores[c][(i, a)]).collect())
+                    .map(|unit| {
+                        let ys: Vec<Vec<Vec<f64>>> = unit
+                            .iter()
+                            .map(|&(c, first, n)| {
+                                (first..first + n)
+                                    .map(|a| (0..rows.len()).map(|i| scores[c][(i, a)]).collect())
+                                    .collect()
+                            })
                             .collect();
-                        Ok(ScoreGroup {
-                            comp: c,
-                            first,
-                            kriging: OrdinaryKriging::fit(&x, d, &ys, &self.kriging)?,
-                        })
+                        let sh: Vec<Option<LooShifts>> = unit
+                            .iter()
+                            .map(|&(c, first, n)| {
+                                shifts[c].as_ref().map(|s| s.select(first..first + n))
+                            })
+                            .collect();
+                        let parts: Vec<(&[Vec<f64>], Option<&LooShifts>)> = ys
+                            .iter()
+                            .zip(&sh)
+                            .map(|(y, s)| (y.as_slice(), s.as_ref()))
+                            .collect();
+                        let fitted = OrdinaryKriging::fit_groups(&x, d, &parts, &self.kriging)?;
+                        Ok(unit
+                            .iter()
+                            .zip(fitted)
+                            .map(|(&(c, first, _), kriging)| ScoreGroup {
+                                comp: c,
+                                first,
+                                kriging,
+                            })
+                            .collect::<Vec<_>>())
                     })
                     .collect::<Result<Vec<_>>>()
+                    .map(|v| v.into_iter().flatten().collect::<Vec<_>>())
             },
             || -> Result<Option<OrdinaryKriging>> {
                 if rsd_rows.len() < 3 {

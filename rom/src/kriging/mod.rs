@@ -17,7 +17,7 @@
 //! `σ²(x_k) = c [1 − r'K⁻¹r + (1 − 1'K⁻¹r)² / 1'K⁻¹1]`, zero at the data for `η = 0` and
 //! growing to `c (1 + 1/1'K⁻¹1)` far from them.
 //!
-//! **Nugget.** The nugget ratio `η = c₀/c` from the fitted variogram enters `K`'s diagonal
+//! **Nugget.** The nugget ratio `η = c₀/c` enters `K`'s diagonal
 //! only: the nugget is treated as measurement noise (DEM cell averages are noisy), so the
 //! estimate is smooth and does not reproduce a noisy sample exactly (nugget-filtered
 //! Kriging); with `η = 0` the data are interpolated. Samples 0.1 s apart make `ρ` nearly
@@ -25,6 +25,29 @@
 //! error it allows is of order `η` relative to the sill) and, if the Cholesky factorisation
 //! still fails, raised tenfold up to `1e-2`; the value used is recorded
 //! ([`OrdinaryKriging::nugget_ratio`]). Beyond that a [`RomError::Singular`] is returned.
+//!
+//! **Choice of the nugget** ([`NuggetRule`]). By default `η` is the minimiser of the
+//! leave-one-out squared error of the outputs on the training set ([`loo`], closed form from
+//! one eigendecomposition of the correlation matrix, with the left-out sample's value also
+//! taken out of its neighbours' Savitzky–Golay smoothing), the family and ranges coming
+//! from the least-squares variogram fit. The least-squares `c₀/c` ([`NuggetRule::Variogram`],
+//! the rule before, still selectable) extrapolates the binned semivariogram to zero lag and
+//! on the DEM data comes out two to three orders of magnitude above the ratio with the
+//! smallest held-out error (full blender, 600 samples: 2.6–4 against 0.001–0.01), smoothing
+//! the surfaces far too much: 10-fold PMSE of u_x/u_y/u_z 48.7/52.8/76.2 % against
+//! 35.6/39.9/59.7 % with the leave-one-out ratio.
+//!
+//! **Families.** The default candidates are the spherical and exponential models
+//! ([`DEFAULT_MODELS`]); the Gaussian model stays available in [`KrigingParams::models`].
+//! It is left out of the default because its least-squares fit to the DEM semivariograms
+//! puts the time-since-change range at the search's upper bound (ρ_gau ≈ 1 − 0.05 Δ² across
+//! the whole scaled time axis, so the surface is flat where the transients are), and its
+//! analytic correlation makes `R` numerically singular for long ranges, where the nugget
+//! then decides everything (M. L. Stein, *Interpolation of Spatial Data*, 1999, §1.7 and
+//! §3.7, on the implausible smoothness of the Gaussian model). With leave-one-out nuggets,
+//! offering it raised the 10-fold PMSE of u_y/u_z on the full blender's subsample from
+//! 39.9/59.7 % to 48.8/72.7 % (the least-squares fit picks it); on periodic-case2 it is
+//! slightly better (u_y 23.8 % against 25.3 %).
 //!
 //! **Process variance.** Each output's sill is its maximum-likelihood estimate given the
 //! correlation, `c = (f − μ1)' K⁻¹ (f − μ1) / N`. A constant output has `α = 0`, `c = 0`,
@@ -37,6 +60,7 @@
 //! # References
 //! Seed paper Eqs. 1–5; N. Cressie, *Statistics for Spatial Data* (1993), §3.2.
 
+pub mod loo;
 pub mod variogram;
 
 use faer::linalg::solvers::{Llt, Solve};
@@ -44,6 +68,8 @@ use faer::{Mat, Side};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, RomError};
+use loo::{LooShifts, Spectrum};
+use rayon::prelude::*;
 use variogram::{EmpiricalParams, Fitted, Model};
 
 /// Smallest nugget ratio used (jitter floor).
@@ -51,10 +77,31 @@ pub const MIN_NUGGET_RATIO: f64 = 1e-8;
 /// Largest nugget ratio the jitter escalation goes to before giving up.
 pub const MAX_JITTER_RATIO: f64 = 1e-2;
 
+/// How the nugget ratio `η` (and the family, among several candidates) is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NuggetRule {
+    /// The least-squares fit to the empirical semivariogram gives family, ranges and
+    /// `η = c₀ / c` (the lowest weighted residual among the candidate families wins).
+    Variogram,
+    /// Family and ranges from the least-squares fit (pooled over the groups fitted
+    /// together, see [`OrdinaryKriging::fit_groups`]); for each group, the `η` that
+    /// minimises the (smoothing-aware) leave-one-out squared error of its outputs ([`loo`]).
+    /// One eigendecomposition of the correlation matrix per fit.
+    LeaveOneOut,
+}
+
+impl NuggetRule {
+    /// What model files written before the rule existed used.
+    fn legacy() -> NuggetRule {
+        NuggetRule::Variogram
+    }
+}
+
 /// Kriging settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KrigingParams {
-    /// Candidate variogram families; the best least-squares fit wins.
+    /// Candidate variogram families (see [`NuggetRule`] for how one is chosen).
     pub models: Vec<Model>,
     /// Empirical semivariogram settings.
     pub empirical: EmpiricalParams,
@@ -62,18 +109,26 @@ pub struct KrigingParams {
     pub min_nugget_ratio: f64,
     /// Force a zero fitted nugget (only the floor remains): exact interpolation.
     pub zero_nugget: bool,
+    /// Choice of the nugget ratio and family (absent in older files: [`NuggetRule::Variogram`],
+    /// what they were fitted with).
+    #[serde(default = "NuggetRule::legacy")]
+    pub nugget: NuggetRule,
 }
 
 impl Default for KrigingParams {
     fn default() -> Self {
         KrigingParams {
-            models: Model::ALL.to_vec(),
+            models: DEFAULT_MODELS.to_vec(),
             empirical: EmpiricalParams::default(),
             min_nugget_ratio: MIN_NUGGET_RATIO,
             zero_nugget: false,
+            nugget: NuggetRule::LeaveOneOut,
         }
     }
 }
+
+/// Default candidate families.
+pub const DEFAULT_MODELS: [Model; 2] = [Model::Spherical, Model::Exponential];
 
 /// Affine scaling of inputs to `[0, 1]` by the training range (a constant input keeps span 1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -188,8 +243,46 @@ pub struct KrigingParts {
 impl OrdinaryKriging {
     /// Fit to raw inputs `x` (`n × d`, row-major) and outputs `ys` (each of length `n`): fit
     /// the input scaling, the pooled variogram (outputs divided by their standard
-    /// deviations), then factor `K`.
+    /// deviations), choose the nugget ratio ([`NuggetRule`]), then factor `K`. The outputs
+    /// are taken as unsmoothed (plain leave-one-out residuals).
     pub fn fit(x: &[f64], d: usize, ys: &[Vec<f64>], p: &KrigingParams) -> Result<OrdinaryKriging> {
+        Self::fit_with_shifts(x, d, ys, p, None)
+    }
+
+    /// [`fit`](Self::fit) for outputs that were smoothed: `shifts` tells how they move when
+    /// one sample is left out (see [`loo`]); used by [`NuggetRule::LeaveOneOut`] only.
+    pub fn fit_with_shifts(
+        x: &[f64],
+        d: usize,
+        ys: &[Vec<f64>],
+        p: &KrigingParams,
+        shifts: Option<&LooShifts>,
+    ) -> Result<OrdinaryKriging> {
+        let mut v = Self::fit_groups(x, d, &[(ys, shifts)], p)?;
+        v.pop().ok_or(RomError::InvalidParameter {
+            name: "kriging outputs",
+            msg: "no group fitted".into(),
+        })
+    }
+
+    /// One model per group of outputs over the same inputs `x` (each group: its outputs and
+    /// their leave-one-out shifts, if smoothed).
+    ///
+    /// With [`NuggetRule::Variogram`] every group gets its own least-squares variogram fit,
+    /// as [`fit`](Self::fit). With [`NuggetRule::LeaveOneOut`] the groups share one
+    /// correlation model, family and ranges fitted by least squares to the semivariogram
+    /// pooled over the (variance-normalised) outputs of all groups, and each group gets
+    /// its own nugget ratio, the minimiser of its leave-one-out error ([`loo`]). One
+    /// eigendecomposition of the shared correlation matrix then serves every group: the
+    /// velocity components' correlation ranges fitted apart differ by a few per cent (full
+    /// blender subsample: rpm ranges 0.100–0.107), while a decomposition per group would
+    /// triple the cost of the fit.
+    pub fn fit_groups(
+        x: &[f64],
+        d: usize,
+        groups: &[(&[Vec<f64>], Option<&LooShifts>)],
+        p: &KrigingParams,
+    ) -> Result<Vec<OrdinaryKriging>> {
         if d == 0 || x.len() % d != 0 {
             return Err(RomError::InvalidParameter {
                 name: "kriging inputs",
@@ -210,7 +303,7 @@ impl OrdinaryKriging {
                 index: i,
             });
         }
-        for y in ys {
+        for y in groups.iter().flat_map(|g| g.0.iter()) {
             if y.len() != n {
                 return Err(RomError::DimensionMismatch {
                     what: "Kriging outputs",
@@ -230,43 +323,97 @@ impl OrdinaryKriging {
         for row in xs.chunks_exact_mut(d) {
             scaler.apply(row);
         }
-        let normalised: Vec<Vec<f64>> = ys
+        let normalised: Vec<Vec<Vec<f64>>> = groups
             .iter()
-            .filter_map(|y| {
-                let m = y.iter().sum::<f64>() / n as f64;
-                let v = y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n as f64;
-                (v > 1e-300).then(|| y.iter().map(|yi| (yi - m) / v.sqrt()).collect())
+            .map(|(ys, _)| {
+                ys.iter()
+                    .filter_map(|y| {
+                        let m = y.iter().sum::<f64>() / n as f64;
+                        let v = y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n as f64;
+                        (v > 1e-300).then(|| y.iter().map(|yi| (yi - m) / v.sqrt()).collect())
+                    })
+                    .collect()
             })
             .collect();
-        let emp = variogram::empirical(&xs, d, &normalised, &p.empirical);
-        let mut vg = match (normalised.is_empty(), variogram::fit(&emp, &p.models)) {
-            (false, Some(f)) if f.sill > 0.0 => f,
-            // Flat variogram (constant outputs, or no distinct inputs): a documented fallback
-            // correlation; the outputs' ML sills come out zero or the nugget dominates.
-            _ => Fitted {
-                model: Model::Gaussian,
-                ranges: vec![0.2; d],
-                nugget: if normalised.is_empty() { 0.0 } else { 1.0 },
-                sill: 1.0,
-                wsse: 0.0,
-            },
+        let least_squares = |outputs: &[Vec<f64>]| -> Option<Fitted> {
+            let emp = variogram::empirical(&xs, d, outputs, &p.empirical);
+            variogram::fit(&emp, &p.models)
         };
-        if p.zero_nugget {
-            vg.nugget = 0.0;
-        }
-        Self::assemble(KrigingParts {
-            dims: d,
-            scaler,
-            x: xs,
-            y: ys.to_vec(),
-            nugget_ratio: vg.nugget_ratio().max(p.min_nugget_ratio),
-            variogram: vg,
-            solution: None,
-        })
+        // Flat variogram (constant outputs, or no distinct inputs): a documented fallback
+        // correlation; the outputs' ML sills come out zero or the nugget dominates.
+        let flat = |constant: bool| Fitted {
+            model: Model::Gaussian,
+            ranges: vec![0.2; d],
+            nugget: if constant { 0.0 } else { 1.0 },
+            sill: 1.0,
+            wsse: 0.0,
+        };
+        let build = |ys: &[Vec<f64>], mut vg: Fitted, rho: Option<&Mat<f64>>| {
+            if p.zero_nugget {
+                vg.nugget = 0.0;
+            }
+            Self::assemble_with(
+                KrigingParts {
+                    dims: d,
+                    scaler: scaler.clone(),
+                    x: xs.clone(),
+                    y: ys.to_vec(),
+                    nugget_ratio: vg.nugget_ratio().max(p.min_nugget_ratio),
+                    variogram: vg,
+                    solution: None,
+                },
+                rho,
+            )
+        };
+        let shared = match p.nugget {
+            NuggetRule::LeaveOneOut if !p.zero_nugget => {
+                let pooled: Vec<Vec<f64>> = normalised.iter().flatten().cloned().collect();
+                least_squares(&pooled).filter(|f| f.sill > 0.0)
+            }
+            _ => None,
+        };
+        let Some(shared) = shared else {
+            // Every group on its own least-squares fit.
+            return groups
+                .par_iter()
+                .zip(normalised.par_iter())
+                .map(|((ys, _), nz)| {
+                    let vg = match (nz.is_empty(), least_squares(nz)) {
+                        (false, Some(f)) if f.sill > 0.0 => f,
+                        _ => flat(nz.is_empty()),
+                    };
+                    build(ys, vg, None)
+                })
+                .collect();
+        };
+        let axes = axes_of(&xs, d);
+        let rho = correlation_matrix(&axes, &shared, n, 0.0);
+        let spectrum = Spectrum::new(&rho)?;
+        groups
+            .par_iter()
+            .zip(normalised.par_iter())
+            .map(|((ys, shifts), nz)| {
+                if nz.is_empty() {
+                    return build(ys, flat(true), None);
+                }
+                let mut vg = shared.clone();
+                let (eta, cv) = spectrum.criterion(ys, *shifts)?.best();
+                if cv.is_finite() {
+                    vg.nugget = eta * vg.sill;
+                }
+                build(ys, vg, Some(&rho))
+            })
+            .collect()
     }
 
     /// Rebuild from saved parts: with a saved solution, without factorising `K`.
     pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
+        Self::assemble_with(parts, None)
+    }
+
+    /// [`assemble`](Self::assemble), given the correlation matrix of the parts' variogram
+    /// at their inputs when it is at hand (the lower triangle is read).
+    fn assemble_with(parts: KrigingParts, rho: Option<&Mat<f64>>) -> Result<OrdinaryKriging> {
         let KrigingParts {
             dims,
             scaler,
@@ -277,17 +424,7 @@ impl OrdinaryKriging {
             solution,
         } = parts;
         let n = x.len() / dims.max(1);
-        let axes: Vec<Axis> = (0..dims)
-            .map(|k| {
-                let mut values: Vec<f64> = (0..n).map(|i| x[i * dims + k]).collect();
-                values.sort_by(f64::total_cmp);
-                values.dedup_by(|a, b| (*a - *b).abs() <= 0.0);
-                let index = (0..n)
-                    .map(|i| values.partition_point(|v| *v < x[i * dims + k]) as u32)
-                    .collect();
-                Axis { values, index }
-            })
-            .collect();
+        let axes = axes_of(&x, dims);
         if let Some(sol) = solution {
             let n_out = y.len();
             if sol.k1.len() != n
@@ -317,7 +454,10 @@ impl OrdinaryKriging {
                 axes,
             });
         }
-        let (llt, eta) = factor(&axes, &variogram, n, nugget_ratio)?;
+        let (llt, eta) = match rho {
+            Some(r) => factor_matrix(r, nugget_ratio)?,
+            None => factor(&axes, &variogram, n, nugget_ratio)?,
+        };
         let ones = Mat::from_fn(n, 1, |_, _| 1.0);
         let k1m = llt.solve(&ones);
         let k1: Vec<f64> = (0..n).map(|i| k1m[(i, 0)]).collect();
@@ -531,6 +671,59 @@ impl OrdinaryKriging {
     }
 }
 
+/// The distinct values of every input dimension of the scaled inputs `x` (`n × dims`).
+fn axes_of(x: &[f64], dims: usize) -> Vec<Axis> {
+    let n = x.len() / dims.max(1);
+    (0..dims)
+        .map(|k| {
+            let mut values: Vec<f64> = (0..n).map(|i| x[i * dims + k]).collect();
+            values.sort_by(f64::total_cmp);
+            values.dedup_by(|a, b| (*a - *b).abs() <= 0.0);
+            let index = (0..n)
+                .map(|i| values.partition_point(|v| *v < x[i * dims + k]) as u32)
+                .collect();
+            Axis { values, index }
+        })
+        .collect()
+}
+
+/// The lower triangle of `ρ(x_i − x_j) + η δ_ij` for the `n` training points (zeros
+/// above), from per-axis tables of `ρ_m` between distinct values: `Σ_d n_d² / 2` kernel
+/// evaluations instead of `N² d`.
+fn correlation_matrix(axes: &[Axis], variogram: &Fitted, n: usize, eta: f64) -> Mat<f64> {
+    let tables: Vec<Vec<f64>> = axes
+        .iter()
+        .enumerate()
+        .map(|(k, ax)| {
+            let m = ax.values.len();
+            let a = variogram.ranges[k];
+            let mut t = vec![0.0; m * m];
+            for p in 0..m {
+                t[p * m + p] = variogram.model.rho(0.0);
+                for q in 0..p {
+                    let v = variogram.model.rho((ax.values[p] - ax.values[q]).abs() / a);
+                    t[p * m + q] = v;
+                    t[q * m + p] = v;
+                }
+            }
+            t
+        })
+        .collect();
+    // The lower triangle only (what the Cholesky and eigen solvers read).
+    let mut out = Mat::<f64>::zeros(n, n);
+    for j in 0..n {
+        for i in j..n {
+            let mut r = 1.0;
+            for (ax, tab) in axes.iter().zip(&tables) {
+                let m = ax.values.len();
+                r *= tab[ax.index[i] as usize * m + ax.index[j] as usize];
+            }
+            out[(i, j)] = if i == j { r + eta } else { r };
+        }
+    }
+    out
+}
+
 /// Assemble `K` (plus the nugget ratio on the diagonal) from the per-axis correlation
 /// tables and factor it, raising the ratio tenfold from `nugget_ratio` (floored at
 /// [`MIN_NUGGET_RATIO`]) up to [`MAX_JITTER_RATIO`] until the Cholesky factor is finite and
@@ -541,37 +734,18 @@ fn factor(
     n: usize,
     nugget_ratio: f64,
 ) -> Result<(Llt<f64>, f64)> {
+    factor_matrix(&correlation_matrix(axes, variogram, n, 0.0), nugget_ratio)
+}
+
+/// [`factor`] from the correlation matrix `rho` (lower triangle).
+fn factor_matrix(rho: &Mat<f64>, nugget_ratio: f64) -> Result<(Llt<f64>, f64)> {
+    let n = rho.nrows();
     let mut eta = nugget_ratio.max(0.0);
-    // Per-axis tables of ρ_m between distinct values: K_ij is then a product of table
-    // look-ups, Σ_d n_d² kernel evaluations instead of N² · d.
-    let tables: Vec<Vec<f64>> = axes
-        .iter()
-        .enumerate()
-        .map(|(k, ax)| {
-            let m = ax.values.len();
-            let a = variogram.ranges[k];
-            (0..m * m)
-                .map(|ab| {
-                    variogram
-                        .model
-                        .rho((ax.values[ab / m] - ax.values[ab % m]).abs() / a)
-                })
-                .collect()
-        })
-        .collect();
     let llt = loop {
-        let kmat = Mat::from_fn(n, n, |i, j| {
-            let mut r = 1.0;
-            for (ax, tab) in axes.iter().zip(&tables) {
-                let m = ax.values.len();
-                r *= tab[ax.index[i] as usize * m + ax.index[j] as usize];
-            }
-            if i == j {
-                r + eta
-            } else {
-                r
-            }
-        });
+        let mut kmat = rho.clone();
+        for i in 0..n {
+            kmat[(i, i)] += eta;
+        }
         match kmat.llt(Side::Lower) {
             Ok(l)
                 if l.L()
@@ -713,6 +887,52 @@ mod tests {
             last = v[0];
         }
         assert!(last > 0.5 * ok.sills()[0]);
+    }
+
+    #[test]
+    fn params_without_a_nugget_rule_read_as_the_variogram_rule() {
+        // Model files written before the rule existed carry no `nugget` field.
+        let mut v = serde_json::to_value(KrigingParams::default()).unwrap();
+        v.as_object_mut().unwrap().remove("nugget");
+        let p: KrigingParams = serde_json::from_value(v).unwrap();
+        assert_eq!(p.nugget, NuggetRule::Variogram);
+        assert_eq!(KrigingParams::default().nugget, NuggetRule::LeaveOneOut);
+    }
+
+    #[test]
+    fn leave_one_out_nugget_is_small_for_smooth_data_and_large_for_noise() {
+        // A smooth function is best interpolated (η → 0); independent noise is best
+        // predicted by its mean (η → ∞, the top of the search).
+        let (x, y) = design(80, 5);
+        let ok = OrdinaryKriging::fit(&x, 2, &[y], &KrigingParams::default()).unwrap();
+        assert!(
+            ok.nugget_ratio() < 1e-2,
+            "smooth: η = {}",
+            ok.nugget_ratio()
+        );
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let noise: Vec<f64> = (0..80).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let ok = OrdinaryKriging::fit(&x, 2, &[noise], &KrigingParams::default()).unwrap();
+        assert!(ok.nugget_ratio() > 1.0, "noise: η = {}", ok.nugget_ratio());
+    }
+
+    #[test]
+    fn groups_share_the_correlation_and_get_their_own_nugget() {
+        let (x, y) = design(60, 6);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+        let noisy: Vec<f64> = y.iter().map(|v| v + rng.gen_range(-0.5..0.5)).collect();
+        let a = [y];
+        let b = [noisy];
+        let fits = OrdinaryKriging::fit_groups(
+            &x,
+            2,
+            &[(&a[..], None), (&b[..], None)],
+            &KrigingParams::default(),
+        )
+        .unwrap();
+        assert_eq!(fits[0].variogram().ranges, fits[1].variogram().ranges);
+        assert_eq!(fits[0].variogram().model, fits[1].variogram().model);
+        assert!(fits[0].nugget_ratio() < fits[1].nugget_ratio());
     }
 
     #[test]

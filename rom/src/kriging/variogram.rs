@@ -208,10 +208,20 @@ pub fn empirical(x: &[f64], dims: usize, outputs: &[Vec<f64>], p: &EmpiricalPara
             .map(|&(i, j)| (x[i * dims + d] - x[j * dims + d]).abs())
             .filter(|l| *l > zero_tol)
             .collect();
-        lags.sort_by(f64::total_cmp);
-        let e: Vec<f64> = (1..p.n_bins)
-            .filter_map(|q| lags.get(q * lags.len() / p.n_bins).copied())
-            .collect();
+        // The order statistics at the quantile positions, found by successive selection
+        // (each in the part above the previous one): the values a full sort would give, in
+        // O(pairs) instead of O(pairs log pairs).
+        let mut e: Vec<f64> = Vec::with_capacity(p.n_bins.saturating_sub(1));
+        let mut done = 0usize;
+        for q in 1..p.n_bins {
+            let k = q * lags.len() / p.n_bins;
+            if k >= lags.len() {
+                break;
+            }
+            let (_, v, _) = lags[done..].select_nth_unstable_by(k - done, f64::total_cmp);
+            e.push(*v);
+            done = k;
+        }
         edges.push(e);
     }
     let per = p.n_bins + 1;
@@ -264,13 +274,18 @@ pub fn empirical(x: &[f64], dims: usize, outputs: &[Vec<f64>], p: &EmpiricalPara
 /// Fit every model in `models` to `emp` and return the best (lowest weighted residual).
 /// `None` when the semivariogram has no bins (fewer than two distinct inputs).
 pub fn fit(emp: &Empirical, models: &[Model]) -> Option<Fitted> {
-    if emp.gamma.is_empty() || models.is_empty() {
-        return None;
-    }
-    models
-        .iter()
-        .map(|&m| fit_model(emp, m))
+    fit_each(emp, models)
+        .into_iter()
         .min_by(|a, b| a.wsse.total_cmp(&b.wsse))
+}
+
+/// The least-squares fit of every model in `models` to `emp`, in that order (empty when
+/// the semivariogram has no bins).
+pub fn fit_each(emp: &Empirical, models: &[Model]) -> Vec<Fitted> {
+    if emp.gamma.is_empty() {
+        return Vec::new();
+    }
+    models.iter().map(|&m| fit_model(emp, m)).collect()
 }
 
 /// Weighted least squares for `(c₀, c)` given the correlation of every bin.
