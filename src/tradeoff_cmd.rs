@@ -89,6 +89,10 @@ pub struct TradeoffArgs {
     /// spherical and exponential).
     #[arg(long, value_enum, value_delimiter = ',')]
     pub families: Vec<FamilyArg>,
+    /// Most training samples the leave-one-out nugget criterion is evaluated on (larger
+    /// training sets are thinned to an evenly strided subset for the criterion only).
+    #[arg(long, default_value_t = rom::kriging::LOO_MAX_SAMPLES)]
+    pub loo_max_samples: usize,
 }
 
 /// `--nugget` of `derom tradeoff`.
@@ -270,6 +274,7 @@ fn measure(
         0.0
     };
     let mut params = opts.params(inputs);
+    params.kriging.loo_max_samples = a.loo_max_samples;
     params.kriging.nugget = match a.nugget {
         NuggetArg::LeaveOneOut => rom::kriging::NuggetRule::LeaveOneOut,
         NuggetArg::Variogram => rom::kriging::NuggetRule::Variogram,

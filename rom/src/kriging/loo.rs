@@ -105,6 +105,31 @@ impl LooShifts {
             delta,
         }
     }
+
+    /// The shifts within the training subset `rows` (sorted, each below `n`) of `n`
+    /// samples, renumbered by position in `rows`: the pairs with both samples in it.
+    pub fn restrict(&self, rows: &[usize], n: usize) -> LooShifts {
+        let mut pos = vec![u32::MAX; n];
+        for (k, &r) in rows.iter().enumerate() {
+            if let Some(p) = pos.get_mut(r) {
+                *p = k as u32;
+            }
+        }
+        let at = |i: u32| pos.get(i as usize).copied().unwrap_or(u32::MAX);
+        let m = self.n_out;
+        let mut out = LooShifts {
+            n_out: m,
+            ..LooShifts::default()
+        };
+        for (&(i, j), d) in self.pairs.iter().zip(self.delta.chunks_exact(m.max(1))) {
+            let (a, b) = (at(i), at(j));
+            if a != u32::MAX && b != u32::MAX {
+                out.pairs.push((a, b));
+                out.delta.extend_from_slice(&d[..m]);
+            }
+        }
+        out
+    }
 }
 
 /// The eigendecomposition `R = V Λ V'` of a correlation matrix, shared by the criteria of
@@ -412,6 +437,20 @@ mod tests {
             .map(|(i, t)| (6.0 * t).sin() + 0.2 * ((i * 13) % 7) as f64 / 7.0)
             .collect();
         (x, y)
+    }
+
+    #[test]
+    fn restricted_shifts_keep_the_pairs_inside_the_subset_renumbered() {
+        let s = LooShifts {
+            n_out: 2,
+            pairs: vec![(0, 1), (0, 2), (2, 0), (2, 4), (3, 4)],
+            delta: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0],
+        };
+        let r = s.restrict(&[0, 2, 4], 5);
+        assert_eq!(r.n_out, 2);
+        assert_eq!(r.pairs, vec![(0, 1), (1, 0), (1, 2)]);
+        assert_eq!(r.delta, vec![3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
+        assert_eq!(s.restrict(&[0, 1, 2, 3, 4], 5), s);
     }
 
     #[test]

@@ -113,6 +113,34 @@ pub struct KrigingParams {
     /// what they were fitted with).
     #[serde(default = "NuggetRule::legacy")]
     pub nugget: NuggetRule,
+    /// Most training samples the leave-one-out nugget criterion is evaluated on; a larger
+    /// training set is thinned to an evenly strided subset for the criterion only (see
+    /// [`loo_subset`]), and the model itself is fitted to every sample.
+    #[serde(default = "default_loo_max_samples")]
+    pub loo_max_samples: usize,
+}
+
+/// Default of [`KrigingParams::loo_max_samples`].
+pub const LOO_MAX_SAMPLES: usize = 1_000;
+
+fn default_loo_max_samples() -> usize {
+    LOO_MAX_SAMPLES
+}
+
+/// The rows the leave-one-out criterion is evaluated on when a fit has `n` samples: all of
+/// them up to `max` (at least 3), otherwise every `⌈n / max⌉`-th row from the first.
+///
+/// **Why.** The criterion needs one eigendecomposition of the `n × n` correlation matrix,
+/// about `9 n³` flops: 0.1 s at `n` = 600 but minutes at the full blender's 8,009 samples,
+/// where one Cholesky factorisation of the fit takes seconds. The nugget ratio is the
+/// noise-to-signal ratio of the outputs in the units of the fitted correlation, which a
+/// strided subset (the rows are in time order within segments) estimates from the same
+/// segments and levels. Rows of the subset that are farther apart than the smoothing window
+/// do not leak into each other's smoothed values; the shifts of those that do are kept
+/// ([`loo::LooShifts::restrict`]).
+pub fn loo_subset(n: usize, max: usize) -> Option<Vec<usize>> {
+    let max = max.max(3);
+    (n > max).then(|| (0..n).step_by(n.div_ceil(max)).collect())
 }
 
 impl Default for KrigingParams {
@@ -123,6 +151,7 @@ impl Default for KrigingParams {
             min_nugget_ratio: MIN_NUGGET_RATIO,
             zero_nugget: false,
             nugget: NuggetRule::LeaveOneOut,
+            loo_max_samples: LOO_MAX_SAMPLES,
         }
     }
 }
@@ -388,7 +417,13 @@ impl OrdinaryKriging {
         };
         let axes = axes_of(&xs, d);
         let rho = correlation_matrix(&axes, &shared, n, 0.0);
-        let spectrum = Spectrum::new(&rho)?;
+        let subset = loo_subset(n, p.loo_max_samples);
+        let spectrum = match &subset {
+            None => Spectrum::new(&rho)?,
+            Some(rows) => Spectrum::new(&Mat::from_fn(rows.len(), rows.len(), |a, b| {
+                rho[(rows[a], rows[b])]
+            }))?,
+        };
         groups
             .par_iter()
             .zip(normalised.par_iter())
@@ -397,7 +432,17 @@ impl OrdinaryKriging {
                     return build(ys, flat(true), None);
                 }
                 let mut vg = shared.clone();
-                let (eta, cv) = spectrum.criterion(ys, *shifts)?.best();
+                let (eta, cv) = match &subset {
+                    None => spectrum.criterion(ys, *shifts)?.best(),
+                    Some(rows) => {
+                        let sub: Vec<Vec<f64>> = ys
+                            .iter()
+                            .map(|y| rows.iter().map(|&r| y[r]).collect())
+                            .collect();
+                        let sh = shifts.map(|s| s.restrict(rows, n));
+                        spectrum.criterion(&sub, sh.as_ref())?.best()
+                    }
+                };
                 if cv.is_finite() {
                     vg.nugget = eta * vg.sill;
                 }
@@ -914,6 +959,37 @@ mod tests {
         let noise: Vec<f64> = (0..80).map(|_| rng.gen_range(-1.0..1.0)).collect();
         let ok = OrdinaryKriging::fit(&x, 2, &[noise], &KrigingParams::default()).unwrap();
         assert!(ok.nugget_ratio() > 1.0, "noise: η = {}", ok.nugget_ratio());
+    }
+
+    #[test]
+    fn loo_subset_strides_evenly_and_only_past_the_limit() {
+        assert_eq!(loo_subset(10, 10), None);
+        assert_eq!(loo_subset(10, 4), Some(vec![0, 3, 6, 9]));
+        assert_eq!(loo_subset(9, 4), Some(vec![0, 3, 6]));
+        // The floor of three rows.
+        assert_eq!(loo_subset(5, 0), Some(vec![0, 2, 4]));
+    }
+
+    #[test]
+    fn subsampled_leave_one_out_still_separates_smooth_data_from_noise() {
+        let (x, y) = design(240, 5);
+        let p = KrigingParams {
+            loo_max_samples: 60,
+            ..KrigingParams::default()
+        };
+        let ok = OrdinaryKriging::fit(&x, 2, &[y], &p).unwrap();
+        assert_eq!(ok.n_samples(), 240);
+        assert!(
+            ok.nugget_ratio() < 1e-2,
+            "smooth: η = {}",
+            ok.nugget_ratio()
+        );
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(19);
+        let noise: Vec<f64> = (0..240).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let ok = OrdinaryKriging::fit(&x, 2, &[noise], &p).unwrap();
+        // Noise: the nugget at least equals the sill (here the least-squares fit is a pure
+        // nugget, and the flat fallback's ratio is 1).
+        assert!(ok.nugget_ratio() >= 1.0, "noise: η = {}", ok.nugget_ratio());
     }
 
     #[test]
