@@ -47,4 +47,4 @@ fig validate-full-blender-paper $D validate data/dem/full-blender.drds --inputs 
 fig validate-full-blender-history $D validate data/dem/full-blender.drds --inputs history
 fig compare-periodic-case1 $D compare data/dem/periodic-case1.drds --at 5:1.0
 fig tradeoff-periodic-case2 $D tradeoff data/dem/periodic-case2.drds --variance 0.8,0.95
-fig export-periodic-case1 $D export data/dem/periodic-case1.drds
+fig export-periodic-case1 $D export data/dem/periodic-case1.drds --format csv -o out/export-periodic-case1

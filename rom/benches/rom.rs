@@ -57,6 +57,19 @@ fn bench(c: &mut Criterion) {
         t_since_change_s: 1.37,
     };
     let mut g = c.benchmark_group("rom_predict");
+    // One Kriging surface: the first score group (its correlations r and one dot per
+    // output; the inputs scaled as the predictor does).
+    let group = &rom.groups[0].kriging;
+    let mut ws = rom::kriging::Workspace::default();
+    let mut kout = vec![0.0; group.n_outputs()];
+    let x = [q.prev_rpm, q.rpm, q.t_since_change_s];
+    let kq = &x[3 - group.dims()..];
+    g.bench_function(BenchmarkId::new("kriging_one_group", n), |b| {
+        b.iter(|| {
+            group.predict_into(black_box(kq), &mut ws, &mut kout);
+            black_box(kout[0])
+        })
+    });
     g.bench_function(BenchmarkId::new("full_field_and_rsd", n), |b| {
         b.iter(|| {
             pr.predict_into(black_box(q), &mut out).unwrap();

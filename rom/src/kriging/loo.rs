@@ -276,6 +276,25 @@ impl LooCriterion<'_> {
     /// `(i, j)` (neighbours in one segment, so `|i − j|` is at most the window), from
     /// products of blocks of rows: `O(N² (B + 2w))` for blocks of `B` rows and band `w`.
     pub fn sse(&self, eta: f64) -> f64 {
+        self.residual_sums(eta)
+            .map_or(f64::INFINITY, |(total, _)| total)
+    }
+
+    /// The leave-one-out calibrated sill of every output at nugget ratio `eta`:
+    /// `ĉ = (1/N) Σ_i e_i² Q_ii`, the process variance for which the standardised residuals
+    /// `e_i / σ₋ᵢ` have unit mean square, since the Kriging variance of sample `i` (with its
+    /// nugget) predicted from the others is `σ₋ᵢ² = c / Q_ii` (in correlation units `K = R +
+    /// η I`; Dubrule 1983; Rasmussen & Williams 2006, §5.4.2). `None` where the system is
+    /// numerically singular.
+    pub fn calibrated_sills(&self, eta: f64) -> Option<Vec<f64>> {
+        let n = self.spectrum.n.max(1) as f64;
+        self.residual_sums(eta)
+            .map(|(_, per)| per.into_iter().map(|v| v / n).collect())
+    }
+
+    /// `(Σ_{i,c} e_ic², [Σ_i e_ic² Q_ii for each output c])`, or `None` where a `Q_ii` is not
+    /// positive or a sum is not finite.
+    fn residual_sums(&self, eta: f64) -> Option<(f64, Vec<f64>)> {
         let Spectrum { n, lambda, v } = self.spectrum;
         let n = *n;
         let m = self.y.ncols();
@@ -285,7 +304,7 @@ impl LooCriterion<'_> {
         let k1: Vec<f64> = (0..n).map(|i| kz[(i, 0)]).collect();
         let s: f64 = k1.iter().sum();
         if !(s.is_finite() && s > 0.0) {
-            return f64::INFINITY;
+            return None;
         }
         let k1y: Vec<f64> = (0..m)
             .map(|c| (0..n).map(|i| k1[i] * self.y[(i, c)]).sum::<f64>() / s)
@@ -332,21 +351,19 @@ impl LooCriterion<'_> {
             }
         }
         let mut total = 0.0;
+        let mut per = vec![0.0; m];
         for (i, kdi) in kdiag.iter().enumerate() {
             let qii = kdi - k1[i] * k1[i] / s;
             if !(qii.is_finite() && qii > 0.0) {
-                return f64::INFINITY;
+                return None;
             }
-            for c in 0..m {
+            for (c, pc) in per.iter_mut().enumerate() {
                 let e = qy[(i, c)] / qii;
                 total += e * e;
+                *pc += e * e * qii;
             }
         }
-        if total.is_finite() {
-            total
-        } else {
-            f64::INFINITY
-        }
+        (total.is_finite() && per.iter().all(|v| v.is_finite())).then_some((total, per))
     }
 
     /// The nugget ratio minimising [`sse`](Self::sse) (grid, then golden section; see the
@@ -471,6 +488,56 @@ mod tests {
                 (cv - brute).abs() < 1e-8 * brute,
                 "η {eta}: {cv} vs {brute}"
             );
+        }
+    }
+
+    #[test]
+    fn calibrated_sills_equal_the_mean_standardised_squared_refit_residual() {
+        // ĉ = (1/N) Σ e_i² / v_i, with v_i the Kriging variance (unit sill, nugget η
+        // included) of sample i predicted from the others by the bordered system:
+        // v_i = 1 + η − w'r − λ.
+        let (x, y) = inputs(25);
+        let r = corr(&x, 0.4);
+        let spectrum = Spectrum::new(&r).unwrap();
+        let y2: Vec<f64> = y.iter().map(|v| 3.0 * v * v).collect();
+        let crit = spectrum.criterion(&[y.clone(), y2.clone()], None).unwrap();
+        let n = x.len();
+        for eta in [1e-3, 0.1, 2.0] {
+            let sills = crit.calibrated_sills(eta).unwrap();
+            for (out, yv) in [&y, &y2].into_iter().enumerate() {
+                let brute: f64 = (0..n)
+                    .map(|i| {
+                        let train: Vec<usize> = (0..n).filter(|&j| j != i).collect();
+                        let m = train.len();
+                        let a = Mat::from_fn(m + 1, m + 1, |p, q| match (p < m, q < m) {
+                            (true, true) => {
+                                r[(train[p], train[q])] + if p == q { eta } else { 0.0 }
+                            }
+                            (false, false) => 0.0,
+                            _ => 1.0,
+                        });
+                        let b = Mat::from_fn(
+                            m + 1,
+                            1,
+                            |p, _| {
+                                if p < m {
+                                    r[(train[p], i)]
+                                } else {
+                                    1.0
+                                }
+                            },
+                        );
+                        let w = a.partial_piv_lu().solve(&b);
+                        let pred: f64 = (0..m).map(|p| w[(p, 0)] * yv[train[p]]).sum();
+                        let wr: f64 = (0..m).map(|p| w[(p, 0)] * b[(p, 0)]).sum();
+                        let v = 1.0 + eta - wr - w[(m, 0)];
+                        (yv[i] - pred).powi(2) / v
+                    })
+                    .sum::<f64>()
+                    / n as f64;
+                let c = sills[out];
+                assert!((c - brute).abs() < 1e-8 * brute, "η {eta}: {c} vs {brute}");
+            }
         }
     }
 

@@ -49,9 +49,17 @@
 //! 39.9/59.7 % to 48.8/72.7 % (the least-squares fit picks it); on periodic-case2 it is
 //! slightly better (u_y 23.8 % against 25.3 %).
 //!
-//! **Process variance.** Each output's sill is its maximum-likelihood estimate given the
-//! correlation, `c = (f − μ1)' K⁻¹ (f − μ1) / N`. A constant output has `α = 0`, `c = 0`,
-//! and predicts its mean with zero variance (flat-variogram fallback).
+//! **Process variance.** Under the leave-one-out nugget rule each output's sill is
+//! calibrated by the same held-out residuals that chose `η`: `c = (1/N) Σ_i e_i² Q_ii`,
+//! for which the standardised leave-one-out residuals have unit mean square
+//! ([`loo::LooCriterion::calibrated_sills`]). Otherwise (and in older model files) it is
+//! the maximum-likelihood estimate given the correlation, `c = (f − μ1)' K⁻¹ (f − μ1) / N`.
+//! The two differ when `η` is not the likelihood's choice: with the small leave-one-out
+//! ratios on noisy DEM scores the likelihood's `c` is inflated by the noise that
+//! `K⁻¹` amplifies, and a 16-member score-draw ensemble of the `uncertainty` scenario
+//! (see the README) spread its final hold-up over 1,610–20,814 particles (5–95 %) against
+//! a nominal 2,639. A constant output has `α = 0`, `c = 0`, and predicts its mean with
+//! zero variance (flat-variogram fallback).
 //!
 //! **Cost.** The correlation is a product over dimensions, so `r` is computed from the
 //! distinct training values of each input (19 rpm levels, a few hundred times since change)
@@ -377,7 +385,7 @@ impl OrdinaryKriging {
             sill: 1.0,
             wsse: 0.0,
         };
-        let build = |ys: &[Vec<f64>], mut vg: Fitted, rho: Option<&Mat<f64>>| {
+        let build = |ys: &[Vec<f64>], mut vg: Fitted, rho: Option<&Mat<f64>>, sills| {
             if p.zero_nugget {
                 vg.nugget = 0.0;
             }
@@ -392,6 +400,7 @@ impl OrdinaryKriging {
                     solution: None,
                 },
                 rho,
+                sills,
             )
         };
         let shared = match p.nugget {
@@ -411,7 +420,7 @@ impl OrdinaryKriging {
                         (false, Some(f)) if f.sill > 0.0 => f,
                         _ => flat(nz.is_empty()),
                     };
-                    build(ys, vg, None)
+                    build(ys, vg, None, None)
                 })
                 .collect();
         };
@@ -429,36 +438,51 @@ impl OrdinaryKriging {
             .zip(normalised.par_iter())
             .map(|((ys, shifts), nz)| {
                 if nz.is_empty() {
-                    return build(ys, flat(true), None);
+                    return build(ys, flat(true), None, None);
                 }
                 let mut vg = shared.clone();
-                let (eta, cv) = match &subset {
-                    None => spectrum.criterion(ys, *shifts)?.best(),
+                let choose = |ys: &[Vec<f64>], shifts: Option<&LooShifts>| -> Result<_> {
+                    let crit = spectrum.criterion(ys, shifts)?;
+                    let (eta, cv) = crit.best();
+                    Ok(cv
+                        .is_finite()
+                        .then(|| (eta, crit.calibrated_sills(eta)))
+                        .and_then(|(eta, sills)| Some((eta, sills?))))
+                };
+                let chosen = match &subset {
+                    None => choose(ys, *shifts)?,
                     Some(rows) => {
                         let sub: Vec<Vec<f64>> = ys
                             .iter()
                             .map(|y| rows.iter().map(|&r| y[r]).collect())
                             .collect();
                         let sh = shifts.map(|s| s.restrict(rows, n));
-                        spectrum.criterion(&sub, sh.as_ref())?.best()
+                        choose(&sub, sh.as_ref())?
                     }
                 };
-                if cv.is_finite() {
+                let sills = chosen.map(|(eta, sills)| {
                     vg.nugget = eta * vg.sill;
-                }
-                build(ys, vg, Some(&rho))
+                    sills
+                });
+                build(ys, vg, Some(&rho), sills)
             })
             .collect()
     }
 
     /// Rebuild from saved parts: with a saved solution, without factorising `K`.
     pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
-        Self::assemble_with(parts, None)
+        Self::assemble_with(parts, None, None)
     }
 
     /// [`assemble`](Self::assemble), given the correlation matrix of the parts' variogram
-    /// at their inputs when it is at hand (the lower triangle is read).
-    fn assemble_with(parts: KrigingParts, rho: Option<&Mat<f64>>) -> Result<OrdinaryKriging> {
+    /// at their inputs when it is at hand (the lower triangle is read), and the outputs'
+    /// sills when they were calibrated by leave-one-out
+    /// ([`loo::LooCriterion::calibrated_sills`]; otherwise the maximum-likelihood sills).
+    fn assemble_with(
+        parts: KrigingParts,
+        rho: Option<&Mat<f64>>,
+        calibrated: Option<Vec<f64>>,
+    ) -> Result<OrdinaryKriging> {
         let KrigingParts {
             dims,
             scaler,
@@ -530,7 +554,10 @@ impl OrdinaryKriging {
                 alpha[s * n + i] = a;
                 quad += (y[s][i] - mu) * a;
             }
-            sill[s] = (quad / n as f64).max(0.0);
+            sill[s] = match calibrated.as_deref().map(|c| c.get(s)) {
+                Some(Some(&c)) => c.max(0.0),
+                _ => (quad / n as f64).max(0.0),
+            };
             if !(mu.is_finite() && quad.is_finite()) {
                 return Err(RomError::Singular {
                     what: "Kriging weights",
@@ -881,7 +908,10 @@ mod tests {
             for k in 0..2 {
                 assert!((va[k] - vb[k]).abs() <= 1e-12 * va[k].abs().max(1e-300));
                 assert!((fa[k] - fc[k]).abs() <= 1e-10 * fa[k].abs().max(1.0));
-                assert!((va[k] - vc[k]).abs() <= 1e-10 * va[k].abs().max(1e-12));
+                // Refactored from the parts alone, the sills are the likelihood's rather than
+                // the leave-one-out calibrated ones: the variances agree per unit sill.
+                let (ua, uc) = (va[k] / ok.sills()[k], vc[k] / refactored.sills()[k]);
+                assert!((ua - uc).abs() <= 1e-10 * ua.abs().max(1e-12));
             }
         }
         assert!(
