@@ -48,3 +48,10 @@ fig validate-full-blender-history $D validate data/dem/full-blender.drds --input
 fig compare-periodic-case1 $D compare data/dem/periodic-case1.drds --at 5:1.0
 fig tradeoff-periodic-case2 $D tradeoff data/dem/periodic-case2.drds --variance 0.8,0.95
 fig export-periodic-case1 $D export data/dem/periodic-case1.drds --format csv -o out/export-periodic-case1
+# The README's plots (docs/img/), from the runs named beside them there.
+if [[ "run-default" =~ $PAT ]]; then
+    for f in holdup rpm outlet_flow outlet_rsd rtd velocity_ux; do cp out/default/$f.png docs/img/; done
+fi
+[[ "run-noisy-feed" =~ $PAT ]] && cp out/noisy-feed/outlet_composition.png docs/img/
+[[ "run-uncertainty" =~ $PAT ]] && cp out/uncertainty/uncertainty_holdup.png docs/img/
+true

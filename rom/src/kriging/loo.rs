@@ -219,12 +219,7 @@ impl Spectrum {
         let entries = match shifts.filter(|s| !s.pairs.is_empty()) {
             Some(s) => Entries::Band {
                 shifts: s,
-                width: s
-                    .pairs
-                    .iter()
-                    .map(|&(i, j)| (i as usize).abs_diff(j as usize))
-                    .max()
-                    .unwrap_or(0),
+                vt: v.transpose().to_owned(),
             },
             None => Entries::Diagonal(Mat::from_fn(n, n, |i, k| v[(i, k)] * v[(i, k)])),
         };
@@ -255,26 +250,43 @@ pub struct LooCriterion<'a> {
 enum Entries<'a> {
     /// The diagonal only, as `(V ∘ V) D`.
     Diagonal(Mat<f64>),
-    /// The diagonal and the shift pairs, from blocks of `(V D) V'` within `width` of it.
+    /// The diagonal and the shift pairs, each as a dot product of two rows of `V` scaled by
+    /// `D`.
     Band {
         /// The shifts.
         shifts: &'a LooShifts,
-        /// Largest `|i − j|` of a pair.
-        width: usize,
+        /// `V'` (so that the rows of `V` are contiguous columns).
+        vt: Mat<f64>,
     },
 }
 
-/// Rows per block of the banded part of `K⁻¹` (see [`LooCriterion::sse`]).
-const BAND_BLOCK: usize = 32;
+/// `Σ_k a_k b_k d_k`, with four accumulators.
+fn dot3(a: &[f64], b: &[f64], d: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ca, cb, cd) = (a.chunks_exact(4), b.chunks_exact(4), d.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .zip(cd.remainder())
+        .map(|((x, y), z)| x * y * z)
+        .sum();
+    for ((x, y), z) in ca.zip(cb).zip(cd) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k] * z[k];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
 
 impl LooCriterion<'_> {
     /// `CV(η)`: the sum of squared (smoothing-aware) LOO residuals over samples and outputs;
     /// `+∞` where the system is numerically singular.
     ///
     /// With `D = (Λ + η I)⁻¹`: `K⁻¹[1 Y] = V D V'[1 Y]` (`O(N² m)`), and the entries of
-    /// `K⁻¹ = (V D) V'` that the residuals need, its diagonal and, with shifts, the pairs
-    /// `(i, j)` (neighbours in one segment, so `|i − j|` is at most the window), from
-    /// products of blocks of rows: `O(N² (B + 2w))` for blocks of `B` rows and band `w`.
+    /// `K⁻¹ = V D V'` that the residuals need, its diagonal and, with shifts, the pairs
+    /// `(i, j)` (neighbours in one segment), each a dot product of two rows of `V` scaled
+    /// by `D`: `O(N (N + P))` for `P` pairs (about `2w N` for a smoothing window `w`).
     pub fn sse(&self, eta: f64) -> f64 {
         self.residual_sums(eta)
             .map_or(f64::INFINITY, |(total, _)| total)
@@ -319,33 +331,20 @@ impl LooCriterion<'_> {
                     *kdi = kd[(i, 0)];
                 }
             }
-            &Entries::Band {
-                shifts: sh,
-                width: w,
-            } => {
-                let vd = Mat::from_fn(n, n, |i, k| v[(i, k)] * dinv[k]);
-                let mut p = 0usize;
-                for b0 in (0..n).step_by(BAND_BLOCK) {
-                    let b1 = (b0 + BAND_BLOCK).min(n);
-                    let lo = b0.saturating_sub(w);
-                    let hi = (b1 + w).min(n);
-                    let blk = mul(
-                        vd.as_ref().subrows(b0, b1 - b0),
-                        v.as_ref().subrows(lo, hi - lo).transpose(),
-                    );
-                    for r in b0..b1 {
-                        kdiag[r] = blk[(r - b0, r - lo)];
-                    }
-                    while let Some(&(i, j)) = sh.pairs.get(p) {
-                        let (i, j) = (i as usize, j as usize);
-                        if i >= b1 {
-                            break;
-                        }
-                        let qij = blk[(i - b0, j - lo)] - k1[i] * k1[j] / s;
-                        for c in 0..m {
-                            qy[(i, c)] += qij * sh.delta[p * m + c];
-                        }
-                        p += 1;
+            Entries::Band { shifts: sh, vt } => {
+                // Entry (i, j) of V D V' is Σ_k V_ik V_jk / (λ_k + η): a three-way dot of
+                // rows i and j of V (contiguous as columns of V'), for the diagonal and the
+                // shift pairs only (about (1 + 2w) N of the N² entries).
+                let entry =
+                    |i: usize, j: usize| dot3(vt.col_as_slice(i), vt.col_as_slice(j), &dinv);
+                for (i, kdi) in kdiag.iter_mut().enumerate() {
+                    *kdi = entry(i, i);
+                }
+                for (p, &(i, j)) in sh.pairs.iter().enumerate() {
+                    let (i, j) = (i as usize, j as usize);
+                    let qij = entry(i, j) - k1[i] * k1[j] / s;
+                    for c in 0..m {
+                        qy[(i, c)] += qij * sh.delta[p * m + c];
                     }
                 }
             }
