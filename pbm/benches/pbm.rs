@@ -133,15 +133,7 @@ fn scenario(c: &mut Criterion) {
 /// samples = 2,000 samples; `rom::synthetic`, not DEM data): the cost is that of the real
 /// ROM path, whatever the field's values.
 fn scenario_rom(c: &mut Criterion) {
-    let levels = (0..50)
-        .map(|i| 40.0 + ((i * 37) % 50) as f64 * 210.0 / 49.0)
-        .collect();
-    let spec = rom::synthetic::SyntheticSpec {
-        mesh: (6, 6, 6),
-        levels,
-        samples_per_level: 40,
-        ..Default::default()
-    };
+    let spec = rom::synthetic::bench_spec();
     let mut ds = rom::synthetic::dataset(&spec);
     ds.mesh.lo = [0.0, -0.05, -0.05];
     ds.mesh.hi = [0.33, 0.05, 0.05];

@@ -17,22 +17,10 @@ use criterion::{
 use rom::cv::{cross_validate, Folds};
 use rom::field::Query;
 use rom::model::RomParams;
-use rom::synthetic::{dataset, SyntheticSpec};
-
-fn spec() -> SyntheticSpec {
-    let levels = (0..50)
-        .map(|i| 40.0 + ((i * 37) % 50) as f64 * 210.0 / 49.0)
-        .collect();
-    SyntheticSpec {
-        mesh: (6, 6, 6),
-        levels,
-        samples_per_level: 40,
-        ..Default::default()
-    }
-}
+use rom::synthetic::{bench_spec, dataset};
 
 fn bench(c: &mut Criterion) {
-    let ds = dataset(&spec());
+    let ds = dataset(&bench_spec());
     let params = RomParams::default();
     let n = ds.n_samples();
     let mut g = c.benchmark_group("rom");

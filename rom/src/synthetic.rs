@@ -44,6 +44,20 @@ impl Default for SyntheticSpec {
     }
 }
 
+/// The benchmark case of the full-blender shape: 6 × 6 × 6 cells, 50 rpm levels spread
+/// over 40–250 rpm in a scrambled order, 40 samples per level (2,000 samples).
+pub fn bench_spec() -> SyntheticSpec {
+    let levels = (0..50)
+        .map(|i| 40.0 + ((i * 37) % 50) as f64 * 210.0 / 49.0)
+        .collect();
+    SyntheticSpec {
+        mesh: (6, 6, 6),
+        levels,
+        samples_per_level: 40,
+        ..Default::default()
+    }
+}
+
 /// Build a synthetic dataset (see the module docs).
 pub fn dataset(spec: &SyntheticSpec) -> Dataset {
     let (nx, ny, nz) = spec.mesh;
