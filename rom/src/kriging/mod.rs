@@ -33,9 +33,10 @@
 //! from the least-squares variogram fit. The least-squares `c₀/c` ([`NuggetRule::Variogram`],
 //! the rule before, still selectable) extrapolates the binned semivariogram to zero lag and
 //! on the DEM data comes out two to three orders of magnitude above the ratio with the
-//! smallest held-out error (full blender, 600 samples: 2.6–4 against 0.001–0.01), smoothing
-//! the surfaces far too much: 10-fold PMSE of u_x/u_y/u_z 48.7/52.8/76.2 % against
-//! 35.6/39.9/59.7 % with the leave-one-out ratio.
+//! smallest held-out error (a 600-sample subsample of the full blender: 2.6–4 against
+//! 0.001–0.01), smoothing the surfaces far too much: on the stored nine-campaign dataset's
+//! 600-sample subsample the 10-fold PMSE of u_x/u_y/u_z is 48.0/52.9/76.5 % against
+//! 37.6/45.5/66.2 % with the leave-one-out ratio.
 //!
 //! **Families.** The default candidates are the spherical and exponential models
 //! ([`DEFAULT_MODELS`]); the Gaussian model stays available in [`KrigingParams::models`].
@@ -45,9 +46,9 @@
 //! analytic correlation makes `R` numerically singular for long ranges, where the nugget
 //! then decides everything (M. L. Stein, *Interpolation of Spatial Data*, 1999, §1.7 and
 //! §3.7, on the implausible smoothness of the Gaussian model). With leave-one-out nuggets,
-//! offering it raised the 10-fold PMSE of u_y/u_z on the full blender's subsample from
-//! 39.9/59.7 % to 48.8/72.7 % (the least-squares fit picks it); on periodic-case2 it is
-//! slightly better (u_y 23.8 % against 25.3 %).
+//! offering it raised the 10-fold PMSE of u_x/u_y/u_z on the full blender's 600-sample
+//! subsample from 37.6/45.5/66.2 % to 44.9/49.5/73.2 % (the least-squares fit picks it); on
+//! periodic-case2 it was slightly better (u_y 23.8 % against 25.3 %).
 //!
 //! **Process variance.** Under the leave-one-out nugget rule each output's sill is
 //! calibrated by the same held-out residuals that chose `η`: `c = (1/N) Σ_i e_i² Q_ii`,
