@@ -19,14 +19,9 @@ fn cube(n: usize) -> rom::Mesh {
     pbm::test_field::cube_mesh(n, 0.1)
 }
 
+/// The full-blender test field, never settled (evaluated at every step).
 fn field() -> TestField {
-    TestField::cube(6, 0.1)
-        .with_housing(0.05)
-        .with_axial(2e-5)
-        .with_swirl(0.05)
-        .with_transverse(1e-5)
-        .with_transient(1.0)
-        .with_horizon(1e9)
+    TestField::blender().with_horizon(1e9)
 }
 
 fn step(c: &mut Criterion) {

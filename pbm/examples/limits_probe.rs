@@ -209,15 +209,8 @@ fn main() {
     }
 
     // ---- PBM step bench case ----
-    let field = || {
-        TestField::cube(6, 0.1)
-            .with_housing(0.05)
-            .with_axial(2e-5)
-            .with_swirl(0.05)
-            .with_transverse(1e-5)
-            .with_transient(1.0)
-            .with_horizon(1e9)
-    };
+    // The benches' field: the full-blender test field, never settled.
+    let field = || TestField::blender().with_horizon(1e9);
     for n in [6usize, 24] {
         let mut f = field();
         let params = CompartmentParams {

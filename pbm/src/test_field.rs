@@ -68,6 +68,18 @@ impl TestField {
         Self::on_mesh(cube_mesh(n, side_m))
     }
 
+    /// The full-blender test field: 6 × 6 × 6 cells in a 0.1 m box, housing radius 0.05 m,
+    /// plug flow 2e-5 m/s per rpm, swirl 0.05 rad/s per rpm, downward drift 1e-5 m/s per
+    /// rpm, a 1 s transient after each rpm change, rpm range 30–300, settling horizon 5 s.
+    pub fn blender() -> Self {
+        Self::cube(6, 0.1)
+            .with_housing(0.05)
+            .with_axial(2e-5)
+            .with_swirl(0.05)
+            .with_transverse(1e-5)
+            .with_transient(1.0)
+    }
+
     /// A one-dimensional mesh of `n` cells along x on `[0, length_m]` (tanks in series).
     pub fn line(n: usize, length_m: f64) -> Self {
         Self::on_mesh(Mesh {

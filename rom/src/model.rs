@@ -256,17 +256,7 @@ pub fn smooth_within_segments(
     zs: &mut [Mat<f64>],
     sg: &SavGol,
 ) -> Result<()> {
-    let seg = ds.segment_of_sample();
-    let mut start = 0;
-    while start < rows.len() {
-        let mut end = start + 1;
-        while end < rows.len() && seg[rows[end]] == seg[rows[start]] {
-            end += 1;
-        }
-        let times: Vec<f64> = rows[start..end]
-            .iter()
-            .map(|&r| ds.samples[r].t_s)
-            .collect();
+    for (start, end, times) in segment_runs(ds, rows) {
         // The weights depend on the times only: computed once for every matrix and column.
         let w = sg.weights(&times)?;
         for z in zs.iter_mut() {
@@ -278,9 +268,29 @@ pub fn smooth_within_segments(
                 }
             }
         }
-        start = end;
     }
     Ok(())
+}
+
+/// The runs of consecutive `rows` in one constant-rpm segment: `(start, end, times)` with
+/// `rows[start..end]` in one segment and `times` their sample times (s).
+fn segment_runs(ds: &Dataset, rows: &[usize]) -> Vec<(usize, usize, Vec<f64>)> {
+    let seg = ds.segment_of_sample();
+    let mut runs = Vec::new();
+    let mut start = 0;
+    while start < rows.len() {
+        let mut end = start + 1;
+        while end < rows.len() && seg[rows[end]] == seg[rows[start]] {
+            end += 1;
+        }
+        let times = rows[start..end]
+            .iter()
+            .map(|&r| ds.samples[r].t_s)
+            .collect();
+        runs.push((start, end, times));
+        start = end;
+    }
+    runs
 }
 
 /// Smoothing-aware leave-one-out shifts of training scores, for choosing the Kriging
@@ -302,7 +312,6 @@ pub fn loo_smoothing_shifts(
     sg: &SavGol,
     raw: &[Mat<f64>],
 ) -> Result<Vec<LooShifts>> {
-    let seg = ds.segment_of_sample();
     let w = sg.window;
     let mut out: Vec<LooShifts> = raw
         .iter()
@@ -319,16 +328,7 @@ pub fn loo_smoothing_shifts(
             .map(|(j, wj)| wj * t[(orig(weights.0 + j), c)])
             .sum::<f64>()
     };
-    let mut start = 0;
-    while start < rows.len() {
-        let mut end = start + 1;
-        while end < rows.len() && seg[rows[end]] == seg[rows[start]] {
-            end += 1;
-        }
-        let times: Vec<f64> = rows[start..end]
-            .iter()
-            .map(|&r| ds.samples[r].t_s)
-            .collect();
+    for (start, end, times) in segment_runs(ds, rows) {
         let full = sg.weights(&times)?;
         for i in start..end {
             // Rows whose window held i.
@@ -363,7 +363,6 @@ pub fn loo_smoothing_shifts(
                 }
             }
         }
-        start = end;
     }
     Ok(out)
 }
@@ -385,6 +384,16 @@ pub fn active_cells(ds: &Dataset, rows: &[usize], mask_min: u32, fraction: f64) 
 
 /// Build the (imputed, smoothed) training state of `rows` (sorted ascending).
 pub fn training_state(ds: &Dataset, rows: &[usize], p: &RomParams) -> Result<TrainingState> {
+    let mut state = unsmoothed_training_state(ds, rows, p)?;
+    if let Some(sg) = &p.savgol {
+        smooth_within_segments(ds, rows, &mut state.z, sg)?;
+    }
+    Ok(state)
+}
+
+/// [`training_state`] before the Savitzky–Golay smoothing (active cells, masked entries
+/// imputed).
+fn unsmoothed_training_state(ds: &Dataset, rows: &[usize], p: &RomParams) -> Result<TrainingState> {
     let mask_min = p.mask_min_particles.unwrap_or(ds.mask_min_particles);
     let active = active_cells(ds, rows, mask_min, p.active_fraction);
     if active.is_empty() {
@@ -421,9 +430,6 @@ pub fn training_state(ds: &Dataset, rows: &[usize], p: &RomParams) -> Result<Tra
         }
         z.push(m);
     }
-    if let Some(sg) = &p.savgol {
-        smooth_within_segments(ds, rows, &mut z, sg)?;
-    }
     Ok(TrainingState { active, z })
 }
 
@@ -459,7 +465,17 @@ impl RomParams {
                 msg: format!("{} not in (0, 1]", self.active_fraction),
             });
         }
-        let state = training_state(ds, rows, self)?;
+        // The smoothing for which the leave-one-out nugget choice needs the unsmoothed
+        // state too (the RSD is not smoothed and needs none).
+        let loo_smoothing = match (&self.savgol, self.kriging.nugget) {
+            (Some(sg), NuggetRule::LeaveOneOut) if !self.kriging.zero_nugget => Some(sg),
+            _ => None,
+        };
+        let mut state = unsmoothed_training_state(ds, rows, self)?;
+        let raw_z = loo_smoothing.map(|_| state.z.clone());
+        if let Some(sg) = &self.savgol {
+            smooth_within_segments(ds, rows, &mut state.z, sg)?;
+        }
         let pca: Vec<Pca> = state
             .z
             .par_iter()
@@ -472,18 +488,12 @@ impl RomParams {
             .collect::<Result<_>>()?;
         let d = self.inputs.dims();
         let x = inputs_of(ds, rows, self.inputs);
-        // The smoothed scores' leave-one-out shifts, for the nugget choice (the RSD is not
-        // smoothed and needs none).
-        let shifts: Vec<Option<LooShifts>> = match (&self.savgol, self.kriging.nugget) {
-            (Some(sg), NuggetRule::LeaveOneOut) if !self.kriging.zero_nugget => {
-                let unsmoothed = RomParams {
-                    savgol: None,
-                    ..self.clone()
-                };
-                let raw = training_state(ds, rows, &unsmoothed)?;
+        // The smoothed scores' leave-one-out shifts, for the nugget choice.
+        let shifts: Vec<Option<LooShifts>> = match (loo_smoothing, &raw_z) {
+            (Some(sg), Some(raw)) => {
                 let t: Vec<Mat<f64>> = pca
                     .iter()
-                    .zip(&raw.z)
+                    .zip(raw)
                     .map(|(p, z)| p.transform(z.as_ref()))
                     .collect::<Result<_>>()?;
                 loo_smoothing_shifts(ds, rows, sg, &t)?

@@ -4,16 +4,9 @@
 
 use pbm::prelude::*;
 
-/// The full-blender test field: 6 x 6 x 6 cells in a 0.1 m box, housing radius 0.05 m,
-/// plug flow 2e-5 m/s per rpm, swirl 0.05 rad/s per rpm, downward drift 1e-5 m/s per rpm,
-/// a 1 s transient after each rpm change, rpm range 30-300, settling horizon 5 s.
+/// The full-blender test field ([`TestField::blender`]).
 pub fn blender_field() -> TestField {
-    TestField::cube(6, 0.1)
-        .with_housing(0.05)
-        .with_axial(2e-5)
-        .with_swirl(0.05)
-        .with_transverse(1e-5)
-        .with_transient(1.0)
+    TestField::blender()
 }
 
 /// Default parameters with the 0.05 m housing.

@@ -284,19 +284,7 @@ impl OrdinaryKriging {
     /// deviations), choose the nugget ratio ([`NuggetRule`]), then factor `K`. The outputs
     /// are taken as unsmoothed (plain leave-one-out residuals).
     pub fn fit(x: &[f64], d: usize, ys: &[Vec<f64>], p: &KrigingParams) -> Result<OrdinaryKriging> {
-        Self::fit_with_shifts(x, d, ys, p, None)
-    }
-
-    /// [`fit`](Self::fit) for outputs that were smoothed: `shifts` tells how they move when
-    /// one sample is left out (see [`loo`]); used by [`NuggetRule::LeaveOneOut`] only.
-    pub fn fit_with_shifts(
-        x: &[f64],
-        d: usize,
-        ys: &[Vec<f64>],
-        p: &KrigingParams,
-        shifts: Option<&LooShifts>,
-    ) -> Result<OrdinaryKriging> {
-        let mut v = Self::fit_groups(x, d, &[(ys, shifts)], p)?;
+        let mut v = Self::fit_groups(x, d, &[(ys, None)], p)?;
         v.pop().ok_or(RomError::InvalidParameter {
             name: "kriging outputs",
             msg: "no group fitted".into(),
@@ -445,10 +433,11 @@ impl OrdinaryKriging {
                 let choose = |ys: &[Vec<f64>], shifts: Option<&LooShifts>| -> Result<_> {
                     let crit = spectrum.criterion(ys, shifts)?;
                     let (eta, cv) = crit.best();
-                    Ok(cv
-                        .is_finite()
-                        .then(|| (eta, crit.calibrated_sills(eta)))
-                        .and_then(|(eta, sills)| Some((eta, sills?))))
+                    Ok(if cv.is_finite() {
+                        crit.calibrated_sills(eta).map(|sills| (eta, sills))
+                    } else {
+                        None
+                    })
                 };
                 let chosen = match &subset {
                     None => choose(ys, *shifts)?,
@@ -461,10 +450,11 @@ impl OrdinaryKriging {
                         choose(&sub, sh.as_ref())?
                     }
                 };
-                let sills = chosen.map(|(eta, sills)| {
+                let mut sills = None;
+                if let Some((eta, calibrated)) = chosen {
                     vg.nugget = eta * vg.sill;
-                    sills
-                });
+                    sills = Some(calibrated);
+                }
                 build(ys, vg, Some(&rho), sills)
             })
             .collect()
@@ -979,17 +969,22 @@ mod tests {
     fn leave_one_out_nugget_is_small_for_smooth_data_and_large_for_noise() {
         // A smooth function is best interpolated (η → 0); independent noise is best
         // predicted by its mean (η → ∞, the top of the search).
-        let (x, y) = design(80, 5);
-        let ok = OrdinaryKriging::fit(&x, 2, &[y], &KrigingParams::default()).unwrap();
-        assert!(
-            ok.nugget_ratio() < 1e-2,
-            "smooth: η = {}",
-            ok.nugget_ratio()
-        );
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let noise: Vec<f64> = (0..80).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let ok = OrdinaryKriging::fit(&x, 2, &[noise], &KrigingParams::default()).unwrap();
-        assert!(ok.nugget_ratio() > 1.0, "noise: η = {}", ok.nugget_ratio());
+        let (smooth, noise) = nugget_ratios(80, 9, &KrigingParams::default());
+        assert!(smooth < 1e-2, "smooth: η = {smooth}");
+        assert!(noise > 1.0, "noise: η = {noise}");
+    }
+
+    /// The fitted nugget ratios of the smooth [`design`] of `n` samples and of independent
+    /// uniform noise (seed `noise_seed`) on the same inputs; checks that every sample is
+    /// kept in the fit.
+    fn nugget_ratios(n: usize, noise_seed: u64, p: &KrigingParams) -> (f64, f64) {
+        let (x, y) = design(n, 5);
+        let smooth = OrdinaryKriging::fit(&x, 2, &[y], p).unwrap();
+        assert_eq!(smooth.n_samples(), n);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed);
+        let noise: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let noisy = OrdinaryKriging::fit(&x, 2, &[noise], p).unwrap();
+        (smooth.nugget_ratio(), noisy.nugget_ratio())
     }
 
     #[test]
@@ -1003,24 +998,15 @@ mod tests {
 
     #[test]
     fn subsampled_leave_one_out_still_separates_smooth_data_from_noise() {
-        let (x, y) = design(240, 5);
         let p = KrigingParams {
             loo_max_samples: 60,
             ..KrigingParams::default()
         };
-        let ok = OrdinaryKriging::fit(&x, 2, &[y], &p).unwrap();
-        assert_eq!(ok.n_samples(), 240);
-        assert!(
-            ok.nugget_ratio() < 1e-2,
-            "smooth: η = {}",
-            ok.nugget_ratio()
-        );
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(19);
-        let noise: Vec<f64> = (0..240).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let ok = OrdinaryKriging::fit(&x, 2, &[noise], &p).unwrap();
+        let (smooth, noise) = nugget_ratios(240, 19, &p);
+        assert!(smooth < 1e-2, "smooth: η = {smooth}");
         // Noise: the nugget at least equals the sill (here the least-squares fit is a pure
         // nugget, and the flat fallback's ratio is 1).
-        assert!(ok.nugget_ratio() >= 1.0, "noise: η = {}", ok.nugget_ratio());
+        assert!(noise >= 1.0, "noise: η = {noise}");
     }
 
     #[test]
