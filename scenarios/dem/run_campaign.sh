@@ -12,7 +12,19 @@
 #   [parameters] (every numeric index variable of the deck, defaults overridden by -var),
 #   [feed] (full blender: rate_per_s, material1_fraction); the manifest is written by
 #   write_manifest.sh (NOTES_EXTRA=TEXT adds to its notes).
-# Refuses to reuse a run folder that already holds a log unless FORCE=1.
+# Refuses to reuse a run folder that already holds a log unless FORCE=1 or RESUME=1.
+# Refuses a seed LIGGGHTS would reject (it aborts through MPI_ABORT with no message): the
+# seed must be a prime above 10000 and differ from every other seed the deck gives its fixes.
+# Restarts (the decks write one every restart_every_s simulated seconds to NAME/restart/):
+# - RESUME=1: continue NAME from its newest restart: the earlier part's log, stdout and
+#   outflow move to NAME/parts/K/, dump frames and outflow rows after the restart are
+#   dropped, and the schedule include starts at the restart's step (`derom dem schedule
+#   --from-step`); the parts' outflow rows are joined at the end and the manifest's
+#   wall_time_s is the sum over parts (each part's in NAME/parts/K/wall_time_s).
+# - BRANCH_FROM=RUN/restart/X_STEP.restart: a new campaign that starts from another
+#   campaign's restart (a settled bed) instead of filling from empty; SCHEDULE.toml is in
+#   the same absolute time, and its steps before the restart's time are skipped. The
+#   manifest records the lineage (restart_from, parent campaign, restart step).
 # With DEADLINE="13:37 UTC" (anything `date -d` reads), LIGGGHTS is stopped at that time if
 # still running; the campaign is then cut at its last complete dump frame: the last frame
 # file is dropped, outflow rows after the cut are dropped, schedule_cut.toml (the schedule
@@ -42,12 +54,14 @@ NP=${NP:-1}
 DECK_REL=$(realpath --relative-to="$REPO" "$DECK")
 SCHEDULE_ABS=$(realpath "$SCHEDULE_TOML")
 
-if [ -e "$RUN/log.liggghts" ] && [ "${FORCE:-0}" != 1 ]; then
-    echo "$RUN already holds a run (FORCE=1 to overwrite)" >&2
+if [ -e "$RUN/log.liggghts" ] && [ "${FORCE:-0}" != 1 ] && [ "${RESUME:-0}" != 1 ]; then
+    echo "$RUN already holds a run (FORCE=1 to overwrite, RESUME=1 to continue it)" >&2
     exit 2
 fi
-mkdir -p "$RUN/dump"
-rm -f "$RUN/schedule_cut.toml" "$RUN/stopped_at_deadline" "$RUN/campaign.toml"
+if [ "${RESUME:-0}" = 1 ] && [ -n "${BRANCH_FROM:-}" ]; then
+    echo "RESUME=1 and BRANCH_FROM are exclusive" >&2
+    exit 2
+fi
 
 # Deck variables: index-style defaults, then -var overrides.
 declare -A VARS
@@ -67,6 +81,83 @@ done
 DT=${VARS[dt]:?deck has no dt variable}
 SEED=${VARS[seed]:-}
 
+is_prime() {
+    local n=$1 d=2
+    [ "$n" -ge 2 ] || return 1
+    while [ $((d * d)) -le "$n" ]; do
+        [ $((n % d)) -ne 0 ] || return 1
+        d=$((d + 1))
+    done
+}
+if [ -n "$SEED" ]; then
+    if ! [[ $SEED =~ ^[0-9]+$ ]] || [ "$SEED" -le 10000 ] || ! is_prime "$SEED"; then
+        echo "seed $SEED: LIGGGHTS needs a prime above 10000" >&2
+        exit 2
+    fi
+    # Literal seeds of the deck's other fixes (particle templates, distributions, inserts).
+    OTHER=$(grep -v '^[[:space:]]*#' "$DECK" | grep -oE '(particletemplate/sphere|particledistribution/discrete|seed) [0-9]+' |
+        awk '{print $2}' | sort -u)
+    for o in $OTHER; do
+        if [ "$o" = "$SEED" ]; then
+            echo "seed $SEED: $DECK already uses $SEED for another fix; LIGGGHTS needs distinct seeds" >&2
+            exit 2
+        fi
+    done
+fi
+
+# Restart lineage: where this part starts.
+FROM_STEP=0
+RESTART_FROM=none
+PART=0
+if [ "${RESUME:-0}" = 1 ]; then
+    [ -e "$RUN/log.liggghts" ] || { echo "RESUME=1: $RUN holds no run" >&2; exit 2; }
+    RESTART_FROM=$(find "$RUN/restart" -name '*.restart' 2>/dev/null |
+        awk -F_ '{s=$NF; sub(/\.restart$/, "", s); print s, $0}' | sort -n | tail -n 1 | cut -d' ' -f2-)
+    [ -n "$RESTART_FROM" ] || { echo "RESUME=1: no restart in $RUN/restart" >&2; exit 2; }
+    FROM_STEP=$(basename "$RESTART_FROM" .restart | sed 's/.*_//')
+    mkdir -p "$RUN/parts"
+    PART=$(find "$RUN/parts" -mindepth 1 -maxdepth 1 -type d | wc -l)
+    mkdir -p "$RUN/parts/$PART"
+    if [ ! -f "$RUN/wall_time_s" ] && [ -f "$RUN/started_utc" ]; then
+        # A part that was killed (session end): its wall time runs to its log's last write.
+        echo $(( $(stat -c %Y "$RUN/log.liggghts") - $(date -d "$(cat "$RUN/started_utc")" +%s) )) > "$RUN/wall_time_s"
+    fi
+    for f in log.liggghts stdout.txt stderr.txt outflow.txt command.txt started_utc finished_utc exit_code wall_time_s; do
+        [ -e "$RUN/$f" ] && mv "$RUN/$f" "$RUN/parts/$PART/"
+    done
+    CUT_T=$(awk -v s="$FROM_STEP" -v dt="$DT" 'BEGIN{printf "%.10g", s * dt}')
+    if [ -f "$RUN/parts/$PART/outflow.txt" ]; then
+        awk -v t="$CUT_T" 'NR == 1 || (NF >= 9 && $2 + 0 <= t + 0)' "$RUN/parts/$PART/outflow.txt" > "$RUN/parts/$PART/outflow.cut" &&
+            mv "$RUN/parts/$PART/outflow.cut" "$RUN/parts/$PART/outflow.txt"
+    fi
+    for f in "$RUN"/dump/*.dump "$RUN"/dump/*.dump.gz; do
+        [ -e "$f" ] || continue
+        st=$(basename "$f" | sed -e 's/\.gz$//' -e 's/\.dump$//' -e 's/.*_//')
+        [ "$st" -gt "$FROM_STEP" ] && rm -f "$f"
+    done
+    echo "campaign $NAME: resuming from $RESTART_FROM (step $FROM_STEP, part $((PART + 1)))"
+elif [ -n "${BRANCH_FROM:-}" ]; then
+    [ -f "$BRANCH_FROM" ] || { echo "BRANCH_FROM: no restart $BRANCH_FROM" >&2; exit 2; }
+    RESTART_FROM=$(realpath "$BRANCH_FROM")
+    FROM_STEP=$(basename "$RESTART_FROM" .restart | sed 's/.*_//')
+    [[ $FROM_STEP =~ ^[0-9]+$ ]] || { echo "BRANCH_FROM: $BRANCH_FROM is not named NAME_STEP.restart" >&2; exit 2; }
+fi
+if [ "${RESUME:-0}" != 1 ]; then
+    rm -rf "$RUN/dump" "$RUN/restart" "$RUN/parts"
+    rm -f "$RUN/lineage.toml"
+fi
+mkdir -p "$RUN/dump"
+rm -f "$RUN/schedule_cut.toml" "$RUN/stopped_at_deadline" "$RUN/campaign.toml"
+if [ -n "${BRANCH_FROM:-}" ]; then
+    parent_run=$(dirname "$(dirname "$RESTART_FROM")")
+    {
+        echo "restart_from = \"$RESTART_FROM\""
+        echo "parent_campaign = \"$(basename "$parent_run")\""
+        echo "restart_step = $FROM_STEP"
+        echo "restart_time_s = $(awk -v s="$FROM_STEP" -v dt="$DT" 'BEGIN{printf "%.10g", s * dt}')"
+    } > "$RUN/lineage.toml"
+fi
+
 case "$(basename "$DECK")" in
     periodic*) GEOMETRY=periodic-section ;;
     full_blender*) GEOMETRY=full-blender ;;
@@ -74,9 +165,9 @@ case "$(basename "$DECK")" in
 esac
 
 cp "$SCHEDULE_ABS" "$RUN/schedule.toml"
-"$DEROM" dem schedule --liggghts "$SCHEDULE_ABS" --dt "$DT" -o "$RUN/schedule.in"
+"$DEROM" dem schedule --liggghts "$SCHEDULE_ABS" --dt "$DT" --from-step "$FROM_STEP" -o "$RUN/schedule.in"
 
-CMD=(liggghts -in "$DECK_REL" -var out "$RUN" -var schedule "$RUN/schedule.in" "${EXTRA[@]}" -log "$RUN/log.liggghts")
+CMD=(liggghts -in "$DECK_REL" -var out "$RUN" -var schedule "$RUN/schedule.in" -var resume "$([ "$RESTART_FROM" = none ] && echo 0 || echo 1)" -var restart_from "$RESTART_FROM" "${EXTRA[@]}" -log "$RUN/log.liggghts")
 if [ "$NP" -gt 1 ]; then
     CMD=(mpirun --allow-run-as-root -np "$NP" "${CMD[@]}")
 fi
@@ -128,6 +219,18 @@ if [ -f "$RUN/stopped_at_deadline" ]; then
 fi
 T1=$(date +%s.%N)
 WALL=$(awk -v a="$T0" -v b="$T1" 'BEGIN{printf "%.1f", b - a}')
+echo "$WALL" > "$RUN/wall_time_s"
+if [ -d "$RUN/parts" ]; then
+    # Join the parts: outflow rows in time order under one header, wall time summed.
+    WALL=$(cat "$RUN"/parts/*/wall_time_s "$RUN/wall_time_s" 2>/dev/null | awk '{s += $1} END {printf "%.1f", s}')
+    if [ -f "$RUN/outflow.txt" ]; then
+        { head -n 1 "$RUN/outflow.txt"
+          for p in $(find "$RUN/parts" -mindepth 1 -maxdepth 1 -type d | sort -n -t/ -k2); do
+              [ -f "$p/outflow.txt" ] && tail -n +2 "$p/outflow.txt"
+          done | cat - <(tail -n +2 "$RUN/outflow.txt") | sort -g -k2,2 | awk '!seen[$1]++'
+        } > "$RUN/outflow.joined" && mv "$RUN/outflow.joined" "$RUN/outflow.txt"
+    fi
+fi
 date -u +%Y-%m-%dT%H:%M:%SZ > "$RUN/finished_utc"
 echo "$RC" > "$RUN/exit_code"
 

@@ -67,7 +67,7 @@ if [ -f "$RUN/schedule_cut.toml" ]; then
 fi
 [ -f "$RUN/command.txt" ] || { echo "no $RUN/command.txt" >&2; exit 2; }
 ENGINE=$(head -n 1 "$RUN/log.liggghts" 2>/dev/null | sed -e 's/^LIGGGHTS (Version //' -e 's/)$//' || true)
-NFRAMES=$(find "$RUN/dump" -name '*.dump' | wc -l)
+NFRAMES=$(find "$RUN/dump" -name '*.dump' -o -name '*.dump.gz' | wc -l)
 MAXATOMS=$(awk '/^ *Step +Time +Atoms/{h=1; next} h && $1 ~ /^[0-9]+$/ && NF > 3 {if ($3 > m) m = $3} /^Loop time/{h=0} END{print m + 0}' "$RUN/log.liggghts" 2>/dev/null || echo 0)
 
 toml_str() { # TOML basic string
@@ -91,6 +91,12 @@ if [ -n "$CUT" ]; then
     NOTES="$NOTES; stopped at the deadline ($(cat "$RUN/stopped_at_deadline")): cut at t = $CUT s, the last complete frame; schedule_cut.toml is the schedule up to the cut"
 elif [ "$RC" != 0 ]; then
     NOTES="$NOTES; RUN FAILED: see stderr.txt / log.liggghts"
+fi
+if [ -f "$RUN/lineage.toml" ]; then
+    NOTES="$NOTES; lineage: started from restart $(awk -F' = ' '/^restart_from/{gsub(/"/, "", $2); print $2}' "$RUN/lineage.toml") of campaign $(awk -F' = ' '/^parent_campaign/{gsub(/"/, "", $2); print $2}' "$RUN/lineage.toml") at t = $(awk -F' = ' '/^restart_time_s/{print $2}' "$RUN/lineage.toml") s (a settled bed, not filled from empty)"
+fi
+if [ -d "$RUN/parts" ]; then
+    NOTES="$NOTES; run in $(( $(find "$RUN/parts" -mindepth 1 -maxdepth 1 -type d | wc -l) + 1 )) parts, each continued from the previous part's newest restart (parts/K/: earlier logs and wall times)"
 fi
 [ -n "${NOTES_EXTRA:-}" ] && NOTES="$NOTES; $NOTES_EXTRA"
 

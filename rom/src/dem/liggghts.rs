@@ -60,6 +60,14 @@ fn num(x: f64) -> String {
 
 /// The include text for `schedule` at time step `dt` (s).
 pub fn schedule_include(schedule: &Schedule, dt: f64) -> Result<String> {
+    schedule_include_from(schedule, dt, 0)
+}
+
+/// The include text for the part of `schedule` after time step `from_step`, for a deck that
+/// starts from a restart written at that step: steps that end at or before `from_step` are
+/// left out, the step running at `from_step` is kept whole (its `run S upto` and ramp
+/// formula are absolute in steps, so they go on where the restart stopped).
+pub fn schedule_include_from(schedule: &Schedule, dt: f64, from_step: u64) -> Result<String> {
     if !(dt.is_finite() && dt > 0.0) {
         return Err(RomError::InvalidParameter {
             name: "dt",
@@ -102,13 +110,25 @@ pub fn schedule_include(schedule: &Schedule, dt: f64) -> Result<String> {
         num(schedule.t_end_s),
         num(dt),
     );
+    if from_step >= end_step {
+        return Err(RomError::InvalidParameter {
+            name: "from step",
+            msg: format!("step {from_step} is at or after the schedule's end (step {end_step})"),
+        });
+    }
     let _ = writeln!(out, "variable schedule_end_step equal {end_step}");
-    if start_step > 0 {
+    if from_step > 0 {
+        let _ = writeln!(out, "# continued from a restart at step {from_step}");
+    }
+    if start_step > from_step {
         let _ = writeln!(out, "# blades at rest until the first step");
         let _ = writeln!(out, "variable rpm equal 0");
         let _ = writeln!(out, "run {start_step} upto post no");
     }
     for (k, (s, &(s0, s1))) in schedule.steps.iter().zip(&spans).enumerate() {
+        if s1 <= from_step {
+            continue;
+        }
         let next = schedule.steps.get(k + 1);
         match next {
             Some(nx) if s.ramp => {
@@ -164,6 +184,30 @@ mod tests {
                 "run 60000 upto post no",
             ]
         );
+    }
+
+    #[test]
+    fn continuation_keeps_the_running_step_and_drops_finished_ones() {
+        let text = "t_end_s = 3.0\n[[step]]\nt_s = 1.0\nrpm = 40.0\nramp = true\n\
+                    [[step]]\nt_s = 2.0\nrpm = 100.5\n";
+        let s = Schedule::from_toml(text, Path::new("s")).unwrap();
+        let inc = schedule_include_from(&s, 5e-5, 30000).unwrap();
+        let lines: Vec<&str> = inc.lines().filter(|l| !l.starts_with('#')).collect();
+        assert_eq!(
+            lines,
+            [
+                "variable schedule_end_step equal 60000",
+                "variable rpm equal 40+(60.5)*(step-20000)/20000",
+                "run 40000 upto post no",
+                "variable rpm equal 100.5",
+                "run 60000 upto post no",
+            ]
+        );
+        // A restart at a step boundary starts with the next step.
+        let inc = schedule_include_from(&s, 5e-5, 40000).unwrap();
+        assert!(!inc.contains("run 40000"));
+        assert!(inc.contains("variable rpm equal 100.5"));
+        assert!(schedule_include_from(&s, 5e-5, 60000).is_err());
     }
 
     #[test]
