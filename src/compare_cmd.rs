@@ -304,6 +304,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
             compartments: pbm::mesh::CompartmentParams {
                 mesh: None,
                 housing_radius_m: Some(0.05),
+                ..Default::default()
             },
             face_velocity: pbm::flux::FaceVelocity::Upwind,
             allow_extrapolation: true,

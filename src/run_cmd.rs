@@ -174,6 +174,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         "pbm": {
             "integrator": integrator,
             "face_velocity": face,
+            "closure": params.closure,
+            "flux": params.flux,
             "dt_s": dt,
             "mesh": sc.file.pbm.mesh.unwrap_or([mesh.nx, mesh.ny, mesh.nz]),
             "housing_radius_m": housing,
@@ -378,6 +380,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         compartments: CompartmentParams {
             mesh: pbm_mesh,
             housing_radius_m: housing,
+            ..Default::default()
         },
         face_velocity: face,
         integrator,
@@ -394,6 +397,13 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         },
         feed_inlets: sc.inlets()?,
         capacity: sc.capacity(ds.and_then(particle_diameter))?,
+        closure: sc.closure(
+            src.rom
+                .transport
+                .as_ref()
+                .is_some_and(|t| t.feed_rate_per_s > 0.0),
+        )?,
+        flux: sc.flux_params()?,
     };
     Ok(Prepared {
         src,

@@ -153,6 +153,12 @@ pub struct PbmSpec {
     pub integrator: IntegratorSpec,
     /// `upwind` (default) or `average`.
     pub face_velocity: Option<String>,
+    /// `flux` (default where the ROM carries transport fields and the dataset a feed: net
+    /// fluxes from the predicted counts and flux densities projected onto continuity) or
+    /// `velocity` (`k = max(v, 0)/Δx` from the cell-mean velocities, for comparison).
+    pub closure: Option<String>,
+    /// Flux closure: symmetric axial exchange coefficient (m²/s, default 0).
+    pub exchange_m2_s: Option<f64>,
     /// PBM mesh `[nx, ny, nz]` over the field's box (default: the field's own mesh); a
     /// finer mesh reads the field trilinearly interpolated.
     pub mesh: Option<[usize; 3]>,
@@ -192,6 +198,8 @@ impl Default for PbmSpec {
         Self {
             integrator: IntegratorSpec::default(),
             face_velocity: None,
+            closure: None,
+            exchange_m2_s: None,
             mesh: None,
             housing_radius_m: None,
             initial_per_compartment: [0.0; 2],
@@ -511,6 +519,26 @@ impl Loaded {
                 "expected uniformization, backward_euler, dopri5 or explicit_euler",
             )),
         }
+    }
+
+    /// The rate closure, checked; `flux_available`: the ROM has transport fields measured
+    /// under a feed (the default is then `flux`, otherwise `velocity`).
+    pub fn closure(&self, flux_available: bool) -> Result<pbm::Closure, ScenarioError> {
+        match self.file.pbm.closure.as_deref() {
+            None if flux_available => Ok(pbm::Closure::Flux),
+            None | Some("velocity") => Ok(pbm::Closure::Velocity),
+            Some("flux") => Ok(pbm::Closure::Flux),
+            Some(o) => Err(self.err("pbm.closure", format!("{o:?}"), "expected flux or velocity")),
+        }
+    }
+
+    /// The flux closure's settings, checked.
+    pub fn flux_params(&self) -> Result<pbm::flux_closure::FluxClosureParams, ScenarioError> {
+        let d = self.file.pbm.exchange_m2_s.unwrap_or(0.0);
+        if !(d.is_finite() && d >= 0.0) {
+            return Err(self.err("pbm.exchange_m2_s", d, "must be finite and >= 0"));
+        }
+        Ok(pbm::flux_closure::FluxClosureParams { exchange_m2_s: d })
     }
 
     /// The face-velocity rule, checked (default upwind).

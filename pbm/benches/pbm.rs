@@ -32,6 +32,7 @@ fn step(c: &mut Criterion) {
         let params = CompartmentParams {
             mesh: Some(cube(n)),
             housing_radius_m: Some(0.05),
+            ..Default::default()
         };
         let comp = Compartments::new(&params, &f).unwrap();
         let mut gen = Generator::new(&comp, false);

@@ -216,6 +216,7 @@ fn main() {
         let params = CompartmentParams {
             mesh: Some(pbm::test_field::cube_mesh(n, 0.1)),
             housing_radius_m: Some(0.05),
+            ..Default::default()
         };
         let comp = Compartments::new(&params, &f).unwrap();
         let mut gen = Generator::new(&comp, false);

@@ -161,6 +161,31 @@ impl Generator {
         self.base_saved = false;
     }
 
+    /// Set the rates directly: `face_k[f] = (k_pq, k_qp)` (1/s) for every face of
+    /// [`Compartments::faces`] and `out_k[k]` (1/s) for every outlet compartment of
+    /// [`Compartments::outlet`], as the flux closure ([`crate::flux_closure`]) gives them.
+    /// Negative or non-finite rates are set to 0 (the closure never gives them).
+    pub fn fill_rates(&mut self, comp: &Compartments, face_k: &[(f64, f64)], out_k: &[f64]) {
+        let ok = |k: f64| if k.is_finite() && k > 0.0 { k } else { 0.0 };
+        self.diag.iter_mut().for_each(|d| *d = 0.0);
+        for ((f, &(into_q, into_p)), &(k_pq, k_qp)) in
+            comp.faces().iter().zip(&self.face_slots).zip(face_k)
+        {
+            let (k_pq, k_qp) = (ok(k_pq), ok(k_qp));
+            self.val[into_q] = k_pq;
+            self.val[into_p] = k_qp;
+            self.diag[f.p as usize] -= k_pq;
+            self.diag[f.q as usize] -= k_qp;
+        }
+        for ((&i, &s), &k) in comp.outlet().iter().zip(&self.outlet_slots).zip(out_k) {
+            let k = ok(k);
+            self.val[s] = k;
+            self.outlet_rate[i as usize] = k;
+            self.diag[i as usize] -= k;
+        }
+        self.base_saved = false;
+    }
+
     /// Gate the rates of the last [`Self::fill`] by the capacity closure: every entry of
     /// compartment row `q` (the in-flows of `q`) becomes `g[q]` times its base value, and
     /// `A_pp = −Σ_{rows r ≤ n} A_rp` over compartments and outlet bin, so columns keep

@@ -51,6 +51,7 @@
 pub mod capacity;
 pub mod error;
 pub mod flux;
+pub mod flux_closure;
 pub mod integrate;
 pub mod mesh;
 pub mod report;
@@ -65,7 +66,7 @@ pub use integrate::Integrator;
 pub use mesh::FeedInlets;
 pub use report::{Health, Record, Run};
 pub use rtd::Rtd;
-pub use sim::{simulate, PbmParams, ReportRequest, Scenario, TracerPulse};
+pub use sim::{simulate, Closure, PbmParams, ReportRequest, Scenario, TracerPulse};
 
 /// The names most runs need.
 pub mod prelude {

@@ -70,6 +70,19 @@ pub struct CompartmentParams {
     /// Radius of the cylindrical housing (m); `None`: no cut (every active cell).
     /// The full blender of the DEM data is 0.05 m (0.1 m diameter in a 0.1 m box).
     pub housing_radius_m: Option<f64>,
+    /// Which cells of the field become compartments.
+    pub cells: CellSet,
+}
+
+/// Which field cells become compartments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CellSet {
+    /// The velocity field's active cells ([`VelocityField::is_active`]).
+    #[default]
+    Active,
+    /// Every cell that carries transport fields ([`VelocityField::carries_transport`]): every
+    /// cell holding particles in the source data. Needs the field's own mesh.
+    Transport,
 }
 
 /// Where the two materials of the feed enter (see the module docs).
@@ -187,6 +200,17 @@ impl Compartments {
             }
         }
         let identical = same_mesh(&mesh, fmesh);
+        if params.cells == CellSet::Transport && !identical {
+            return Err(PbmError::InvalidParameter {
+                name: "mesh",
+                msg: "the flux closure needs the field's own mesh (no interpolation of counts)"
+                    .into(),
+            });
+        }
+        let member = |f: usize| match params.cells {
+            CellSet::Active => field.is_active(f),
+            CellSet::Transport => field.carries_transport(f),
+        };
         let yc = 0.5 * (mesh.lo[1] + mesh.hi[1]);
         let zc = 0.5 * (mesh.lo[2] + mesh.hi[2]);
         let n = mesh.n_cells();
@@ -201,7 +225,7 @@ impl Compartments {
                 }
             }
             let fcell = if identical { Some(c) } else { fmesh.locate(x) };
-            if fcell.is_some_and(|f| field.is_active(f)) {
+            if fcell.is_some_and(member) {
                 *slot = cell_of.len() as u32;
                 cell_of.push(c);
             }
@@ -536,6 +560,7 @@ mod tests {
         let p = CompartmentParams {
             mesh: Some(fine(24)),
             housing_radius_m: None,
+            ..Default::default()
         };
         let c = Compartments::new(&p, &f).unwrap();
         assert!(c.interpolated() && c.len() == 24 * 24 * 24);
@@ -572,6 +597,7 @@ mod tests {
         let p = CompartmentParams {
             mesh: Some(fine(12)),
             housing_radius_m: Some(0.05),
+            ..Default::default()
         };
         let c = Compartments::new(&p, &f).unwrap();
         let mut fu = vec![0.0; 3 * 216];
@@ -613,6 +639,7 @@ mod tests {
         let p = CompartmentParams {
             mesh: None,
             housing_radius_m: Some(0.05),
+            ..Default::default()
         };
         let c = Compartments::new(&p, &f).unwrap();
         let m = c.inlet().len();
@@ -720,6 +747,7 @@ mod tests {
         let p = CompartmentParams {
             mesh: None,
             housing_radius_m: Some(0.05),
+            ..Default::default()
         };
         let c = Compartments::new(&p, &f).unwrap();
         let v: f64 = c.volumes_m3().iter().sum();

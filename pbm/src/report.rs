@@ -89,6 +89,13 @@ pub struct Health {
     /// start under the capacity closure; 0 without it. Above 1 only by the lag of one step
     /// or in a flooded inlet compartment ([`crate::capacity`]).
     pub max_fill_ratio: f64,
+    /// Flux closure: largest continuity defect of the predicted fluxes before the
+    /// projection, relative to the nominal feed (0 under the velocity closure).
+    pub flux_defect_before: f64,
+    /// Flux closure: largest defect after it (round-off), same scale.
+    pub flux_defect_after: f64,
+    /// Flux closure: most outlet faces closed in one projection (predicted inflow).
+    pub outlets_closed: u64,
     /// Wall time (s).
     pub wall_s: f64,
 }

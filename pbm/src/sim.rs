@@ -28,8 +28,9 @@ use serde::{Deserialize, Serialize};
 use crate::capacity::{self, Capacity};
 use crate::error::{PbmError, Result};
 use crate::flux::{FaceVelocity, Generator};
+use crate::flux_closure::{FluxClosure, FluxClosureParams};
 use crate::integrate::{Integrator, Source, StepStats, Stepper};
-use crate::mesh::{CompartmentParams, Compartments, FeedInlets};
+use crate::mesh::{CellSet, CompartmentParams, Compartments, FeedInlets};
 use crate::report::{self, Health, Run};
 use crate::rtd::Rtd;
 use crate::schedule::{Feed, RpmSchedule};
@@ -90,6 +91,23 @@ pub struct PbmParams {
     pub feed_inlets: FeedInlets,
     /// Capacity closure (default `None`: compartments hold any number of particles).
     pub capacity: Option<Capacity>,
+    /// How rates are built from the field (default [`Closure::Velocity`]).
+    pub closure: Closure,
+    /// Settings of the flux closure.
+    pub flux: FluxClosureParams,
+}
+
+/// How the compartment rates are built from the field source.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Closure {
+    /// `k = max(v, 0)/Δx` from the cell-mean velocities ([`crate::flux`]) over the active
+    /// cells: kept for comparison; not a conservative flux.
+    #[default]
+    Velocity,
+    /// Net fluxes from the predicted counts and flux densities, projected onto continuity,
+    /// rates `F⁺/N` over every cell holding particles ([`crate::flux_closure`]).
+    Flux,
 }
 
 impl Default for PbmParams {
@@ -103,6 +121,8 @@ impl Default for PbmParams {
             reports: ReportRequest::default(),
             feed_inlets: FeedInlets::Mixed,
             capacity: None,
+            closure: Closure::Velocity,
+            flux: FluxClosureParams::default(),
         }
     }
 }
@@ -204,7 +224,26 @@ pub fn simulate(
     }
     let horizon = field.settling_horizon_s();
 
-    let comp = Compartments::new(&params.compartments, field)?;
+    let flux_mode = params.closure == Closure::Flux;
+    if flux_mode && !field.has_transport() {
+        return Err(PbmError::InvalidParameter {
+            name: "closure",
+            msg: "the flux closure needs a field source with transport fields \
+                  (a ROM fitted with them)"
+                .into(),
+        });
+    }
+    if !(params.flux.exchange_m2_s.is_finite() && params.flux.exchange_m2_s >= 0.0) {
+        return Err(PbmError::InvalidParameter {
+            name: "flux.exchange_m2_s",
+            msg: format!("{}: must be finite and >= 0", params.flux.exchange_m2_s),
+        });
+    }
+    let mut cparams = params.compartments.clone();
+    if flux_mode {
+        cparams.cells = CellSet::Transport;
+    }
+    let comp = Compartments::new(&cparams, field)?;
     let n = comp.len();
     let traced = rq.tracer.is_some();
     let ns = if traced { 3 } else { 2 };
@@ -243,6 +282,25 @@ pub fn simulate(
 
     let nf = comp.field_n_cells();
     let mut fu = vec![0.0; 3 * nf];
+    // Flux closure: buffers and the nominal feed of the projection (the rate the transport
+    // fields were measured under, the two materials' inlet shares averaged).
+    let mut closure = FluxClosure::new(&comp);
+    let (mut tn, mut tj) = if flux_mode {
+        (vec![0.0; nf], vec![0.0; 3 * nf])
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let (mut cn, mut cj) = (vec![0.0; n], vec![0.0; 3 * n]);
+    let mut face_k = vec![(0.0, 0.0); comp.faces().len()];
+    let mut out_k = vec![0.0; comp.outlet().len()];
+    let mut nominal = vec![0.0; n];
+    {
+        let f_nom = field.transport_feed_rate();
+        let m = comp.inlet().len();
+        for (k, &i) in comp.inlet().iter().enumerate() {
+            nominal[i as usize] = f_nom * 0.5 * (shares[k] + shares[m + k]);
+        }
+    }
     let mut cu = vec![0.0; 3 * n];
     let mut gen_id = 0u64;
     let mut last_eval: Option<Query> = None;
@@ -274,6 +332,36 @@ pub fn simulate(
             let mut refilled = false;
             if reuse {
                 health.field_reuses += 1;
+            } else if flux_mode {
+                let status = field
+                    .transport_into(q, &mut tn, &mut tj)
+                    .map_err(|source| PbmError::Field { t_s: tm, source })?;
+                for i in 0..n {
+                    let c = comp.cell(i);
+                    cn[i] = tn[c];
+                    for a in 0..3 {
+                        cj[a * n + i] = tj[a * nf + c];
+                    }
+                }
+                if let Some(k) = cn.iter().chain(&cj).position(|v| !v.is_finite()) {
+                    return Err(PbmError::NonFiniteVelocity {
+                        t_s: tm,
+                        cell: comp.cell(k % n),
+                    });
+                }
+                closure.project(&cn, &cj, &nominal)?;
+                closure.rates(&params.flux, &mut face_k, &mut out_k);
+                gen.fill_rates(&comp, &face_k, &out_k);
+                let st = closure.stats;
+                health.flux_defect_before = health.flux_defect_before.max(st.defect_before);
+                health.flux_defect_after = health.flux_defect_after.max(st.defect_after);
+                health.outlets_closed = health.outlets_closed.max(st.outlets_closed);
+                health.field_evaluations += 1;
+                health.extrapolated |= status.extrapolated;
+                health.max_t2_ratio = health.max_t2_ratio.max(status.t2_ratio);
+                gen_id += 1;
+                refilled = true;
+                last_eval = Some(q);
             } else {
                 let status = field
                     .velocity_into(q, &mut fu)

@@ -40,6 +40,8 @@ pub struct TestField {
     horizon_s: f64,
     active: Vec<bool>,
     cell_velocity: Vec<Option<[f64; 3]>>,
+    /// Transport fields: counts per cell (per rpm-independent) and the feed they belong to.
+    transport: Option<(Vec<f64>, f64)>,
     /// Number of `velocity_into` calls so far.
     pub evaluations: usize,
 }
@@ -59,6 +61,7 @@ impl TestField {
             horizon_s: 5.0,
             active: vec![true; n],
             cell_velocity: vec![None; n],
+            transport: None,
             evaluations: 0,
         }
     }
@@ -148,6 +151,15 @@ impl TestField {
         self
     }
 
+    /// Give the field transport fields: counts `n_per_cell` (particles, one per mesh cell,
+    /// independent of rpm) and flux densities `J = N u` from the closed-form velocity,
+    /// measured under a feed of `feed_rate_per_s`. Cells with a count > 0 that are active
+    /// carry transport.
+    pub fn with_transport(mut self, n_per_cell: Vec<f64>, feed_rate_per_s: f64) -> Self {
+        self.transport = Some((n_per_cell, feed_rate_per_s));
+        self
+    }
+
     /// Mark cells whose centre lies outside the cylinder of `radius_m` about the x axis
     /// through the box centre inactive.
     pub fn with_housing(mut self, radius_m: f64) -> Self {
@@ -178,6 +190,52 @@ impl VelocityField for TestField {
 
     fn is_active(&self, cell: usize) -> bool {
         self.active.get(cell).copied().unwrap_or(false)
+    }
+
+    fn has_transport(&self) -> bool {
+        self.transport.is_some()
+    }
+
+    fn carries_transport(&self, cell: usize) -> bool {
+        self.is_active(cell)
+            && self
+                .transport
+                .as_ref()
+                .is_some_and(|(n, _)| n.get(cell).is_some_and(|&v| v > 0.0))
+    }
+
+    fn transport_feed_rate(&self) -> f64 {
+        self.transport.as_ref().map_or(0.0, |t| t.1)
+    }
+
+    fn transport_into(
+        &mut self,
+        q: Query,
+        n: &mut [f64],
+        j: &mut [f64],
+    ) -> rom::Result<FieldStatus> {
+        let nc = self.mesh.n_cells();
+        let Some((counts, _)) = self.transport.clone() else {
+            return Err(rom::RomError::InvalidParameter {
+                name: "transport",
+                msg: "this test field has no transport fields".into(),
+            });
+        };
+        if n.len() != nc || j.len() != 3 * nc || counts.len() != nc {
+            return Err(rom::RomError::DimensionMismatch {
+                what: "transport buffers",
+                expected: 4 * nc,
+                found: n.len() + j.len(),
+            });
+        }
+        let st = self.velocity_into(q, j)?;
+        for c in 0..nc {
+            n[c] = counts[c];
+            for a in 0..3 {
+                j[a * nc + c] *= counts[c];
+            }
+        }
+        Ok(st)
     }
 
     fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> rom::Result<FieldStatus> {

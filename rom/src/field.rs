@@ -44,4 +44,30 @@ pub trait VelocityField {
     fn is_active(&self, cell: usize) -> bool;
     /// Write the field for `q` into `out` (length `3 · n_cells`).
     fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> Result<FieldStatus>;
+
+    /// Whether the source predicts the transport fields `N` and `J` ([`crate::transport`]).
+    fn has_transport(&self) -> bool {
+        false
+    }
+
+    /// Whether `cell` carries transport fields (it holds particles in the source data).
+    fn carries_transport(&self, cell: usize) -> bool {
+        let _ = cell;
+        false
+    }
+
+    /// Feed rate (particles/s) under which the transport fields were measured (0: none).
+    fn transport_feed_rate(&self) -> f64 {
+        0.0
+    }
+
+    /// Write the counts `N` (`n_cells`) and the flux densities `J = N ū` (`3 · n_cells`,
+    /// particles·m/s, component-major) for `q`. The default: no transport fields.
+    fn transport_into(&mut self, q: Query, n: &mut [f64], j: &mut [f64]) -> Result<FieldStatus> {
+        let _ = (q, n, j);
+        Err(crate::error::RomError::InvalidParameter {
+            name: "transport",
+            msg: "this field source has no transport fields".into(),
+        })
+    }
 }

@@ -27,6 +27,7 @@ pub mod pca;
 pub mod pls;
 pub mod savgol;
 pub mod synthetic;
+pub mod transport;
 
 pub use dataset::{CellStats, Component, Dataset, Mesh};
 pub use error::{Result, RomError};

@@ -45,6 +45,7 @@ use crate::kriging::{KrigingParams, KrigingParts, NuggetRule, OrdinaryKriging, W
 use crate::pca::{Pca, PcaParams};
 use crate::pls::{Pls, PlsParams};
 use crate::savgol::SavGol;
+use crate::transport::{TransportParams, TransportParts, TransportRom, TransportScratch};
 
 /// Serde for faer matrices as `{ nrows, ncols, data }` (column-major).
 pub mod mat_serde {
@@ -163,6 +164,10 @@ pub struct RomParams {
     pub pls_components: usize,
     /// Predict outside the fitted rpm range instead of refusing.
     pub allow_extrapolation: bool,
+    /// The transport fields `N` and `J` the PBM's flux closure reads
+    /// ([`crate::transport`]).
+    #[serde(default)]
+    pub transport: TransportParams,
 }
 
 impl Default for RomParams {
@@ -179,6 +184,7 @@ impl Default for RomParams {
             pls_scores_per_component: 2,
             pls_components: 2,
             allow_extrapolation: false,
+            transport: TransportParams::default(),
         }
     }
 }
@@ -230,6 +236,8 @@ pub struct Rom {
     pub n_train: usize,
     /// Name of the dataset fitted on.
     pub dataset: String,
+    /// Transport fields (`None`: not fitted, or a model file from before them).
+    pub transport: Option<TransportRom>,
 }
 
 /// Kriging inputs of the given samples, `rows × dims` row-major.
@@ -614,7 +622,13 @@ impl RomParams {
                 input_hi[k] = input_hi[k].max(row[k]);
             }
         }
+        let transport = if self.transport.enabled {
+            Some(TransportRom::fit(ds, rows, self)?)
+        } else {
+            None
+        };
         Ok(Rom {
+            transport,
             params: self.clone(),
             mesh: ds.mesh.clone(),
             active: state.active,
@@ -659,6 +673,8 @@ struct RomFile {
     input_hi: Vec<f64>,
     n_train: usize,
     dataset: String,
+    #[serde(default)]
+    transport: Option<TransportParts>,
 }
 
 impl Rom {
@@ -697,6 +713,7 @@ impl Rom {
                     .unwrap_or(0)
             ],
             cells: vec![0.0; self.active.len()],
+            transport: self.transport.as_ref().map(TransportRom::scratch),
         }
     }
 
@@ -812,6 +829,7 @@ impl Rom {
             input_hi: self.input_hi.clone(),
             n_train: self.n_train,
             dataset: self.dataset.clone(),
+            transport: self.transport.as_ref().map(TransportRom::parts),
         };
         crate::io::write_atomic(path, |w| {
             w.write_all(MODEL_MAGIC)?;
@@ -935,7 +953,13 @@ impl Rom {
                 return Err(bad("pls", "columns or shapes inconsistent with the scores"));
             }
         }
+        let transport = file
+            .transport
+            .map(|t| TransportRom::assemble(t, n, d))
+            .transpose()
+            .map_err(|e| RomError::format(path, "transport", e.to_string()))?;
         Ok(Rom {
+            transport,
             params: file.params,
             mesh: file.mesh,
             active: file.active,
@@ -960,6 +984,7 @@ pub struct Predictor<'a> {
     scores: Vec<Vec<f64>>,
     group_out: Vec<f64>,
     cells: Vec<f64>,
+    transport: Option<TransportScratch>,
 }
 
 impl Predictor<'_> {
@@ -1017,6 +1042,39 @@ impl Predictor<'_> {
     }
 }
 
+impl Predictor<'_> {
+    /// Predict the transport fields for `q` (see [`crate::transport`]): `n` gets
+    /// `n_cells` counts, `j` `3 · n_cells` flux densities (particles·m/s, component-major).
+    /// Errors: a model without transport fields, a buffer of the wrong length, a query the
+    /// fitted ranges refuse.
+    pub fn transport_into(
+        &mut self,
+        q: Query,
+        n: &mut [f64],
+        j: &mut [f64],
+    ) -> Result<FieldStatus> {
+        let rom = self.rom;
+        let nc = rom.mesh.n_cells();
+        if n.len() != nc || j.len() != 3 * nc {
+            return Err(RomError::DimensionMismatch {
+                what: "transport buffers",
+                expected: 4 * nc,
+                found: n.len() + j.len(),
+            });
+        }
+        let (Some(t), Some(scratch)) = (&rom.transport, self.transport.as_mut()) else {
+            return Err(RomError::InvalidParameter {
+                name: "transport",
+                msg: "this model has no transport fields (fit it again)".into(),
+            });
+        };
+        let (q, st) = rom.check_query(q)?;
+        rom.params.inputs.fill(q, &mut self.x);
+        t.predict_into(&self.x, scratch, n, j);
+        Ok(st)
+    }
+}
+
 impl VelocityField for Predictor<'_> {
     fn mesh(&self) -> &Mesh {
         &self.rom.mesh
@@ -1037,6 +1095,28 @@ impl VelocityField for Predictor<'_> {
 
     fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> Result<FieldStatus> {
         self.predict_into(q, out)
+    }
+
+    fn has_transport(&self) -> bool {
+        self.rom.transport.is_some()
+    }
+
+    fn carries_transport(&self, cell: usize) -> bool {
+        self.rom
+            .transport
+            .as_ref()
+            .is_some_and(|t| t.is_modelled(cell))
+    }
+
+    fn transport_feed_rate(&self) -> f64 {
+        self.rom
+            .transport
+            .as_ref()
+            .map_or(0.0, |t| t.feed_rate_per_s)
+    }
+
+    fn transport_into(&mut self, q: Query, n: &mut [f64], j: &mut [f64]) -> Result<FieldStatus> {
+        Predictor::transport_into(self, q, n, j)
     }
 }
 

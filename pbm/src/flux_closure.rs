@@ -1,0 +1,383 @@
+//! The flux closure: compartment rates from predicted counts and flux densities, made
+//! consistent with continuity.
+//!
+//! The field source predicts per cell the count `N_c` and the flux density
+//! `J_a,c = N_c ū_a,c` (particles·m/s, [`rom::transport`]). For a face between compartments
+//! `p` and `q` (`q` above `p` along axis `a`, centre distance `Δx_a`) and for the outlet face
+//! `x = hi_x` of a last-slice compartment `i`, the first-guess net fluxes (particles/s) are
+//!
+//! ```text
+//! F⁰_pq = ½ (J_a,p + J_a,q) / Δx_a          (signed, + from p to q)
+//! G⁰_i  = max(J_x,i, 0) / Δx_x               (out through the outlet face)
+//! ```
+//!
+//! with `J` first bounded to `|J_a,c| ≤ u_cap N_c` (`u_cap` = [`U_CAP_M_S`]) and
+//! `N_c ≥ N_floor` ([`N_FLOOR`]). These are not consistent with continuity (a ROM predicts
+//! each field separately), so they are projected: the fluxes closest to `F⁰, G⁰` in the
+//! weighted norm `Σ (F − F⁰)² / c` that conserve particles in every compartment at steady
+//! state under the nominal feed `s_i` (the rate the fields were measured under, spread by the
+//! inlet shares):
+//!
+//! ```text
+//! s_i + Σ_{faces into i} F − Σ_{faces out of i} F − G_i = 0      for every compartment i
+//! c_pq = min(N_p, N_q),   c_i = N_i                               (weights, particles)
+//! ```
+//!
+//! The solution is `F = F⁰ + c (μ_p − μ_q)`, `G = G⁰ + c_i μ_i`, with `L μ = r`, `r` the
+//! continuity defect of `F⁰, G⁰` and `L` the weighted graph Laplacian of the compartments
+//! grounded through the outlet faces (symmetric positive definite when every connected set
+//! of compartments reaches an outlet face; a ridge of 1e-12 of its largest diagonal keeps it
+//! definite otherwise). `L μ = r` is solved by Jacobi-preconditioned conjugate gradients to a
+//! relative residual of 1e-12. An outlet face whose projected `G` comes out negative (an
+//! inflow through the outlet) is closed and the projection repeated; only faces where the
+//! predicted flow leaves stay open ("outlet only where the DEM discharges"). The weights
+//! `min(N_p, N_q)` put the corrections where particles are, so a nearly empty compartment's
+//! fluxes move little.
+//!
+//! Rates (1/s): `k_pq = max(F_pq, 0) / N_p`, `k_qp = max(−F_pq, 0) / N_q`, `k_out,i = G_i / N_i`.
+//! At the predicted counts the generator then carries exactly the projected fluxes, so
+//! `A N + s = 0`: **the steady state of the PBM under the nominal feed is the predicted
+//! count field**, and no set of compartments that receives particles can be closed (a closed
+//! set receiving flow would violate the continuity that the projection enforces), so no trap
+//! is possible. Optional symmetric exchange ([`FluxClosureParams::exchange_m2_s`]) adds
+//! equal and opposite fluxes `E = D min(N_p, N_q) / Δx²` on every face, which leave the
+//! steady state unchanged and carry axial dispersion.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{PbmError, Result};
+use crate::mesh::Compartments;
+
+/// Smallest count used in a rate denominator (particles).
+pub const N_FLOOR: f64 = 1e-6;
+/// Bound on the speed implied by a flux density, `|J| ≤ u_cap N` (m/s): twice the 1.3 m/s blade
+/// tip speed of the full blender at 250 rpm.
+pub const U_CAP_M_S: f64 = 2.5;
+/// Relative residual of the conjugate-gradient solve.
+pub const CG_TOL: f64 = 1e-12;
+
+/// Settings of the flux closure.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FluxClosureParams {
+    /// Axial exchange coefficient `D` (m²/s) of the symmetric exchange on x faces; 0: none.
+    #[serde(default)]
+    pub exchange_m2_s: f64,
+}
+
+/// What the last projection did.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct ProjectionStats {
+    /// Largest continuity defect of the first-guess fluxes, relative to the nominal feed
+    /// (or to the largest flux without feed).
+    pub defect_before: f64,
+    /// Largest defect after the projection, same scale.
+    pub defect_after: f64,
+    /// Conjugate-gradient iterations (all passes).
+    pub cg_iterations: u64,
+    /// Outlet faces closed because their projected flux came out as an inflow.
+    pub outlets_closed: u64,
+}
+
+/// Projection of predicted fluxes onto continuity (see the module docs).
+#[derive(Debug, Clone)]
+pub struct FluxClosure {
+    n_comp: usize,
+    faces: Vec<(u32, u32, u8, f64)>,
+    outlet: Vec<u32>,
+    dx_out: f64,
+    /// Counts used in the rates (floored), per compartment.
+    pub n: Vec<f64>,
+    /// Projected net face fluxes (particles/s), in the order of [`Compartments::faces`].
+    pub face_flux: Vec<f64>,
+    /// Projected outlet fluxes (particles/s), in the order of [`Compartments::outlet`].
+    pub outlet_flux: Vec<f64>,
+    open: Vec<bool>,
+    cf: Vec<f64>,
+    cg_: Vec<f64>,
+    r: Vec<f64>,
+    mu: Vec<f64>,
+    z: Vec<f64>,
+    p: Vec<f64>,
+    ap: Vec<f64>,
+    diag: Vec<f64>,
+    /// Statistics of the last projection.
+    pub stats: ProjectionStats,
+}
+
+impl FluxClosure {
+    /// The closure for `comp`.
+    pub fn new(comp: &Compartments) -> Self {
+        let n = comp.len();
+        let faces: Vec<(u32, u32, u8, f64)> = comp
+            .faces()
+            .iter()
+            .map(|f| (f.p, f.q, f.axis, f.dist_m))
+            .collect();
+        let outlet = comp.outlet().to_vec();
+        let nf = faces.len();
+        let no = outlet.len();
+        Self {
+            n_comp: n,
+            faces,
+            dx_out: comp.mesh().spacing()[0],
+            n: vec![0.0; n],
+            face_flux: vec![0.0; nf],
+            outlet_flux: vec![0.0; no],
+            open: vec![true; no],
+            cf: vec![0.0; nf],
+            cg_: vec![0.0; no],
+            r: vec![0.0; n],
+            mu: vec![0.0; n],
+            z: vec![0.0; n],
+            p: vec![0.0; n],
+            ap: vec![0.0; n],
+            diag: vec![0.0; n],
+            outlet,
+            stats: ProjectionStats::default(),
+        }
+    }
+
+    /// Project: `n_pred` counts (per compartment), `j_pred` flux densities (`3 · n`,
+    /// component-major, particles·m/s), `source` the nominal feed per compartment
+    /// (particles/s). The result is in [`Self::face_flux`], [`Self::outlet_flux`], [`Self::n`].
+    ///
+    /// Errors: buffers of the wrong length, non-finite values.
+    pub fn project(&mut self, n_pred: &[f64], j_pred: &[f64], source: &[f64]) -> Result<()> {
+        let n = self.n_comp;
+        if n_pred.len() != n || j_pred.len() != 3 * n || source.len() != n {
+            return Err(PbmError::DimensionMismatch {
+                what: "flux closure inputs",
+                expected: 5 * n,
+                found: n_pred.len() + j_pred.len() + source.len(),
+            });
+        }
+        if let Some(v) = n_pred
+            .iter()
+            .chain(j_pred)
+            .chain(source)
+            .find(|v| !v.is_finite())
+        {
+            return Err(PbmError::InvalidRate {
+                what: "predicted transport field",
+                value: *v,
+                msg: "must be finite",
+            });
+        }
+        for (d, &v) in self.n.iter_mut().zip(n_pred) {
+            *d = v.max(N_FLOOR);
+        }
+        let jc = |a: usize, i: usize, nn: &[f64]| {
+            let cap = U_CAP_M_S * nn[i];
+            j_pred[a * n + i].clamp(-cap, cap)
+        };
+        for (k, &(p, q, a, dist)) in self.faces.iter().enumerate() {
+            let (p, q, a) = (p as usize, q as usize, a as usize);
+            self.face_flux[k] = 0.5 * (jc(a, p, &self.n) + jc(a, q, &self.n)) / dist;
+            self.cf[k] = self.n[p].min(self.n[q]);
+        }
+        for (k, &i) in self.outlet.iter().enumerate() {
+            let i = i as usize;
+            self.outlet_flux[k] = jc(0, i, &self.n).max(0.0) / self.dx_out;
+            self.cg_[k] = self.n[i];
+            self.open[k] = true;
+        }
+        let feed: f64 = source.iter().sum();
+        let scale = if feed > 0.0 {
+            feed
+        } else {
+            self.face_flux
+                .iter()
+                .chain(&self.outlet_flux)
+                .fold(0.0f64, |m, v| m.max(v.abs()))
+                .max(f64::MIN_POSITIVE)
+        };
+        self.defect(source);
+        let before = self.r.iter().fold(0.0f64, |m, v| m.max(v.abs())) / scale;
+        let mut iters = 0u64;
+        let mut closed = 0u64;
+        // Active set on the outlet faces: at most one pass per outlet face.
+        for _ in 0..=self.outlet.len() {
+            self.defect(source);
+            iters += self.solve()?;
+            for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
+                self.face_flux[k] += self.cf[k] * (self.mu[p as usize] - self.mu[q as usize]);
+            }
+            let mut any_negative = false;
+            for (k, &i) in self.outlet.iter().enumerate() {
+                if self.open[k] {
+                    self.outlet_flux[k] += self.cg_[k] * self.mu[i as usize];
+                    if self.outlet_flux[k] < 0.0 {
+                        any_negative = true;
+                    }
+                }
+            }
+            if !any_negative {
+                break;
+            }
+            // Close the inflowing outlet faces, keep the rest; unless that closes them all.
+            let open_after = self
+                .outlet_flux
+                .iter()
+                .zip(&self.open)
+                .filter(|(g, o)| **o && **g >= 0.0)
+                .count();
+            if open_after == 0 {
+                break;
+            }
+            for k in 0..self.outlet.len() {
+                if self.open[k] && self.outlet_flux[k] < 0.0 {
+                    self.open[k] = false;
+                    self.outlet_flux[k] = 0.0;
+                    self.cg_[k] = 0.0;
+                    closed += 1;
+                }
+            }
+        }
+        for g in &mut self.outlet_flux {
+            *g = g.max(0.0);
+        }
+        self.defect(source);
+        let after = self.r.iter().fold(0.0f64, |m, v| m.max(v.abs())) / scale;
+        self.stats = ProjectionStats {
+            defect_before: before,
+            defect_after: after,
+            cg_iterations: iters,
+            outlets_closed: closed,
+        };
+        Ok(())
+    }
+
+    /// `r = s + inflow − outflow` of the current fluxes.
+    fn defect(&mut self, source: &[f64]) {
+        self.r.copy_from_slice(source);
+        for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
+            let f = self.face_flux[k];
+            self.r[p as usize] -= f;
+            self.r[q as usize] += f;
+        }
+        for (k, &i) in self.outlet.iter().enumerate() {
+            self.r[i as usize] -= self.outlet_flux[k];
+        }
+    }
+
+    fn apply_l(&self, x: &[f64], y: &mut [f64], ridge: f64) {
+        for (yi, xi) in y.iter_mut().zip(x) {
+            *yi = ridge * xi;
+        }
+        for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
+            let (p, q) = (p as usize, q as usize);
+            let d = self.cf[k] * (x[p] - x[q]);
+            y[p] += d;
+            y[q] -= d;
+        }
+        for (k, &i) in self.outlet.iter().enumerate() {
+            y[i as usize] += self.cg_[k] * x[i as usize];
+        }
+    }
+
+    /// Solve `L μ = r` by Jacobi-preconditioned CG; returns the iterations.
+    fn solve(&mut self) -> Result<u64> {
+        let n = self.n_comp;
+        self.diag.fill(0.0);
+        for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
+            self.diag[p as usize] += self.cf[k];
+            self.diag[q as usize] += self.cf[k];
+        }
+        for (k, &i) in self.outlet.iter().enumerate() {
+            self.diag[i as usize] += self.cg_[k];
+        }
+        let dmax = self.diag.iter().fold(0.0f64, |m, v| m.max(*v));
+        let ridge = 1e-12 * dmax.max(f64::MIN_POSITIVE);
+        for d in &mut self.diag {
+            *d += ridge;
+        }
+        self.mu.fill(0.0);
+        let r0 = norm(&self.r);
+        if r0 == 0.0 {
+            return Ok(0);
+        }
+        let mut r = std::mem::take(&mut self.r);
+        let mut z = std::mem::take(&mut self.z);
+        let mut p = std::mem::take(&mut self.p);
+        let mut ap = std::mem::take(&mut self.ap);
+        for i in 0..n {
+            z[i] = r[i] / self.diag[i];
+        }
+        p.copy_from_slice(&z);
+        let mut rz = dot(&r, &z);
+        let mut it = 0u64;
+        let max_it = (20 * n).max(100) as u64;
+        let mut ok = false;
+        while it < max_it {
+            self.apply_l(&p, &mut ap, ridge);
+            let pap = dot(&p, &ap);
+            if !(pap > 0.0) {
+                break;
+            }
+            let alpha = rz / pap;
+            for i in 0..n {
+                self.mu[i] += alpha * p[i];
+                r[i] -= alpha * ap[i];
+            }
+            it += 1;
+            if norm(&r) <= CG_TOL * r0 {
+                ok = true;
+                break;
+            }
+            for i in 0..n {
+                z[i] = r[i] / self.diag[i];
+            }
+            let rz_new = dot(&r, &z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for i in 0..n {
+                p[i] = z[i] + beta * p[i];
+            }
+        }
+        self.r = r;
+        self.z = z;
+        self.p = p;
+        self.ap = ap;
+        if !ok && norm(&self.r) > 1e-8 * r0 {
+            return Err(PbmError::InvalidParameter {
+                name: "flux closure",
+                msg: format!(
+                    "the continuity projection did not converge in {it} iterations \
+                     (residual {:.3e} of {r0:.3e})",
+                    norm(&self.r)
+                ),
+            });
+        }
+        Ok(it)
+    }
+
+    /// Rates of the projected fluxes: per face `(k_pq, k_qp)` (1/s) and per outlet face
+    /// `k_out` (1/s), adding the symmetric axial exchange of `params`.
+    pub fn rates(&self, params: &FluxClosureParams, face_k: &mut [(f64, f64)], out_k: &mut [f64]) {
+        let d = params.exchange_m2_s.max(0.0);
+        for (k, &(p, q, a, dist)) in self.faces.iter().enumerate() {
+            let (p, q) = (p as usize, q as usize);
+            let f = self.face_flux[k];
+            let mut fpq = f.max(0.0);
+            let mut fqp = (-f).max(0.0);
+            if d > 0.0 && a == 0 {
+                let e = d * self.n[p].min(self.n[q]) / (dist * dist);
+                fpq += e;
+                fqp += e;
+            }
+            face_k[k] = (fpq / self.n[p], fqp / self.n[q]);
+        }
+        for (k, &i) in self.outlet.iter().enumerate() {
+            out_k[k] = self.outlet_flux[k] / self.n[i as usize];
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn norm(a: &[f64]) -> f64 {
+    dot(a, a).sqrt()
+}

@@ -1,0 +1,270 @@
+//! The flux closure against its closed forms: continuity after the projection, the steady
+//! state equal to the predicted count field, no trap for any predicted field, conservation
+//! and positivity under stiff schedules.
+
+use pbm::flux::Generator;
+use pbm::flux_closure::{FluxClosure, FluxClosureParams};
+use pbm::mesh::{CellSet, CompartmentParams, Compartments};
+use pbm::prelude::*;
+use pbm::Closure;
+use rom::field::{Query, VelocityField};
+
+/// Deterministic pseudo-random numbers in [0, 1) (64-bit LCG).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// The blender test field with counts: a bed in the lower part of the drum, thinning
+/// upward, with random variation; a few empty cells.
+fn blender_with_counts(seed: u64) -> TestField {
+    let f = TestField::blender();
+    let m = f.mesh().clone();
+    let mut rng = Lcg(seed);
+    let counts: Vec<f64> = (0..m.n_cells())
+        .map(|c| {
+            let (_, _, iz) = m.coords(c);
+            let base = 80.0 * (-(iz as f64) / 1.5).exp();
+            if rng.next() < 0.05 {
+                0.0
+            } else {
+                base * (0.3 + 1.4 * rng.next())
+            }
+        })
+        .collect();
+    f.with_transport(counts, 250.0)
+}
+
+fn comp_of(field: &TestField) -> Compartments {
+    let p = CompartmentParams {
+        housing_radius_m: Some(0.05),
+        cells: CellSet::Transport,
+        ..Default::default()
+    };
+    Compartments::new(&p, field).unwrap()
+}
+
+/// Predicted counts and flux densities on the compartments, and the nominal feed spread
+/// evenly over the inlet compartments.
+fn inputs(field: &mut TestField, comp: &Compartments, q: Query) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let nf = field.mesh().n_cells();
+    let (mut tn, mut tj) = (vec![0.0; nf], vec![0.0; 3 * nf]);
+    field.transport_into(q, &mut tn, &mut tj).unwrap();
+    let n = comp.len();
+    let cn: Vec<f64> = (0..n).map(|i| tn[comp.cell(i)]).collect();
+    let mut cj = vec![0.0; 3 * n];
+    for i in 0..n {
+        for a in 0..3 {
+            cj[a * n + i] = tj[a * nf + comp.cell(i)];
+        }
+    }
+    let mut s = vec![0.0; n];
+    let share = 250.0 / comp.inlet().len() as f64;
+    for &i in comp.inlet() {
+        s[i as usize] = share;
+    }
+    (cn, cj, s)
+}
+
+fn generator(comp: &Compartments, closure: &FluxClosure, p: &FluxClosureParams) -> Generator {
+    let mut g = Generator::new(comp, false);
+    let mut fk = vec![(0.0, 0.0); comp.faces().len()];
+    let mut ok = vec![0.0; comp.outlet().len()];
+    closure.rates(p, &mut fk, &mut ok);
+    g.fill_rates(comp, &fk, &ok);
+    g
+}
+
+const Q: Query = Query {
+    prev_rpm: 150.0,
+    rpm: 150.0,
+    t_since_change_s: 100.0,
+};
+
+#[test]
+fn projection_conserves_and_the_predicted_counts_are_the_steady_state() {
+    for seed in 1..6 {
+        let mut field = blender_with_counts(seed);
+        let comp = comp_of(&field);
+        let (cn, cj, s) = inputs(&mut field, &comp, Q);
+        let mut closure = FluxClosure::new(&comp);
+        closure.project(&cn, &cj, &s).unwrap();
+        assert!(
+            closure.stats.defect_before > 1e-3,
+            "the first guess is not conservative"
+        );
+        assert!(closure.stats.defect_after < 1e-9, "{:?}", closure.stats);
+        for p in [
+            FluxClosureParams::default(),
+            FluxClosureParams {
+                exchange_m2_s: 1e-3,
+            },
+        ] {
+            let g = generator(&comp, &closure, &p);
+            // A N + s = 0 at the predicted counts, compartment by compartment.
+            let nr = g.n_rows();
+            let mut x = vec![0.0; nr];
+            x[..comp.len()].copy_from_slice(&closure.n);
+            let mut y = vec![0.0; nr];
+            g.apply(&x, &mut y);
+            for i in 0..comp.len() {
+                assert!(
+                    (y[i] + s[i]).abs() < 1e-9 * 250.0,
+                    "seed {seed} compartment {i}: A N + s = {}",
+                    y[i] + s[i]
+                );
+            }
+            // The outlet bin receives exactly the feed.
+            assert!((y[comp.len()] - 250.0).abs() < 1e-9 * 250.0);
+        }
+    }
+}
+
+/// Compartments reachable from the inlets through positive rates must all reach an open
+/// outlet: no trap.
+#[test]
+fn no_trap_for_any_predicted_field() {
+    for seed in 1..40 {
+        let mut rng = Lcg(seed * 7919);
+        let mut field = blender_with_counts(seed);
+        let comp = comp_of(&field);
+        let (cn, mut cj, s) = inputs(&mut field, &comp, Q);
+        // Adversarial flux densities: random signs and sizes, including every cell's
+        // flow pointing into walls (what makes the velocity closure trap).
+        for v in &mut cj {
+            *v = (rng.next() - 0.5) * 50.0;
+        }
+        let mut closure = FluxClosure::new(&comp);
+        closure.project(&cn, &cj, &s).unwrap();
+        assert!(closure.stats.defect_after < 1e-9, "{:?}", closure.stats);
+        let p = FluxClosureParams::default();
+        let g = generator(&comp, &closure, &p);
+        let n = comp.len();
+        // Out-neighbours of every compartment: rows of the generator hold in-flows.
+        let mut out: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for i in 0..n {
+            for (j, k) in g.row(i) {
+                if j < n && k > 0.0 {
+                    out[j].push(i);
+                }
+            }
+        }
+        let exits: Vec<bool> = (0..n).map(|i| g.outlet_rate()[i] > 0.0).collect();
+        let mut seen = vec![false; n];
+        let mut stack: Vec<usize> = comp.inlet().iter().map(|&i| i as usize).collect();
+        while let Some(i) = stack.pop() {
+            if std::mem::replace(&mut seen[i], true) {
+                continue;
+            }
+            stack.extend(out[i].iter().copied());
+        }
+        for start in (0..n).filter(|&i| seen[i]) {
+            let mut vis = vec![false; n];
+            let mut st = vec![start];
+            let mut found = false;
+            while let Some(i) = st.pop() {
+                if exits[i] {
+                    found = true;
+                    break;
+                }
+                if std::mem::replace(&mut vis[i], true) {
+                    continue;
+                }
+                st.extend(out[i].iter().copied());
+            }
+            assert!(
+                found,
+                "seed {seed}: compartment {start} cannot reach the outlet"
+            );
+        }
+    }
+}
+
+#[test]
+fn simulated_holdup_settles_to_the_predicted_total() {
+    let mut field = blender_with_counts(3);
+    let comp = comp_of(&field);
+    let expected: f64 = (0..comp.len())
+        .map(|i| inputs(&mut field, &comp, Q).0[i])
+        .sum();
+    let params = PbmParams {
+        compartments: CompartmentParams {
+            housing_radius_m: Some(0.05),
+            ..Default::default()
+        },
+        closure: Closure::Flux,
+        ..PbmParams::default()
+    };
+    let scenario = Scenario {
+        schedule: RpmSchedule::constant(150.0).unwrap(),
+        feed: Feed::constant(250.0, 0.5),
+        t_end_s: 400.0,
+        initial_per_compartment: [0.0; 2],
+    };
+    let run = simulate(&mut field, &params, &scenario).unwrap();
+    assert!(run.health.mass_balance_rel_error < 1e-10);
+    assert!(run.health.min_count >= 0.0);
+    let rel = (run.health.holdup - expected).abs() / expected;
+    assert!(
+        rel < 1e-6,
+        "hold-up {} against {expected}",
+        run.health.holdup
+    );
+}
+
+#[test]
+fn stiff_schedule_stays_conservative_and_non_negative() {
+    let mut field = blender_with_counts(5);
+    let params = PbmParams {
+        compartments: CompartmentParams {
+            housing_radius_m: Some(0.05),
+            ..Default::default()
+        },
+        closure: Closure::Flux,
+        flux: FluxClosureParams {
+            exchange_m2_s: 5e-3,
+        },
+        ..PbmParams::default()
+    };
+    let pt = |t_s, rpm, ramp| RpmPoint { t_s, rpm, ramp };
+    let schedule = RpmSchedule::new(vec![
+        pt(0.0, 300.0, false),
+        pt(5.0, 30.0, false),
+        pt(10.0, 30.0, true),
+        pt(12.0, 300.0, false),
+    ])
+    .unwrap();
+    let scenario = Scenario {
+        schedule,
+        feed: Feed::constant(250.0, 0.5),
+        t_end_s: 30.0,
+        initial_per_compartment: [0.0; 2],
+    };
+    let run = simulate(&mut field, &params, &scenario).unwrap();
+    assert!(run.health.mass_balance_rel_error < 1e-10);
+    assert!(run.health.min_count >= -1e-12);
+    assert!(run.health.flux_defect_after < 1e-9);
+}
+
+#[test]
+fn flux_closure_without_transport_fields_is_refused() {
+    let mut field = TestField::blender();
+    let params = PbmParams {
+        closure: Closure::Flux,
+        ..PbmParams::default()
+    };
+    let scenario = Scenario {
+        schedule: RpmSchedule::constant(150.0).unwrap(),
+        feed: Feed::constant(250.0, 0.5),
+        t_end_s: 1.0,
+        initial_per_compartment: [0.0; 2],
+    };
+    let err = simulate(&mut field, &params, &scenario).unwrap_err();
+    assert!(err.to_string().contains("transport"), "{err}");
+}

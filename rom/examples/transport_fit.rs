@@ -1,0 +1,29 @@
+//! Fit the transport fields of a dataset and print their size and fit time:
+//! `cargo run --release -p rom --example transport_fit -- data/dem/full-blender.drds [STRIDE]`.
+use std::time::Instant;
+
+use rom::model::RomParams;
+use rom::transport::{TransportRom, FIELD_NAMES};
+use rom::Dataset;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let path = std::env::args()
+        .nth(1)
+        .ok_or("usage: transport_fit DATASET")?;
+    let ds = Dataset::read(std::path::Path::new(&path))?;
+    let stride: usize = std::env::args().nth(2).map_or(Ok(1), |s| s.parse())?;
+    let rows: Vec<usize> = (0..ds.n_samples()).step_by(stride.max(1)).collect();
+    let p = RomParams::default();
+    let t0 = Instant::now();
+    let t = TransportRom::fit(&ds, &rows, &p)?;
+    println!(
+        "{} samples, {} cells modelled, fit {:.1} s",
+        rows.len(),
+        t.cells.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    for (name, k) in FIELD_NAMES.iter().zip(t.n_scores()) {
+        println!("{name}: {k} scores");
+    }
+    Ok(())
+}

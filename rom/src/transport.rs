@@ -1,0 +1,315 @@
+//! The transport fields of the ROM: what the PBM needs to move particles.
+//!
+//! Besides the cell-mean velocities (the paper's state space, kept for its tables and the
+//! plots), the ROM predicts per mesh cell `c`
+//!
+//! ```text
+//! N_c        particles in the cell (count, both materials)
+//! J_a,c = N_c ū_a,c = Σ_{particles in c} u_a      (particles · m/s), a = x, y, z
+//! ```
+//!
+//! `J` is the count-weighted flux density of the DEM: the particle flux through a face of
+//! area `A_a = V / Δx_a` between cells `p` and `q` along axis `a` is `F ≈ ½ (J_a,p + J_a,q)
+//! / Δx_a` (particles/s), so `J` carries the flux that the cell-mean velocity alone does not
+//! (a mean velocity of a nearly empty cell carries almost nothing). Both fields are zero
+//! where a cell holds no particles, so no sparse frame is filled in: the targets are the
+//! binned values as they are, count-weighted by construction.
+//!
+//! The machinery is that of the velocity fields: Savitzky–Golay smoothing within
+//! constant-rpm segments, PCA per field (the ROM's variance fraction), ordinary Kriging of
+//! every score (Eqs. 1–5) from the ROM's inputs, the four fields sharing one correlation
+//! model (each score its own sill and nugget under the leave-one-out rule).
+//!
+//! Modelled cells: every cell whose mean count over the training samples is at least
+//! [`TransportParams::min_mean_count`] (0.2 particles by default: a cell that holds a handful
+//! of particles at some levels and none at others is kept; one that is essentially never
+//! visited is not). Physicality of predictions (counts ≥ 0, fluxes consistent with
+//! continuity and non-negative rates) is enforced by the consumer, the PBM's flux closure,
+//! which knows the compartments and the feed.
+
+use faer::Mat;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::Dataset;
+use crate::error::{Result, RomError};
+use crate::kriging::loo::LooShifts;
+use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
+use crate::model::{inputs_of, loo_smoothing_shifts, smooth_within_segments, RomParams};
+use crate::pca::Pca;
+
+/// Number of transport fields: `N`, `J_x`, `J_y`, `J_z`.
+pub const N_FIELDS: usize = 4;
+
+/// Names of the transport fields, in order.
+pub const FIELD_NAMES: [&str; N_FIELDS] = ["N", "J_x", "J_y", "J_z"];
+
+/// Settings of the transport fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransportParams {
+    /// Fit the transport fields at all.
+    pub enabled: bool,
+    /// A cell is modelled when its mean count over the training samples reaches this.
+    pub min_mean_count: f64,
+}
+
+impl Default for TransportParams {
+    fn default() -> Self {
+        TransportParams {
+            enabled: true,
+            min_mean_count: 0.2,
+        }
+    }
+}
+
+/// The fitted transport fields.
+#[derive(Debug, Clone)]
+pub struct TransportRom {
+    /// Modelled cells (flat indices, ascending).
+    pub cells: Vec<usize>,
+    /// PCA per field (`N`, `J_x`, `J_y`, `J_z`).
+    pub pca: Vec<Pca>,
+    /// One Kriging model per field (its scores as outputs), sharing one correlation.
+    pub kriging: Vec<OrdinaryKriging>,
+    /// Mean feed rate of the training campaigns (particles/s; 0 without feed): the flow the
+    /// fluxes were measured under.
+    pub feed_rate_per_s: f64,
+}
+
+/// On-disk form of [`TransportRom`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransportParts {
+    cells: Vec<usize>,
+    pca: Vec<Pca>,
+    kriging: Vec<KrigingParts>,
+    feed_rate_per_s: f64,
+}
+
+/// Per-sample transport targets of the given cells: `N` and `J` (rows × cells each).
+pub fn targets(ds: &Dataset, rows: &[usize], cells: &[usize]) -> Vec<Mat<f64>> {
+    (0..N_FIELDS)
+        .map(|f| {
+            Mat::from_fn(rows.len(), cells.len(), |i, j| {
+                let c = ds.sample_cells(rows[i])[cells[j]];
+                let n = f64::from(c.total());
+                if f == 0 {
+                    n
+                } else {
+                    n * f64::from(c.mean_u[f - 1])
+                }
+            })
+        })
+        .collect()
+}
+
+/// Cells whose mean count over `rows` is at least `min_mean`.
+pub fn modelled_cells(ds: &Dataset, rows: &[usize], min_mean: f64) -> Vec<usize> {
+    let n = ds.n_cells();
+    let mut sum = vec![0.0f64; n];
+    for &r in rows {
+        for (c, cell) in ds.sample_cells(r).iter().enumerate() {
+            sum[c] += f64::from(cell.total());
+        }
+    }
+    let k = rows.len().max(1) as f64;
+    (0..n).filter(|&c| sum[c] / k >= min_mean).collect()
+}
+
+impl TransportRom {
+    /// Fit the transport fields on `rows` of `ds` with the ROM's smoothing, PCA and Kriging
+    /// settings `p`.
+    pub fn fit(ds: &Dataset, rows: &[usize], p: &RomParams) -> Result<TransportRom> {
+        let tp = &p.transport;
+        if !(tp.min_mean_count.is_finite() && tp.min_mean_count >= 0.0) {
+            return Err(RomError::InvalidParameter {
+                name: "transport.min_mean_count",
+                msg: format!("{}: need a finite value >= 0", tp.min_mean_count),
+            });
+        }
+        let cells = modelled_cells(ds, rows, tp.min_mean_count);
+        if cells.is_empty() {
+            return Err(RomError::InvalidParameter {
+                name: "transport.min_mean_count",
+                msg: format!(
+                    "no cell holds {} particles on average over the training samples",
+                    tp.min_mean_count
+                ),
+            });
+        }
+        let raw = targets(ds, rows, &cells);
+        let loo_smoothing = match (&p.savgol, p.kriging.nugget) {
+            (Some(sg), NuggetRule::LeaveOneOut) if !p.kriging.zero_nugget => Some(sg),
+            _ => None,
+        };
+        let mut z = raw.clone();
+        if let Some(sg) = &p.savgol {
+            smooth_within_segments(ds, rows, &mut z, sg)?;
+        }
+        let pca: Vec<Pca> = z
+            .par_iter()
+            .map(|m| p.pca.fit(m.as_ref()))
+            .collect::<Result<_>>()?;
+        let scores: Vec<Mat<f64>> = pca
+            .iter()
+            .zip(&z)
+            .map(|(pc, m)| pc.transform(m.as_ref()))
+            .collect::<Result<_>>()?;
+        let shifts: Vec<Option<LooShifts>> = match loo_smoothing {
+            Some(sg) => {
+                let t: Vec<Mat<f64>> = pca
+                    .iter()
+                    .zip(&raw)
+                    .map(|(pc, m)| pc.transform(m.as_ref()))
+                    .collect::<Result<_>>()?;
+                loo_smoothing_shifts(ds, rows, sg, &t)?
+                    .into_iter()
+                    .map(Some)
+                    .collect()
+            }
+            None => vec![None; N_FIELDS],
+        };
+        let d = p.inputs.dims();
+        let x = inputs_of(ds, rows, p.inputs);
+        let ys: Vec<Vec<Vec<f64>>> = scores
+            .iter()
+            .map(|t| {
+                (0..t.ncols())
+                    .map(|a| (0..t.nrows()).map(|i| t[(i, a)]).collect())
+                    .collect()
+            })
+            .collect();
+        let parts: Vec<(&[Vec<f64>], Option<&LooShifts>)> = ys
+            .iter()
+            .zip(&shifts)
+            .map(|(y, s)| (y.as_slice(), s.as_ref()))
+            .collect();
+        let kriging = OrdinaryKriging::fit_groups(&x, d, &parts, &p.kriging)?;
+        let feeds: Vec<f64> = ds
+            .campaigns
+            .iter()
+            .map(|c| c.feed.as_ref().map_or(0.0, |f| f.rate_per_s))
+            .collect();
+        let feed_rate_per_s = if feeds.is_empty() {
+            0.0
+        } else {
+            feeds.iter().sum::<f64>() / feeds.len() as f64
+        };
+        Ok(TransportRom {
+            cells,
+            pca,
+            kriging,
+            feed_rate_per_s,
+        })
+    }
+
+    /// Whether `cell` is modelled.
+    pub fn is_modelled(&self, cell: usize) -> bool {
+        self.cells.binary_search(&cell).is_ok()
+    }
+
+    /// Number of scores per field.
+    pub fn n_scores(&self) -> Vec<usize> {
+        self.pca.iter().map(Pca::n_components).collect()
+    }
+
+    /// Predict `N` (`n_cells` values, particles) and `J` (`3 · n_cells`, component-major,
+    /// particles·m/s) for the ROM input vector `x` (already in the input set's order, after
+    /// the query checks). Unmodelled cells get 0. Values are the raw Kriging reconstruction:
+    /// a count can come out slightly negative where the data hold almost nothing.
+    pub fn predict_into(
+        &self,
+        x: &[f64],
+        scratch: &mut TransportScratch,
+        n_out: &mut [f64],
+        j_out: &mut [f64],
+    ) {
+        let nc = n_out.len();
+        n_out.fill(0.0);
+        j_out.fill(0.0);
+        for (f, (k, pc)) in self.kriging.iter().zip(&self.pca).enumerate() {
+            let s = &mut scratch.scores[f];
+            k.predict_into(x, &mut scratch.ws, s);
+            pc.reconstruct_into(s, &mut scratch.cells);
+            for (j, &cell) in self.cells.iter().enumerate() {
+                let v = scratch.cells[j];
+                if f == 0 {
+                    n_out[cell] = v;
+                } else {
+                    j_out[(f - 1) * nc + cell] = v;
+                }
+            }
+        }
+    }
+
+    /// Scratch space for [`TransportRom::predict_into`].
+    pub fn scratch(&self) -> TransportScratch {
+        TransportScratch {
+            ws: Workspace::default(),
+            scores: self
+                .pca
+                .iter()
+                .map(|p| vec![0.0; p.n_components()])
+                .collect(),
+            cells: vec![0.0; self.cells.len()],
+        }
+    }
+
+    /// The on-disk form.
+    pub fn parts(&self) -> TransportParts {
+        TransportParts {
+            cells: self.cells.clone(),
+            pca: self.pca.clone(),
+            kriging: self.kriging.iter().map(OrdinaryKriging::parts).collect(),
+            feed_rate_per_s: self.feed_rate_per_s,
+        }
+    }
+
+    /// Rebuild from the on-disk form, checking its consistency against a mesh of `n_cells`
+    /// cells and `dims` inputs.
+    pub fn assemble(parts: TransportParts, n_cells: usize, dims: usize) -> Result<TransportRom> {
+        let bad = |msg: String| RomError::InvalidParameter {
+            name: "model transport",
+            msg,
+        };
+        if parts.pca.len() != N_FIELDS || parts.kriging.len() != N_FIELDS {
+            return Err(bad(format!("need {N_FIELDS} fields")));
+        }
+        if parts.cells.windows(2).any(|w| w[0] >= w[1])
+            || parts.cells.last().is_some_and(|&c| c >= n_cells)
+        {
+            return Err(bad("cells must be ascending and inside the mesh".into()));
+        }
+        if !(parts.feed_rate_per_s.is_finite() && parts.feed_rate_per_s >= 0.0) {
+            return Err(bad("feed rate must be finite and >= 0".into()));
+        }
+        let kriging: Vec<OrdinaryKriging> = parts
+            .kriging
+            .into_iter()
+            .map(OrdinaryKriging::assemble)
+            .collect::<Result<_>>()?;
+        for (k, pc) in kriging.iter().zip(&parts.pca) {
+            pc.check().map_err(bad)?;
+            if pc.n_vars() != parts.cells.len() {
+                return Err(bad("PCA width differs from the cell count".into()));
+            }
+            if k.n_outputs() != pc.n_components() || k.dims() != dims {
+                return Err(bad("Kriging outputs or inputs differ from the PCA".into()));
+            }
+        }
+        Ok(TransportRom {
+            cells: parts.cells,
+            pca: parts.pca,
+            kriging,
+            feed_rate_per_s: parts.feed_rate_per_s,
+        })
+    }
+}
+
+/// Scratch space of a transport prediction (one per thread).
+#[derive(Debug, Clone)]
+pub struct TransportScratch {
+    ws: Workspace,
+    scores: Vec<Vec<f64>>,
+    cells: Vec<f64>,
+}
