@@ -1,6 +1,7 @@
 //! The binned DEM run: state, input and output spaces of the DE-ROM method.
 //!
-//! A [`Dataset`] holds, for every sample (DEM frame, normally 0.1 s apart), the inputs
+//! A [`Dataset`] holds, for every sample (normally 0.1 s apart; in version 2 the average of
+//! the dump frames in the sample's window, see [`Averaging`]), the inputs
 //! `X = (previous rpm, rpm, time since the last rpm change)` and, per mesh cell, the particle
 //! count of each material and the mean and variance of the particle velocity
 //! `u = (u_x, u_y, u_z)` in m/s (variances in m²/s², the granular temperature per axis).
@@ -26,6 +27,30 @@
 //!   exits       Σ campaigns' n_exits records, each 24 bytes: f64 entry time (s),
 //!               f64 exit time (s), u32 material (1 or 2), u32 campaign index
 //! ```
+//!
+//! # On-disk format, version 2 (written by this build; version 1 is still read)
+//! ```text
+//! bytes 0..8    magic  b"DEROMDS\n"
+//! bytes 8..12   format version, u32 little-endian (= 2)
+//! bytes 12..    one gzip stream holding:
+//!   u64 LE      length L of the JSON header
+//!   L bytes     JSON header: as version 1, plus the optional keys
+//!               "frames_per_sample": [u32; n_samples]   (present = averaged samples)
+//!               "transport": bool                        (default false)
+//!   records     n_samples x n_cells cell records as in version 1 (32 bytes); with
+//!               frames_per_sample each record has 8 more bytes (40 in all):
+//!               f32 mean count of material 1, f32 of material 2 (u32 counts above are
+//!               these means rounded)
+//!   exits       as version 1
+//!   transport   with "transport": true, per sample:
+//!               f64 duration_s, u32 intervals, u32 n_moves,
+//!               n_cells x 16 bytes: f32 source N̄_p, u32 stay, u32 exits, u32 entries,
+//!               n_moves x 12 bytes: u32 from, u32 to, u32 count (sorted by (from, to))
+//! ```
+//! A version-1 file reads as one frame per sample ([`Dataset::averaging`] `None`: the
+//! integer counts are the means) without transport ([`Dataset::transport`] `None`).
+//! The sums of cell and move records are bounded by [`MAX_CELL_RECORDS`] each.
+//!
 //! Cells with no particles carry zero mean and variance. Readers never allocate from a
 //! count in the file before the bytes are there: records are read one at a time.
 
@@ -37,10 +62,18 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, RomError};
 
+mod averaging;
+mod transport;
+
+pub use averaging::{se_fraction, se_mean, Averaging};
+pub use transport::{Move, SampleTransport, TransportSummary};
+
 /// File magic of a dataset.
 pub const MAGIC: &[u8; 8] = b"DEROMDS\n";
-/// The dataset format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The dataset format version this build writes (it reads this and [`MIN_FORMAT_VERSION`]).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest dataset format version this build reads.
+pub const MIN_FORMAT_VERSION: u32 = 1;
 /// Largest JSON header accepted (bytes); a bigger claim is refused before allocating.
 pub const MAX_HEADER_BYTES: u64 = 256 << 20;
 /// Most cell records (samples × cells) accepted: 2^28, 8 GiB in memory. The stored
@@ -328,6 +361,12 @@ pub struct Header {
     pub campaigns: Vec<Campaign>,
     /// Samples in order.
     pub samples: Vec<SampleMeta>,
+    /// Frames averaged per sample (version 2; absent: one frame each, v1 records).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames_per_sample: Option<Vec<u32>>,
+    /// Whether the transport section follows the exits (version 2).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub transport: bool,
 }
 
 /// A binned DEM run (one or more campaigns on one mesh).
@@ -351,6 +390,10 @@ pub struct Dataset {
     pub cells: Vec<CellStats>,
     /// Particle passages (full blender).
     pub exits: Vec<ExitRecord>,
+    /// Frame averaging of the samples; `None`: one frame per sample, exact integer counts.
+    pub averaging: Option<Averaging>,
+    /// Measured cell-to-cell transport, one entry per sample; `None` when not measured.
+    pub transport: Option<Vec<SampleTransport>>,
 }
 
 /// Which velocity component.
@@ -478,6 +521,11 @@ impl Dataset {
             mask_min_particles: self.mask_min_particles,
             campaigns: self.campaigns.clone(),
             samples: self.samples.clone(),
+            frames_per_sample: self
+                .averaging
+                .as_ref()
+                .map(|a| a.frames_per_sample.clone()),
+            transport: self.transport.is_some(),
         }
     }
 
@@ -502,7 +550,17 @@ impl Dataset {
             samples: Vec::new(),
             cells: Vec::new(),
             exits: Vec::new(),
+            averaging: None,
+            transport: None,
         };
+        // Averaging is kept when any part has it (the others as one frame per sample);
+        // transport only when every part has it.
+        let mut averaging =
+            parts.iter().any(|(d, _)| d.averaging.is_some()).then(Averaging::default);
+        let mut transport = parts
+            .iter()
+            .all(|(d, _)| d.transport.is_some())
+            .then(Vec::new);
         for (d, path) in parts {
             let differs = |field: &str, a: String, b: String| {
                 RomError::format(
@@ -558,7 +616,20 @@ impl Dataset {
                 campaign: e.campaign + shift,
                 ..*e
             }));
+            if let Some(a) = &mut averaging {
+                let own = d
+                    .averaging
+                    .clone()
+                    .unwrap_or_else(|| Averaging::single_frames(d.n_samples(), &d.cells));
+                a.frames_per_sample.extend(own.frames_per_sample);
+                a.mean_count.extend(own.mean_count);
+            }
+            if let (Some(t), Some(dt)) = (&mut transport, &d.transport) {
+                t.extend_from_slice(dt);
+            }
         }
+        out.averaging = averaging;
+        out.transport = transport;
         out.validate(Path::new(name))?;
         Ok(out)
     }
@@ -686,6 +757,21 @@ impl Dataset {
                 ));
             }
         }
+        if let Some(a) = &self.averaging {
+            a.check(self.samples.len(), &self.cells, path)?;
+        }
+        if let Some(tr) = &self.transport {
+            if tr.len() != self.samples.len() {
+                return Err(RomError::format(
+                    path,
+                    "transport",
+                    format!("{} entries for {} samples", tr.len(), self.samples.len()),
+                ));
+            }
+            for (s, t) in tr.iter().enumerate() {
+                t.check(n, s, path)?;
+            }
+        }
         Ok(())
     }
 
@@ -702,15 +788,21 @@ impl Dataset {
         let header = serde_json::to_vec(&self.header()).map_err(std::io::Error::other)?;
         gz.write_all(&(header.len() as u64).to_le_bytes())?;
         gz.write_all(&header)?;
-        let mut rec = [0u8; 32];
-        for c in &self.cells {
+        let mut rec = [0u8; 40];
+        let means = self.averaging.as_ref().map(|a| &a.mean_count);
+        let len = if means.is_some() { 40 } else { 32 };
+        for (i, c) in self.cells.iter().enumerate() {
             rec[0..4].copy_from_slice(&c.count[0].to_le_bytes());
             rec[4..8].copy_from_slice(&c.count[1].to_le_bytes());
             for k in 0..3 {
                 rec[8 + 4 * k..12 + 4 * k].copy_from_slice(&c.mean_u[k].to_le_bytes());
                 rec[20 + 4 * k..24 + 4 * k].copy_from_slice(&c.var_u[k].to_le_bytes());
             }
-            gz.write_all(&rec)?;
+            if let Some(m) = means {
+                rec[32..36].copy_from_slice(&m[i][0].to_le_bytes());
+                rec[36..40].copy_from_slice(&m[i][1].to_le_bytes());
+            }
+            gz.write_all(&rec[..len])?;
         }
         let mut rec = [0u8; 24];
         for e in &self.exits {
@@ -719,6 +811,9 @@ impl Dataset {
             rec[16..20].copy_from_slice(&e.material.to_le_bytes());
             rec[20..24].copy_from_slice(&e.campaign.to_le_bytes());
             gz.write_all(&rec)?;
+        }
+        if let Some(tr) = &self.transport {
+            transport::write_section(tr, &mut gz)?;
         }
         gz.finish()?.flush()
     }
@@ -750,7 +845,7 @@ impl Dataset {
             return Err(fmt("magic", "not a derom dataset (bad magic)".into()));
         }
         let version = u32::from_le_bytes(version);
-        if version != FORMAT_VERSION {
+        if !(MIN_FORMAT_VERSION..=FORMAT_VERSION).contains(&version) {
             return Err(RomError::Version {
                 path: path.into(),
                 found: version,
@@ -787,6 +882,13 @@ impl Dataset {
             ));
         }
         h.mesh.check(path)?;
+        if version < 2 && (h.frames_per_sample.is_some() || h.transport) {
+            return Err(fmt(
+                "header",
+                "frames_per_sample and transport need format version 2".into(),
+            ));
+        }
+        let averaged = h.frames_per_sample.is_some();
         let n_rec = h
             .samples
             .len()
@@ -813,17 +915,26 @@ impl Dataset {
             ));
         }
         let mut cells = Vec::new();
-        // One cell record: eight little-endian 4-byte words.
-        let mut rec = [[0u8; 4]; 8];
+        let mut mean_count = Vec::new();
+        // One cell record: eight little-endian 4-byte words, ten with mean counts.
+        let mut rec = [[0u8; 4]; 10];
+        let words = if averaged { 10 } else { 8 };
         for k in 0..n_rec {
-            gz.read_exact(rec.as_flattened_mut())
+            let buf = rec
+                .as_flattened_mut()
+                .get_mut(..4 * words)
+                .ok_or_else(|| fmt("cells", "record size".into()))?;
+            gz.read_exact(buf)
                 .map_err(|e| fmt("cells", format!("record {k} of {n_rec}: {e}")))?;
-            let [n1, n2, mx, my, mz, vx, vy, vz] = rec;
+            let [n1, n2, mx, my, mz, vx, vy, vz, m1, m2] = rec;
             cells.push(CellStats {
                 count: [u32::from_le_bytes(n1), u32::from_le_bytes(n2)],
                 mean_u: [mx, my, mz].map(f32::from_le_bytes),
                 var_u: [vx, vy, vz].map(f32::from_le_bytes),
             });
+            if averaged {
+                mean_count.push([m1, m2].map(f32::from_le_bytes));
+            }
         }
         let n_exits = n_exits_total(&h.campaigns)
             .ok_or_else(|| fmt("exits", "the campaigns' n_exits overflow u64".into()))?;
@@ -841,6 +952,16 @@ impl Dataset {
                 campaign: u32::from_le_bytes(campaign),
             });
         }
+        let transport = if h.transport {
+            Some(transport::read_section(
+                &mut gz,
+                h.samples.len(),
+                h.mesh.n_cells(),
+                path,
+            )?)
+        } else {
+            None
+        };
         let mut rest = [0u8; 1];
         match gz.read(&mut rest) {
             Ok(0) => {}
@@ -857,6 +978,11 @@ impl Dataset {
             samples: h.samples,
             cells,
             exits,
+            averaging: h.frames_per_sample.map(|f| Averaging {
+                frames_per_sample: f,
+                mean_count,
+            }),
+            transport,
         };
         ds.validate(path)?;
         Ok(ds)

@@ -146,5 +146,7 @@ pub fn dataset(spec: &SyntheticSpec) -> Dataset {
         samples,
         cells,
         exits: vec![],
+        averaging: None,
+        transport: None,
     }
 }

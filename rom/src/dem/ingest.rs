@@ -27,9 +27,22 @@
 //! manifest's folder.
 //!
 //! # Samples
-//! Every dump frame is one sample at `t = timestep · dt_s` (s). The rpm, the previous rpm
-//! and the time since the last change come from the schedule; frames before its first step
-//! or after `t_end_s` are read (for the exit bookkeeping) but not stored. A frame whose
+//! A dump frame is at `t = timestep · dt_s` (s). The frames of each sample window
+//! `(t_k − Δ, t_k]`, `t_k = k·Δ` on the grid of [`IngestOptions::sample_interval_s`] (`Δ`,
+//! default 0.1 s), are averaged into one sample ([`crate::dem::window`]): its time is that
+//! of the window's last frame (`t_k` when the dumps are aligned with the grid), and the
+//! number of frames is kept in [`crate::dataset::Averaging`]. With one frame per window
+//! (dumps every `Δ`) a sample is that frame, exactly. The rpm, the previous rpm and the
+//! time since the last change come from the schedule at the sample's time, the outlet
+//! counts are summed over the window's frames; frames before the schedule's first step
+//! or after `t_end_s` are read (for the exit bookkeeping and as the start of a transport
+//! interval) but not stored.
+//!
+//! # Transport
+//! Between every two consecutive frames the particles are followed by id
+//! ([`crate::dem::transport`]); each interval belongs to the window of its end frame (when
+//! that frame is stored), so a sample's [`crate::dataset::SampleTransport`] sums the
+//! intervals ending in its window. The first frame of a campaign has no interval. A frame whose
 //! timestep repeats the previous one is skipped; a timestep that goes backwards is an
 //! error. Frames are read one file at a time (a few per-frame files at once in parallel),
 //! never all at once. `dt_s` must be the step of the whole run: a deck that changes
@@ -76,13 +89,15 @@ use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
 use crate::dataset::{
-    Campaign, Dataset, ExitRecord, Feed, OutletSample, Provenance, SampleMeta,
+    Averaging, Campaign, CellStats, Dataset, ExitRecord, Feed, OutletSample, Provenance, SampleMeta,
     DEFAULT_MASK_MIN_PARTICLES, DEFAULT_RSD_MIN_PARTICLES,
 };
 use crate::dem::binning::{self, BinCounts};
 use crate::dem::dump::{dump_files, DumpReader, Frame};
 use crate::dem::outflow::{read_outflow, OutflowRecord};
 use crate::dem::schedule::Schedule;
+use crate::dem::transport::{FrameCells, IntervalTally, WindowTransport};
+use crate::dem::window;
 use crate::error::{Result, RomError};
 
 /// One campaign manifest, as written next to a DEM run.
@@ -216,6 +231,9 @@ impl Source {
     }
 }
 
+/// Default sample interval (s), the seed paper's.
+pub const DEFAULT_SAMPLE_INTERVAL_S: f64 = 0.1;
+
 /// Options of [`ingest`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct IngestOptions {
@@ -229,6 +247,8 @@ pub struct IngestOptions {
     pub mask_min_particles: u32,
     /// Re-segregate the material labels at every rpm change (periodic section).
     pub relabel_at_change: bool,
+    /// Sample interval `Δ` (s): the frames of each window `(k·Δ − Δ, k·Δ]` are averaged.
+    pub sample_interval_s: f64,
 }
 
 impl IngestOptions {
@@ -240,6 +260,7 @@ impl IngestOptions {
             rsd_min_particles: DEFAULT_RSD_MIN_PARTICLES,
             mask_min_particles: DEFAULT_MASK_MIN_PARTICLES,
             relabel_at_change: false,
+            sample_interval_s: DEFAULT_SAMPLE_INTERVAL_S,
         }
     }
 }
@@ -288,6 +309,14 @@ pub struct CampaignReport {
     pub exits: u64,
     /// Exit records whose exit time was raised to the entry time.
     pub exits_clamped: u64,
+    /// Samples stored (windows holding at least one stored frame).
+    pub samples: u64,
+    /// Most frames averaged into one sample.
+    pub max_frames_per_sample: u32,
+    /// How the transport counts' exits and entries came about.
+    pub transport: IntervalTally,
+    /// Moves between distinct cells, and those between cells not sharing a face.
+    pub moves: [u64; 2],
 }
 
 /// Accounting of a whole ingest.
@@ -350,6 +379,12 @@ pub fn ingest(
         }
     }
     let mesh = binning::preset_mesh(&geometry, opts.mesh_dims)?;
+    if !(opts.sample_interval_s.is_finite() && opts.sample_interval_s > 0.0) {
+        return Err(RomError::InvalidParameter {
+            name: "sample_interval_s",
+            msg: format!("{}: must be finite and > 0", opts.sample_interval_s),
+        });
+    }
     let files_total: usize = sources.iter().map(|s| s.dump_files.len()).sum();
     let mut ds = Dataset {
         name: opts.name.clone(),
@@ -361,6 +396,8 @@ pub fn ingest(
         samples: Vec::new(),
         cells: Vec::new(),
         exits: Vec::new(),
+        averaging: Some(Averaging::default()),
+        transport: Some(Vec::new()),
     };
     let mut report = IngestReport::default();
     let mut files_done = 0usize;
@@ -370,7 +407,7 @@ pub fn ingest(
             name: "manifests",
             msg: "too many campaigns".into(),
         })?;
-        let mut run = CampaignRun::new(src, ci32, &ds.mesh)?;
+        let mut run = CampaignRun::new(src, ci32, &ds.mesh, opts.sample_interval_s)?;
         run.relabel = opts.relabel_at_change.then(Relabel::default);
         for batch in batches(&src.dump_files) {
             if let [only] = batch.as_slice() {
@@ -613,6 +650,24 @@ struct CampaignRun<'a> {
     last_outflow_s: Option<f64>,
     /// Material labels re-segregated at every rpm change, if asked.
     relabel: Option<Relabel>,
+    /// Sample interval (s).
+    interval_s: f64,
+    /// Cells of the previous frame read, and its time (s).
+    prev_cells: Option<(f64, FrameCells)>,
+    /// The sample window being filled.
+    pending: Option<Pending>,
+}
+
+/// A sample window being filled: its stored frames so far.
+struct Pending {
+    /// Window index.
+    k: u64,
+    /// Inputs at the latest frame, outlet counts summed.
+    meta: SampleMeta,
+    /// Per-frame cell statistics.
+    frames: Vec<Vec<CellStats>>,
+    /// Transport of the intervals ending in the window.
+    transport: WindowTransport,
 }
 
 /// Re-segregated material labels: at the first stored frame of every schedule step, each
@@ -628,7 +683,12 @@ struct Relabel {
 }
 
 impl<'a> CampaignRun<'a> {
-    fn new(src: &'a Source, campaign: u32, mesh: &crate::Mesh) -> Result<CampaignRun<'a>> {
+    fn new(
+        src: &'a Source,
+        campaign: u32,
+        mesh: &crate::Mesh,
+        interval_s: f64,
+    ) -> Result<CampaignRun<'a>> {
         let outflow = match &src.outflow {
             Some(p) => {
                 let mut rows = read_outflow(p)?;
@@ -655,6 +715,9 @@ impl<'a> CampaignRun<'a> {
             },
             last_outflow_s,
             relabel: None,
+            interval_s,
+            prev_cells: None,
+            pending: None,
         })
     }
 
@@ -725,6 +788,8 @@ impl<'a> CampaignRun<'a> {
         self.rep.frames_read += 1;
         self.rep.max_particles = self.rep.max_particles.max(f.particles.len() as u64);
         let t = f.timestep as f64 * m.dt_s;
+        let cells_now = FrameCells::new(&ds.mesh, &f.particles, file, f.timestep)?;
+        let prev_cells = self.prev_cells.replace((t, cells_now));
         // Particles of this frame enter unless they already left (LIGGGHTS lists a counted
         // particle until the next neighbour-list build deletes it); then this interval's
         // outflow leaves. A particle that left just before its first frame is thus known.
@@ -811,7 +876,7 @@ impl<'a> CampaignRun<'a> {
         if self.outflow.is_some() {
             self.rep.outflow_in_samples += u64::from(out[0]) + u64::from(out[1]);
         }
-        ds.samples.push(SampleMeta {
+        let meta = SampleMeta {
             t_s: t,
             rpm: sched.rpm_at(tl),
             prev_rpm,
@@ -821,12 +886,68 @@ impl<'a> CampaignRun<'a> {
                 .outflow
                 .is_some()
                 .then_some(OutletSample { count: out }),
+        };
+        let k = window::window_index(t, self.interval_s);
+        if self.pending.as_ref().is_some_and(|p| p.k != k) {
+            self.flush(ds);
+        }
+        let n_cells = ds.mesh.n_cells();
+        let p = self.pending.get_or_insert_with(|| Pending {
+            k,
+            meta: meta.clone(),
+            frames: Vec::new(),
+            transport: WindowTransport::new(n_cells),
         });
-        ds.cells.extend_from_slice(&b.cells);
+        let summed = match (&p.meta.outlet, &meta.outlet) {
+            (Some(a), Some(b)) if !p.frames.is_empty() => Some(OutletSample {
+                count: [
+                    a.count[0].saturating_add(b.count[0]),
+                    a.count[1].saturating_add(b.count[1]),
+                ],
+            }),
+            _ => meta.outlet,
+        };
+        p.meta = SampleMeta {
+            outlet: summed,
+            ..meta
+        };
+        p.frames.push(b.cells);
+        if let (Some((t0, a)), Some((_, now))) = (&prev_cells, &self.prev_cells) {
+            p.transport.add_interval(a, now, t - t0);
+        }
         Ok(())
     }
 
+    /// Store the pending window as one sample.
+    fn flush(&mut self, ds: &mut Dataset) {
+        let Some(p) = self.pending.take() else {
+            return;
+        };
+        let (cells, means) = window::average_frames(&p.frames);
+        let n_frames = u32::try_from(p.frames.len()).unwrap_or(u32::MAX);
+        self.rep.samples += 1;
+        self.rep.max_frames_per_sample = self.rep.max_frames_per_sample.max(n_frames);
+        self.rep.transport.add(&p.transport.tally);
+        let tr = p.transport.finish();
+        for mv in &tr.moves {
+            self.rep.moves[0] += u64::from(mv.count);
+            if !ds.mesh.face_neighbours(mv.from as usize, mv.to as usize) {
+                self.rep.moves[1] += u64::from(mv.count);
+            }
+        }
+        ds.samples.push(p.meta);
+        ds.cells.extend_from_slice(&cells);
+        if let Some(a) = &mut ds.averaging {
+            a.frames_per_sample.push(n_frames);
+            a.mean_count.extend_from_slice(&means);
+        }
+        if let Some(t) = &mut ds.transport {
+            t.push(tr);
+        }
+    }
+
     fn finish(mut self, ds: &mut Dataset) -> (Campaign, CampaignReport) {
+        self.flush(ds);
         self.take_exits(None);
         self.rep.outflow_rows = self.outflow.as_ref().map_or(0, |r| r.len() as u64);
         self.rep.exits = self.exits.len() as u64;

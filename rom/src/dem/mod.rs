@@ -7,3 +7,5 @@ pub mod ingest;
 pub mod liggghts;
 pub mod outflow;
 pub mod schedule;
+pub mod transport;
+pub mod window;

@@ -1,0 +1,339 @@
+//! Measured cell-to-cell transport of a sample window (format version 2).
+//!
+//! Between two consecutive dump frames `a → b`, each particle id binned in cell `p` in
+//! frame `a` either stays (in `p` in frame `b`), moves to a cell `q ≠ p`, or exits: its id
+//! is no longer listed in frame `b` (it vanished, e.g. deleted at the outlet) or it is no
+//! longer in any cell (left the mesh box). A particle in a cell in `b` that was in no cell
+//! in `a` enters (a new id: the feed or an insertion; or one back inside the box). A
+//! sample window `(t_k − Δ, t_k]` sums the frame intervals whose *end* frame lies in it:
+//!
+//! ```text
+//! stay_p + Σ_q moves_pq + exits_p = Σ_intervals n_p(start) = intervals · N̄_p
+//! k_pq = moves_pq / (duration · N̄_p)     (1/s), forward and backward separately
+//! ```
+//!
+//! `N̄_p` ([`SampleTransport::source`]) is the count of cell `p` averaged over the
+//! intervals' start frames, `duration` the intervals' total length (s). A particle that
+//! crosses several cells in one interval is recorded as the pair it joins; such moves are
+//! counted by [`TransportSummary::non_neighbour`] (cells not sharing a face; across a
+//! periodic x boundary the end slices are neighbours). Transport is counted over both
+//! materials together.
+use std::io::{Read, Write};
+use std::path::Path;
+
+use super::{Dataset, Mesh};
+use crate::error::{Result, RomError};
+
+/// Particles moving from cell `from` to cell `to` (`from ≠ to`) in a sample window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Move {
+    /// Source cell (flat index).
+    pub from: u32,
+    /// Destination cell (flat index).
+    pub to: u32,
+    /// Particles, summed over the window's frame intervals.
+    pub count: u32,
+}
+
+/// Transport counts of one sample window; per-cell vectors have one entry per mesh cell.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SampleTransport {
+    /// Frame intervals whose end frame lies in the window (0 for a campaign's first frame).
+    pub intervals: u32,
+    /// Their total duration (s).
+    pub duration_s: f64,
+    /// `N̄_p`: the count of cell `p` averaged over the intervals' start frames.
+    pub source: Vec<f32>,
+    /// Particles staying in their cell.
+    pub stay: Vec<u32>,
+    /// Particles leaving cell `p` out of the mesh (id vanished, or outside every cell).
+    pub exits: Vec<u32>,
+    /// Particles arriving in cell `p` from outside the mesh (new id, or back in the box).
+    pub entries: Vec<u32>,
+    /// Moves between distinct cells, sorted by `(from, to)`, counts > 0.
+    pub moves: Vec<Move>,
+}
+
+impl SampleTransport {
+    /// Rate `k_pq = count / (duration · N̄_p)` (1/s) of a move; `None` when the window has
+    /// no duration or the source cell was empty.
+    pub fn rate_per_s(&self, m: &Move) -> Option<f64> {
+        let n = f64::from(*self.source.get(m.from as usize)?);
+        (self.duration_s > 0.0 && n > 0.0).then(|| f64::from(m.count) / (self.duration_s * n))
+    }
+
+    /// Exit rate `exits_p / (duration · N̄_p)` (1/s) of cell `p`.
+    pub fn exit_rate_per_s(&self, p: usize) -> Option<f64> {
+        let n = f64::from(*self.source.get(p)?);
+        let e = f64::from(*self.exits.get(p)?);
+        (self.duration_s > 0.0 && n > 0.0).then(|| e / (self.duration_s * n))
+    }
+
+    /// Check shapes, ordering and the particle accounting; `s` is the sample index.
+    #[cfg_attr(
+        not(test),
+        deny(
+            clippy::unwrap_used,
+            clippy::expect_used,
+            clippy::indexing_slicing,
+            clippy::panic
+        )
+    )]
+    pub(crate) fn check(&self, n_cells: usize, s: usize, path: &Path) -> Result<()> {
+        let f = |field: &str| format!("transport[{s}].{field}");
+        let bad = |field: &str, msg: String| Err(RomError::format(path, f(field), msg));
+        if !(self.duration_s.is_finite() && self.duration_s >= 0.0) {
+            return bad("duration_s", format!("{}: must be finite and >= 0", self.duration_s));
+        }
+        for (name, len) in [
+            ("source", self.source.len()),
+            ("stay", self.stay.len()),
+            ("exits", self.exits.len()),
+            ("entries", self.entries.len()),
+        ] {
+            if len != n_cells {
+                return bad(name, format!("{len} entries for {n_cells} cells"));
+            }
+        }
+        if let Some(p) = self.source.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
+            return bad("source", format!("cell {p}: must be finite and >= 0"));
+        }
+        let mut out = vec![0u64; n_cells];
+        let mut prev: Option<(u32, u32)> = None;
+        for (k, m) in self.moves.iter().enumerate() {
+            if m.from == m.to || m.count == 0 {
+                return bad("moves", format!("move {k}: needs from != to and count > 0"));
+            }
+            if m.from as usize >= n_cells || m.to as usize >= n_cells {
+                return bad("moves", format!("move {k}: cell outside the mesh"));
+            }
+            if prev.is_some_and(|p| p >= (m.from, m.to)) {
+                return bad("moves", format!("move {k}: not sorted by (from, to)"));
+            }
+            prev = Some((m.from, m.to));
+            if let Some(o) = out.get_mut(m.from as usize) {
+                *o += u64::from(m.count);
+            }
+        }
+        let cells = self.source.iter().zip(&self.stay).zip(&self.exits).zip(&out);
+        for (p, (((src, st), ex), o)) in cells.enumerate() {
+            let lhs = (u64::from(*st) + u64::from(*ex) + o) as f64;
+            let rhs = f64::from(self.intervals) * f64::from(*src);
+            if (lhs - rhs).abs() > 1e-5 * lhs + 1e-3 {
+                return bad(
+                    "source",
+                    format!(
+                        "cell {p}: stay + moves out + exits = {lhs}, intervals x source = {rhs}"
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Write the transport section (see the format in [`crate::dataset`]).
+pub(super) fn write_section(tr: &[SampleTransport], w: &mut impl Write) -> std::io::Result<()> {
+    for t in tr {
+        let n_moves = u32::try_from(t.moves.len()).map_err(std::io::Error::other)?;
+        w.write_all(&t.duration_s.to_le_bytes())?;
+        w.write_all(&t.intervals.to_le_bytes())?;
+        w.write_all(&n_moves.to_le_bytes())?;
+        let cells = t.source.iter().zip(&t.stay).zip(&t.exits).zip(&t.entries);
+        let mut rec = [0u8; 16];
+        for (((src, st), ex), en) in cells {
+            rec[0..4].copy_from_slice(&src.to_le_bytes());
+            rec[4..8].copy_from_slice(&st.to_le_bytes());
+            rec[8..12].copy_from_slice(&ex.to_le_bytes());
+            rec[12..16].copy_from_slice(&en.to_le_bytes());
+            w.write_all(&rec)?;
+        }
+        let mut rec = [0u8; 12];
+        for m in &t.moves {
+            rec[0..4].copy_from_slice(&m.from.to_le_bytes());
+            rec[4..8].copy_from_slice(&m.to.to_le_bytes());
+            rec[8..12].copy_from_slice(&m.count.to_le_bytes());
+            w.write_all(&rec)?;
+        }
+    }
+    Ok(())
+}
+
+/// Read the transport section of `n_samples` samples on `n_cells` cells. Records are read
+/// one at a time; the cell records and the moves are each bounded by
+/// [`MAX_CELL_RECORDS`](super::MAX_CELL_RECORDS) in all, and a sample's moves by
+/// `n_cells · (n_cells − 1)`, before anything is read.
+#[cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::indexing_slicing,
+        clippy::panic
+    )
+)]
+pub(super) fn read_section(
+    r: &mut impl Read,
+    n_samples: usize,
+    n_cells: usize,
+    path: &Path,
+) -> Result<Vec<SampleTransport>> {
+    let fmt = |s: usize, msg: String| RomError::format(path, format!("transport[{s}]"), msg);
+    let limit = super::MAX_CELL_RECORDS;
+    if (n_samples as u64).saturating_mul(n_cells as u64) > limit {
+        return Err(fmt(0, format!("more than {limit} cell records")));
+    }
+    let max_moves = (n_cells as u64).saturating_mul((n_cells as u64).saturating_sub(1));
+    let mut total_moves = 0u64;
+    let mut out = Vec::new();
+    for s in 0..n_samples {
+        let mut head = [0u8; 16];
+        r.read_exact(&mut head)
+            .map_err(|e| fmt(s, format!("sample header: {e}")))?;
+        let [d0, d1, d2, d3, d4, d5, d6, d7, i0, i1, i2, i3, m0, m1, m2, m3] = head;
+        let duration_s = f64::from_le_bytes([d0, d1, d2, d3, d4, d5, d6, d7]);
+        let intervals = u32::from_le_bytes([i0, i1, i2, i3]);
+        let n_moves = u64::from(u32::from_le_bytes([m0, m1, m2, m3]));
+        if n_moves > max_moves {
+            return Err(fmt(
+                s,
+                format!("{n_moves} moves exceed the {max_moves} cell pairs"),
+            ));
+        }
+        total_moves += n_moves;
+        if total_moves > limit {
+            return Err(fmt(s, format!("more than {limit} move records in all")));
+        }
+        let mut t = SampleTransport {
+            intervals,
+            duration_s,
+            ..SampleTransport::default()
+        };
+        let mut rec = [[0u8; 4]; 4];
+        for p in 0..n_cells {
+            r.read_exact(rec.as_flattened_mut())
+                .map_err(|e| fmt(s, format!("cell {p}: {e}")))?;
+            let [src, st, ex, en] = rec;
+            t.source.push(f32::from_le_bytes(src));
+            t.stay.push(u32::from_le_bytes(st));
+            t.exits.push(u32::from_le_bytes(ex));
+            t.entries.push(u32::from_le_bytes(en));
+        }
+        let mut rec = [[0u8; 4]; 3];
+        for k in 0..n_moves {
+            r.read_exact(rec.as_flattened_mut())
+                .map_err(|e| fmt(s, format!("move {k} of {n_moves}: {e}")))?;
+            let [from, to, count] = rec.map(u32::from_le_bytes);
+            t.moves.push(Move { from, to, count });
+        }
+        out.push(t);
+    }
+    Ok(out)
+}
+
+/// Totals of a dataset's transport counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TransportSummary {
+    /// Particle-intervals staying in their cell.
+    pub stays: u64,
+    /// Moves between distinct cells.
+    pub moves: u64,
+    /// Of those, moves between cells that do not share a face.
+    pub non_neighbour: u64,
+    /// Exits out of the mesh.
+    pub exits: u64,
+    /// Entries into the mesh.
+    pub entries: u64,
+}
+
+impl TransportSummary {
+    /// Share of the moves that join cells not sharing a face (`None` without moves).
+    pub fn non_neighbour_share(&self) -> Option<f64> {
+        (self.moves > 0).then(|| self.non_neighbour as f64 / self.moves as f64)
+    }
+}
+
+impl Mesh {
+    /// Whether cells `p` and `q` share a face; with periodic x the first and last slices
+    /// do. A cell is not its own neighbour.
+    pub fn face_neighbours(&self, p: usize, q: usize) -> bool {
+        let (a, b) = (self.coords(p), self.coords(q));
+        let d = |x: usize, y: usize| x.abs_diff(y);
+        let mut dx = d(a.0, b.0);
+        if self.periodic_x && self.nx > 1 {
+            dx = dx.min(self.nx - dx);
+        }
+        dx + d(a.1, b.1) + d(a.2, b.2) == 1
+    }
+}
+
+impl Dataset {
+    /// Totals of the transport counts over all samples; `None` without transport.
+    pub fn transport_summary(&self) -> Option<TransportSummary> {
+        let tr = self.transport.as_ref()?;
+        let mut s = TransportSummary::default();
+        for t in tr {
+            s.stays += t.stay.iter().map(|&x| u64::from(x)).sum::<u64>();
+            s.exits += t.exits.iter().map(|&x| u64::from(x)).sum::<u64>();
+            s.entries += t.entries.iter().map(|&x| u64::from(x)).sum::<u64>();
+            for m in &t.moves {
+                s.moves += u64::from(m.count);
+                if !self.mesh.face_neighbours(m.from as usize, m.to as usize) {
+                    s.non_neighbour += u64::from(m.count);
+                }
+            }
+        }
+        Some(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn face_neighbours_wrap_periodic_x() {
+        let mut m = crate::dem::binning::periodic_section_mesh([4, 3, 3]);
+        let c = |i: usize, j: usize, k: usize| (i * 3 + j) * 3 + k;
+        assert!(m.face_neighbours(c(0, 1, 1), c(1, 1, 1)));
+        assert!(m.face_neighbours(c(0, 1, 1), c(3, 1, 1)));
+        assert!(!m.face_neighbours(c(0, 1, 1), c(2, 1, 1)));
+        assert!(!m.face_neighbours(c(0, 1, 1), c(1, 2, 1)));
+        assert!(!m.face_neighbours(c(0, 1, 1), c(0, 1, 1)));
+        m.periodic_x = false;
+        assert!(!m.face_neighbours(c(0, 1, 1), c(3, 1, 1)));
+    }
+
+    #[test]
+    fn rates_and_accounting_check() {
+        let t = SampleTransport {
+            intervals: 2,
+            duration_s: 0.04,
+            source: vec![5.0, 0.0],
+            stay: vec![7, 0],
+            exits: vec![1, 0],
+            entries: vec![0, 0],
+            moves: vec![Move {
+                from: 0,
+                to: 1,
+                count: 2,
+            }],
+        };
+        assert!(t.check(2, 0, Path::new("x")).is_ok());
+        // 2 / (0.04 s · 5) = 10 /s.
+        assert!((t.rate_per_s(&t.moves[0]).unwrap() - 10.0).abs() < 1e-12);
+        assert!((t.exit_rate_per_s(0).unwrap() - 5.0).abs() < 1e-12);
+        assert!(t.exit_rate_per_s(1).is_none());
+        let mut bad = t.clone();
+        bad.stay[0] = 6;
+        let e = bad.check(2, 3, Path::new("x")).unwrap_err().to_string();
+        assert!(e.contains("transport[3].source"), "{e}");
+        let mut bad = t;
+        bad.moves.push(Move {
+            from: 0,
+            to: 1,
+            count: 1,
+        });
+        assert!(bad.check(2, 0, Path::new("x")).is_err());
+    }
+}
