@@ -1121,6 +1121,139 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// `small()` with frame averaging and transport counts, as a v2 ingest writes them.
+    fn small_v2() -> Dataset {
+        let mut ds = small();
+        let n = ds.n_cells();
+        let mut av = Averaging::single_frames(ds.n_samples(), &ds.cells);
+        av.frames_per_sample.fill(5);
+        av.mean_count[0] = [f32::from(ds.cells[0].count[0] as u16) + 0.4, 3.0];
+        ds.cells[0].count[1] = 3;
+        av.mean_count[1] = [
+            ds.cells[1].count[0] as f32 - 0.2,
+            ds.cells[1].count[1] as f32,
+        ];
+        ds.averaging = Some(av);
+        let tr = (0..ds.n_samples())
+            .map(|s| {
+                let mut t = SampleTransport {
+                    intervals: 5,
+                    duration_s: 0.1,
+                    source: vec![2.0; n],
+                    stay: vec![10; n],
+                    exits: vec![0; n],
+                    entries: vec![0; n],
+                    moves: Vec::new(),
+                };
+                if s % 2 == 0 {
+                    t.stay[0] = 7;
+                    t.exits[0] = 1;
+                    t.moves = vec![
+                        Move {
+                            from: 0,
+                            to: 1,
+                            count: 1,
+                        },
+                        Move {
+                            from: 0,
+                            to: 5,
+                            count: 1,
+                        },
+                    ];
+                    t.entries[3] = 2;
+                }
+                t
+            })
+            .collect();
+        ds.transport = Some(tr);
+        ds
+    }
+
+    #[test]
+    fn v2_round_trip_is_exact_and_v1_files_still_read() {
+        let ds = small_v2();
+        ds.validate(Path::new("v2")).unwrap();
+        let b = bytes(&ds);
+        assert_eq!(b[8..12], 2u32.to_le_bytes());
+        let back = Dataset::read_from(&b[..], Path::new("mem")).unwrap();
+        assert_eq!(back, ds);
+        assert_eq!(bytes(&back), b);
+        assert_eq!(back.frames_in_sample(3), 5);
+        let sum = back.transport_summary().unwrap();
+        // Cells 0 -> 1 share a face; 0 -> 5 (mesh 2x3x3: (0,1,2)) do not.
+        assert_eq!((sum.moves, sum.non_neighbour), (16, 8));
+        assert!((sum.non_neighbour_share().unwrap() - 0.5).abs() < 1e-12);
+        // A v1 file: the same records (no averaging, no transport) under version 1.
+        let v1 = small();
+        let mut b1 = bytes(&v1);
+        b1[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let back = Dataset::read_from(&b1[..], Path::new("v1.drds")).unwrap();
+        assert_eq!(back, v1);
+        assert!(back.averaging.is_none() && back.transport.is_none());
+        assert_eq!(back.frames_in_sample(0), 1);
+        assert_eq!(back.mean_count(0, 2), v1.cells[2].count.map(f64::from));
+        // A version-1 preamble over v2 content is refused.
+        let mut b = bytes(&ds);
+        b[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let e = Dataset::read_from(&b[..], Path::new("x.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("x.drds") && e.contains("version 2"), "{e}");
+        // Merging v1 and v2: averaging kept (v1 as single frames), transport dropped.
+        let mut other = small();
+        other.campaigns[0].name = "other".into();
+        let m = Dataset::merge("m", &[(ds.clone(), "a".into()), (other, "b".into())]).unwrap();
+        assert_eq!(m.frames_in_sample(0), 5);
+        assert_eq!(m.frames_in_sample(ds.n_samples()), 1);
+        assert!(m.transport.is_none());
+    }
+
+    #[test]
+    fn hostile_v2_fields_are_refused() {
+        let ds = small_v2();
+        // Mean counts that do not round to the stored counts.
+        let mut bad = ds.clone();
+        bad.averaging.as_mut().unwrap().mean_count[2][0] += 0.7;
+        let e = bad.validate(Path::new("x")).unwrap_err().to_string();
+        assert!(e.contains("mean_count[2]"), "{e}");
+        // A transport section claiming more moves than cell pairs: refused before reading.
+        let b = bytes(&ds);
+        let mut gz = flate2::read::GzDecoder::new(&b[12..]);
+        let mut raw = Vec::new();
+        gz.read_to_end(&mut raw).unwrap();
+        let n = ds.n_cells();
+        let exits = 24 * ds.exits.len();
+        let start = raw.len() - transport_bytes(&ds);
+        assert_eq!(start, 8 + raw_header_len(&raw) + 40 * n * ds.n_samples() + exits);
+        raw[start + 12..start + 16].copy_from_slice(&u32::MAX.to_le_bytes());
+        let mut v = b[..12].to_vec();
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        enc.write_all(&raw).unwrap();
+        v.extend(enc.finish().unwrap());
+        let e = Dataset::read_from(&v[..], Path::new("t.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("transport[0]") && e.contains("cell pairs"), "{e}");
+        // Truncated inside the transport section.
+        raw.truncate(start + 20);
+        let mut v = b[..12].to_vec();
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        enc.write_all(&raw).unwrap();
+        v.extend(enc.finish().unwrap());
+        assert!(Dataset::read_from(&v[..], Path::new("t.drds")).is_err());
+    }
+
+    fn raw_header_len(raw: &[u8]) -> usize {
+        u64::from_le_bytes(raw[..8].try_into().unwrap()) as usize
+    }
+
+    fn transport_bytes(ds: &Dataset) -> usize {
+        let tr = ds.transport.as_ref().unwrap();
+        tr.iter()
+            .map(|t| 16 + 16 * ds.n_cells() + 12 * t.moves.len())
+            .sum()
+    }
+
     #[test]
     fn segments_follow_rpm_changes() {
         let ds = small();

@@ -1355,6 +1355,132 @@ mod tests {
     }
 
     #[test]
+    fn real_frames_account_for_every_particle() {
+        // One frame per 0.1 s window, as v1: samples are the frames, counts integers;
+        // the interval frame_2000 -> frame_4000 ends in the second sample's window.
+        let t = tmp("acct");
+        let p = manifest(&t.0, "");
+        let (ds, rep) = ingest_manifests(&[p], &IngestOptions::new("tiny")).unwrap();
+        let av = ds.averaging.as_ref().unwrap();
+        assert_eq!(av.frames_per_sample, [1, 1]);
+        for (m, c) in av.mean_count.iter().zip(&ds.cells) {
+            assert_eq!(*m, c.count.map(|n| n as f32));
+        }
+        let tr = ds.transport.as_ref().unwrap();
+        assert_eq!((tr[0].intervals, tr[0].duration_s), (0, 0.0));
+        assert_eq!(tr[1].intervals, 1);
+        assert!((tr[1].duration_s - 0.1).abs() < 1e-12);
+        let read = |f: &str| {
+            DumpReader::open(&data_dir().join(f))
+                .unwrap()
+                .next_frame()
+                .unwrap()
+                .unwrap()
+        };
+        let (a, b) = (read("frame_2000.dump"), read("frame_4000.dump"));
+        let start = binning::bin_frame(&ds.mesh, &a.particles).cells;
+        let t1 = &tr[1];
+        let mut out = vec![0u32; ds.n_cells()];
+        for m in &t1.moves {
+            out[m.from as usize] += m.count;
+        }
+        for (c, s) in start.iter().enumerate() {
+            assert_eq!(t1.stay[c] + out[c] + t1.exits[c], s.total(), "cell {c}");
+            assert_eq!(t1.source[c], s.total() as f32);
+        }
+        // Entries are the ids new in frame_4000 (all in the mesh: none outside).
+        let old: HashSet<u64> = a.particles.iter().map(|p| p.id).collect();
+        let new = b.particles.iter().filter(|p| !old.contains(&p.id)).count() as u32;
+        assert_eq!(t1.entries.iter().sum::<u32>(), new);
+        let gone = a.particles.len() - (b.particles.len() - new as usize);
+        assert_eq!(t1.exits.iter().sum::<u32>() as usize, gone);
+        assert_eq!(rep.campaigns[0].transport.vanished as usize, gone);
+        assert_eq!(rep.campaigns[0].transport.left_mesh, 0);
+        for m in &t1.moves {
+            let k = t1.rate_per_s(m).unwrap();
+            assert!(k.is_finite() && k > 0.0);
+        }
+        let sum = ds.transport_summary().unwrap();
+        assert_eq!(sum.moves, rep.campaigns[0].moves[0]);
+        assert_eq!(sum.non_neighbour, rep.campaigns[0].moves[1]);
+        assert!(sum.moves > 0);
+    }
+
+    #[test]
+    fn frames_in_a_window_are_averaged() {
+        // dt = 1e-3 s; frames at 0.05 and 0.1 s share the window (0, 0.1], 0.15 and 0.2
+        // the window (0.1, 0.2]. One particle moves between two full-blender cells.
+        let t = tmp("avg");
+        let d = &t.0;
+        let frame = |ts: u64, rows: &[(u64, u32, f64, f64)]| {
+            let mut s = format!(
+                "ITEM: TIMESTEP\n{ts}\nITEM: NUMBER OF ATOMS\n{}\nITEM: BOX BOUNDS ff ff ff\n\
+                 0 0.33\n-0.05 0.05\n-0.05 0.05\nITEM: ATOMS id type x y z vx vy vz radius\n",
+                rows.len()
+            );
+            for (id, ty, x, vx) in rows {
+                s.push_str(&format!("{id} {ty} {x} 0 -0.04 {vx} 0 0 0.002\n"));
+            }
+            std::fs::write(d.join(format!("d_{ts:04}.dump")), s).unwrap();
+        };
+        frame(50, &[(1, 1, 0.01, 1.0), (2, 2, 0.01, 3.0)]);
+        frame(100, &[(1, 1, 0.01, 2.0), (2, 2, 0.01, 4.0), (3, 1, 0.01, 6.0)]);
+        frame(150, &[(1, 1, 0.01, 1.0), (2, 2, 0.07, 1.0), (3, 1, 0.01, 1.0)]);
+        frame(200, &[(2, 2, 0.07, 1.0), (3, 1, 0.01, 1.0)]);
+        std::fs::write(d.join("s.toml"), "t_end_s = 0.2\n[[step]]\nt_s = 0.0\nrpm = 60.0\n")
+            .unwrap();
+        std::fs::write(
+            d.join("m.toml"),
+            "name = \"avg\"\ngeometry = \"full-blender\"\ndeck = \"x.in\"\n\
+             deck_sha256 = \"0\"\nschedule = \"s.toml\"\ndt_s = 1e-3\ndump = \"d_*.dump\"\n\
+             log = \"log\"\nwall_time_s = 2.0\n\
+             engine_version = \"LIGGGHTS-PUBLIC 3.8.0\"\ncommand = \"c\"\n",
+        )
+        .unwrap();
+        let (ds, rep) = ingest_manifests(&[d.join("m.toml")], &IngestOptions::new("a")).unwrap();
+        assert_eq!(ds.n_samples(), 2);
+        assert_eq!(rep.campaigns[0].frames_kept, 4);
+        assert_eq!(rep.campaigns[0].max_frames_per_sample, 2);
+        assert_eq!(ds.samples[0].t_s, 0.1);
+        assert_eq!(ds.averaging.as_ref().unwrap().frames_per_sample, [2, 2]);
+        // Sample 0, cell of x = 0.01: u_x over five particle-frames {1, 3, 2, 4, 6}:
+        // mean 3.2, population variance 13.2 − 3.2² = 2.96; mean counts (1.5, 1).
+        let c0 = ds.mesh.locate([0.01, 0.0, -0.04]).unwrap();
+        let c1 = ds.mesh.locate([0.07, 0.0, -0.04]).unwrap();
+        let cell = ds.sample_cells(0)[c0];
+        assert!((f64::from(cell.mean_u[0]) - 3.2).abs() < 1e-6);
+        assert!((f64::from(cell.var_u[0]) - 2.96).abs() < 1e-6);
+        assert_eq!(ds.mean_count(0, c0), [1.5, 1.0]);
+        assert_eq!(cell.count, [2, 1]);
+        // Transport: (0.05 -> 0.1) one entry; in window 2, (0.1 -> 0.15) particle 2 moves
+        // c0 -> c1, (0.15 -> 0.2) particle 1 vanishes. Sources: 3 and 2 in c0, 0 and 1 in c1.
+        let tr = ds.transport.as_ref().unwrap();
+        assert_eq!(tr[0].intervals, 1);
+        assert_eq!(tr[0].entries[c0], 1);
+        assert_eq!(tr[0].stay[c0], 2);
+        let t2 = &tr[1];
+        assert_eq!(t2.intervals, 2);
+        assert!((t2.duration_s - 0.1).abs() < 1e-12);
+        assert_eq!(t2.source[c0], 2.5);
+        assert_eq!(t2.source[c1], 0.5);
+        assert_eq!(t2.moves.len(), 1);
+        assert_eq!((t2.moves[0].from, t2.moves[0].to), (c0 as u32, c1 as u32));
+        assert_eq!((t2.stay[c0], t2.stay[c1], t2.exits[c0]), (3, 1, 1));
+        // k = 1 / (0.1 s · 2.5) = 4 /s; exits 1 / (0.1 · 2.5) = 4 /s.
+        assert!((t2.rate_per_s(&t2.moves[0]).unwrap() - 4.0).abs() < 1e-9);
+        assert!((t2.exit_rate_per_s(c0).unwrap() - 4.0).abs() < 1e-9);
+        assert_eq!(ds.mesh.face_neighbours(c0, c1), c1 == c0 + 36);
+        // The file keeps it all.
+        let out = d.join("a.drds");
+        ds.write(&out).unwrap();
+        assert_eq!(Dataset::read(&out).unwrap(), ds);
+        // A bad interval is an error.
+        let mut o = IngestOptions::new("a");
+        o.sample_interval_s = 0.0;
+        assert!(ingest_manifests(&[d.join("m.toml")], &o).is_err());
+    }
+
+    #[test]
     fn two_campaigns_and_geometry_mismatch() {
         let t = tmp("two");
         let p1 = manifest(&t.0, "");
