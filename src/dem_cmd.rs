@@ -6,6 +6,8 @@ mod geometry_cmd;
 mod ingest_cmd;
 mod levels_cmd;
 
+pub(crate) use ingest_cmd::share;
+
 /// DEM subcommands.
 #[derive(Subcommand)]
 pub enum DemCmd {

@@ -10,6 +10,7 @@ mod bench_cmd;
 mod compare_cmd;
 mod dem_cmd;
 mod export_cmd;
+mod info_cmd;
 mod output;
 mod plot;
 mod rom_cmd;
@@ -47,6 +48,8 @@ enum Command {
     Tradeoff(tradeoff_cmd::TradeoffArgs),
     /// Export a dataset for other tools (CSV).
     Export(export_cmd::ExportArgs),
+    /// What a dataset or model file holds: provenance, mesh, campaigns, segments, size.
+    Info(info_cmd::InfoArgs),
     /// Benchmarks on real scenarios (work-precision of the PBM integrators).
     Bench(bench_cmd::BenchArgs),
 }
@@ -61,6 +64,7 @@ fn main() -> ExitCode {
         Command::Compare(a) => compare_cmd::run(a),
         Command::Tradeoff(a) => tradeoff_cmd::run(a),
         Command::Export(a) => export_cmd::run(a),
+        Command::Info(a) => info_cmd::run(a),
         Command::Bench(a) => bench_cmd::run(a),
     };
     match result {

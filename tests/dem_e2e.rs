@@ -281,3 +281,239 @@ radius_type2_m = 0.0025
     );
     assert!(rom::dem::ingest::outlet_stream_rsd(&ds, 0.05).is_ok());
 }
+
+/// Flat cell of a position on the 4x8x8 periodic-section mesh, by hand: x wrapped modulo
+/// 0.04 m, 1 cm cells.
+fn cell_4x8x8(x: [f64; 3]) -> Option<usize> {
+    let xr = x[0].rem_euclid(0.04);
+    let ix = ((xr / 0.01).floor() as usize).min(3);
+    let (fy, fz) = ((x[1] + 0.04) / 0.01, (x[2] + 0.04) / 0.01);
+    if !(0.0..8.0).contains(&fy) || !(0.0..8.0).contains(&fz) {
+        return None;
+    }
+    Some((ix * 8 + fy as usize) * 8 + fz as usize)
+}
+
+#[test]
+fn tiny_deck_with_fine_frames_averages_and_counts_transport() {
+    let Some(liggghts) = find_on_path("liggghts") else {
+        if std::env::var("DEROM_REQUIRE_LIGGGHTS").as_deref() == Ok("1") {
+            panic!("liggghts is not on PATH and DEROM_REQUIRE_LIGGGHTS=1");
+        }
+        eprintln!("dem_e2e: liggghts not on PATH, test skipped");
+        return;
+    };
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dem");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    // The deck with frames every 400 steps (0.02 s): five per 0.1 s sample window.
+    let deck = std::fs::read_to_string(data.join("tiny.in")).unwrap();
+    let fine = deck.replace(
+        "dump dframes all custom 2000 ",
+        "dump dframes all custom 400 ",
+    );
+    assert_ne!(fine, deck, "the deck's frame dump line changed");
+    std::fs::write(dir.join("tiny.in"), fine).unwrap();
+    std::fs::copy(data.join("outlet.stl"), dir.join("outlet.stl")).unwrap();
+    let out = Command::new(&liggghts)
+        .args(["-in", "tiny.in", "-log", "log.liggghts"])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "liggghts failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::write(
+        dir.join("s.toml"),
+        "t_end_s = 0.5\n[[step]]\nt_s = 0.0\nrpm = 0.0\n[[step]]\nt_s = 0.2\nrpm = 30.0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("m.toml"),
+        "name = \"fine\"\ngeometry = \"periodic-section\"\ndeck = \"tests/data/dem/tiny.in\"\n\
+         deck_sha256 = \"unknown\"\nschedule = \"s.toml\"\ndt_s = 5e-5\ndump = \"frame_*.dump\"\n\
+         log = \"log.liggghts\"\noutflow = \"outflow.txt\"\nwall_time_s = 1.0\n\
+         engine_version = \"LIGGGHTS-PUBLIC 3.8.0\"\ncommand = \"liggghts -in tiny.in\"\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_derom"))
+        .args([
+            "dem",
+            "ingest",
+            "m.toml",
+            "-o",
+            "fine.drds",
+            "--mesh",
+            "4x8x8",
+        ])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{stderr}");
+    assert!(out.status.success(), "derom dem ingest failed: {stderr}");
+    assert!(stderr.contains("not sharing a face"), "{stderr}");
+    let ds = rom::Dataset::read(&dir.join("fine.drds")).unwrap();
+
+    let mut frames: Vec<RawFrame> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| {
+            let p = e.unwrap().path();
+            let n = p.file_name()?.to_str()?.to_string();
+            (n.starts_with("frame_") && n.ends_with(".dump")).then(|| read_raw(&p))
+        })
+        .collect();
+    frames.sort_by_key(|f| f.timestep);
+    assert_eq!(frames.len(), 26);
+    // Windows (k·0.1 − 0.1, k·0.1]: frame 0 alone, then five frames each.
+    let window = |ts: u64| (ts + 1999) / 2000;
+    assert_eq!(ds.n_samples(), 6);
+    let av = ds.averaging.as_ref().unwrap();
+    assert_eq!(av.frames_per_sample, [1, 5, 5, 5, 5, 5]);
+    let tr = ds.transport.as_ref().unwrap();
+    let nc = ds.n_cells();
+    let cells_of = |f: &RawFrame| -> HashMap<u64, Option<usize>> {
+        f.rows.iter().map(|r| (r.0, cell_4x8x8(r.2))).collect()
+    };
+    for s in 0..ds.n_samples() {
+        let in_window: Vec<usize> = (0..frames.len())
+            .filter(|&i| window(frames[i].timestep) == s as u64)
+            .collect();
+        // Mean counts over the window's frames, by hand.
+        let mut mean = vec![[0.0f64; 2]; nc];
+        for &i in &in_window {
+            for r in &frames[i].rows {
+                mean[cell_4x8x8(r.2).unwrap()][(r.1 - 1) as usize] += 1.0;
+            }
+        }
+        for c in 0..nc {
+            for m in 0..2 {
+                let want = mean[c][m] / in_window.len() as f64;
+                assert!(
+                    (ds.mean_count(s, c)[m] - want).abs() < 1e-5,
+                    "sample {s} cell {c}"
+                );
+            }
+        }
+        // Transport of the intervals ending in the window, by hand.
+        let (mut stay, mut exits, mut entries, mut src) = (
+            vec![0u32; nc],
+            vec![0u32; nc],
+            vec![0u32; nc],
+            vec![0u32; nc],
+        );
+        let mut moves: HashMap<(usize, usize), u32> = HashMap::new();
+        let mut intervals = 0u32;
+        for &i in in_window.iter().filter(|&&i| i > 0) {
+            intervals += 1;
+            let (a, b) = (cells_of(&frames[i - 1]), cells_of(&frames[i]));
+            let mut start = vec![0u32; nc];
+            for (id, ca) in &a {
+                let p = ca.unwrap();
+                start[p] += 1;
+                match b.get(id) {
+                    None | Some(None) => exits[p] += 1,
+                    Some(Some(q)) if *q == p => stay[p] += 1,
+                    Some(Some(q)) => *moves.entry((p, *q)).or_default() += 1,
+                }
+            }
+            let new_ids: HashSet<&u64> = b.keys().filter(|id| !a.contains_key(id)).collect();
+            for id in &new_ids {
+                entries[b[*id].unwrap()] += 1;
+            }
+            for p in 0..nc {
+                src[p] += start[p];
+            }
+        }
+        let t = &tr[s];
+        assert_eq!(t.intervals, intervals, "sample {s}");
+        assert!((t.duration_s - 0.02 * f64::from(intervals)).abs() < 1e-9);
+        assert_eq!(t.stay, stay, "stays of sample {s}");
+        assert_eq!(t.exits, exits, "exits of sample {s}");
+        assert_eq!(t.entries, entries, "entries of sample {s}");
+        let got: HashMap<(usize, usize), u32> = t
+            .moves
+            .iter()
+            .map(|m| ((m.from as usize, m.to as usize), m.count))
+            .collect();
+        assert_eq!(got, moves, "moves of sample {s}");
+        let mut out = vec![0u32; nc];
+        for ((p, _), n) in &moves {
+            out[*p] += n;
+        }
+        // Every particle accounted for: stay + moves out + exits = start counts.
+        for p in 0..nc {
+            assert_eq!(stay[p] + out[p] + exits[p], src[p]);
+            if intervals > 0 {
+                let want = f64::from(src[p]) / f64::from(intervals);
+                assert!((f64::from(t.source[p]) - want).abs() < 1e-5 * (1.0 + want));
+            }
+        }
+        for m in &t.moves {
+            let k = t.rate_per_s(m).unwrap();
+            assert!(k.is_finite() && k > 0.0, "rate {k}");
+        }
+        for p in 0..nc {
+            if let Some(k) = t.exit_rate_per_s(p) {
+                assert!(k.is_finite() && k >= 0.0);
+            }
+        }
+        // Standard errors are finite where a cell holds particles.
+        for c in 0..nc {
+            let n: f64 = ds.mean_count(s, c).iter().sum();
+            assert_eq!(ds.se_mean_u(s, c).is_some(), n > 0.0);
+            if let Some(se) = ds.se_mean_u(s, c) {
+                assert!(se.iter().all(|x| x.is_finite() && *x >= 0.0));
+            }
+        }
+    }
+    let sum = ds.transport_summary().unwrap();
+    assert!(sum.moves > 0 && sum.exits > 0);
+    eprintln!(
+        "dem_e2e fine frames: {} moves, {} between cells not sharing a face ({:.2} %), \
+         {} stays, {} exits, {} entries",
+        sum.moves,
+        sum.non_neighbour,
+        100.0 * sum.non_neighbour_share().unwrap_or(0.0),
+        sum.stays,
+        sum.exits,
+        sum.entries
+    );
+
+    // `derom info` on it, and its one-line error on a file that is not derom's.
+    let out = Command::new(env!("CARGO_BIN_EXE_derom"))
+        .args(["info", "fine.drds"])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{stdout}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("format version 2"), "{stdout}");
+    assert!(
+        stdout.contains("frames averaged per sample: 1–5"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("transport counts: present"), "{stdout}");
+    assert!(
+        stdout.contains("| fine | 30.00 | 0.00 | 0.4 | n/a |"),
+        "{stdout}"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_derom"))
+        .args(["info", "s.toml"])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr.contains("s.toml") && stderr.trim().lines().count() == 1,
+        "{stderr}"
+    );
+}

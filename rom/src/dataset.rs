@@ -521,10 +521,7 @@ impl Dataset {
             mask_min_particles: self.mask_min_particles,
             campaigns: self.campaigns.clone(),
             samples: self.samples.clone(),
-            frames_per_sample: self
-                .averaging
-                .as_ref()
-                .map(|a| a.frames_per_sample.clone()),
+            frames_per_sample: self.averaging.as_ref().map(|a| a.frames_per_sample.clone()),
             transport: self.transport.is_some(),
         }
     }
@@ -555,8 +552,10 @@ impl Dataset {
         };
         // Averaging is kept when any part has it (the others as one frame per sample);
         // transport only when every part has it.
-        let mut averaging =
-            parts.iter().any(|(d, _)| d.averaging.is_some()).then(Averaging::default);
+        let mut averaging = parts
+            .iter()
+            .any(|(d, _)| d.averaging.is_some())
+            .then(Averaging::default);
         let mut transport = parts
             .iter()
             .all(|(d, _)| d.transport.is_some())
@@ -1224,7 +1223,10 @@ mod tests {
         let n = ds.n_cells();
         let exits = 24 * ds.exits.len();
         let start = raw.len() - transport_bytes(&ds);
-        assert_eq!(start, 8 + raw_header_len(&raw) + 40 * n * ds.n_samples() + exits);
+        assert_eq!(
+            start,
+            8 + raw_header_len(&raw) + 40 * n * ds.n_samples() + exits
+        );
         raw[start + 12..start + 16].copy_from_slice(&u32::MAX.to_le_bytes());
         let mut v = b[..12].to_vec();
         let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
@@ -1233,7 +1235,10 @@ mod tests {
         let e = Dataset::read_from(&v[..], Path::new("t.drds"))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("transport[0]") && e.contains("cell pairs"), "{e}");
+        assert!(
+            e.contains("transport[0]") && e.contains("cell pairs"),
+            "{e}"
+        );
         // Truncated inside the transport section.
         raw.truncate(start + 20);
         let mut v = b[..12].to_vec();

@@ -33,6 +33,10 @@ pub struct IngestArgs {
     /// identical, so this is the same as a run reloaded segregated at every change.
     #[arg(long)]
     pub relabel_at_change: bool,
+    /// Sample interval (s): the dump frames of each window `(t_k - Δ, t_k]`, `t_k` on the
+    /// Δ grid, are averaged into one sample (the seed paper's 0.1 s).
+    #[arg(long, default_value_t = ingest::DEFAULT_SAMPLE_INTERVAL_S, value_name = "SECONDS")]
+    pub sample_interval_s: f64,
     /// Show a progress bar (dump files read).
     #[arg(long)]
     pub progress: bool,
@@ -47,6 +51,12 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         .transpose()
         .map_err(one_line)
         .context("--mesh")?;
+    if !(a.sample_interval_s.is_finite() && a.sample_interval_s > 0.0) {
+        anyhow::bail!(
+            "--sample-interval-s {}: must be a finite number of seconds > 0",
+            a.sample_interval_s
+        );
+    }
     let name = a.name.clone().unwrap_or_else(|| {
         a.output
             .file_stem()
@@ -65,6 +75,7 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         rsd_min_particles: a.rsd_min_particles,
         mask_min_particles: a.mask_min_particles,
         relabel_at_change: a.relabel_at_change,
+        sample_interval_s: a.sample_interval_s,
     };
     let state = ResumeState::open(&a.output)?;
     let multi = sources.len() > 1;
@@ -180,6 +191,25 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
             c.outflow_unknown,
             c.exits
         );
+        let t = &c.transport;
+        eprintln!(
+            "{}: {} samples of up to {} frames; transport over {} frame intervals: {} moves \
+             between cells, {} of them between cells not sharing a face ({}); {} exits ({} ids \
+             vanished, {} left the mesh), {} entries ({} new ids, {} back in the mesh)",
+            c.name,
+            c.samples,
+            c.max_frames_per_sample,
+            t.intervals,
+            c.moves[0],
+            c.moves[1],
+            share(c.moves[1], c.moves[0]),
+            t.vanished + t.left_mesh,
+            t.vanished,
+            t.left_mesh,
+            t.new_ids + t.reentered,
+            t.new_ids,
+            t.reentered
+        );
     }
     eprintln!(
         "wrote {}: {} samples x {} cells ({}x{}x{}), {} campaigns",
@@ -260,11 +290,12 @@ impl ResumeState {
         h.update(format!("{:?}", src.schedule).as_bytes());
         h.update(
             format!(
-                "{:?} {} {} {}",
+                "{:?} {} {} {} {}",
                 opts.mesh_dims,
                 opts.rsd_min_particles,
                 opts.mask_min_particles,
-                opts.relabel_at_change
+                opts.relabel_at_change,
+                opts.sample_interval_s
             )
             .as_bytes(),
         );
@@ -307,6 +338,15 @@ impl ResumeState {
     /// The dataset is written: the state is no longer needed.
     fn finish(self) {
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// `part / whole` as a percentage, `n/a` for an empty whole.
+pub(crate) fn share(part: u64, whole: u64) -> String {
+    if whole == 0 {
+        "n/a".into()
+    } else {
+        format!("{:.2} %", 100.0 * part as f64 / whole as f64)
     }
 }
 

@@ -59,10 +59,7 @@ impl Averaging {
     pub fn single_frames(n_samples: usize, cells: &[CellStats]) -> Averaging {
         Averaging {
             frames_per_sample: vec![1; n_samples],
-            mean_count: cells
-                .iter()
-                .map(|c| c.count.map(|n| n as f32))
-                .collect(),
+            mean_count: cells.iter().map(|c| c.count.map(|n| n as f32)).collect(),
         }
     }
 

@@ -83,7 +83,10 @@ impl SampleTransport {
         let f = |field: &str| format!("transport[{s}].{field}");
         let bad = |field: &str, msg: String| Err(RomError::format(path, f(field), msg));
         if !(self.duration_s.is_finite() && self.duration_s >= 0.0) {
-            return bad("duration_s", format!("{}: must be finite and >= 0", self.duration_s));
+            return bad(
+                "duration_s",
+                format!("{}: must be finite and >= 0", self.duration_s),
+            );
         }
         for (name, len) in [
             ("source", self.source.len()),
@@ -95,7 +98,11 @@ impl SampleTransport {
                 return bad(name, format!("{len} entries for {n_cells} cells"));
             }
         }
-        if let Some(p) = self.source.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
+        if let Some(p) = self
+            .source
+            .iter()
+            .position(|v| !(v.is_finite() && *v >= 0.0))
+        {
             return bad("source", format!("cell {p}: must be finite and >= 0"));
         }
         let mut out = vec![0u64; n_cells];
@@ -115,7 +122,12 @@ impl SampleTransport {
                 *o += u64::from(m.count);
             }
         }
-        let cells = self.source.iter().zip(&self.stay).zip(&self.exits).zip(&out);
+        let cells = self
+            .source
+            .iter()
+            .zip(&self.stay)
+            .zip(&self.exits)
+            .zip(&out);
         for (p, (((src, st), ex), o)) in cells.enumerate() {
             let lhs = (u64::from(*st) + u64::from(*ex) + o) as f64;
             let rhs = f64::from(self.intervals) * f64::from(*src);

@@ -89,8 +89,8 @@ use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
 use crate::dataset::{
-    Averaging, Campaign, CellStats, Dataset, ExitRecord, Feed, OutletSample, Provenance, SampleMeta,
-    DEFAULT_MASK_MIN_PARTICLES, DEFAULT_RSD_MIN_PARTICLES,
+    Averaging, Campaign, CellStats, Dataset, ExitRecord, Feed, OutletSample, Provenance,
+    SampleMeta, DEFAULT_MASK_MIN_PARTICLES, DEFAULT_RSD_MIN_PARTICLES,
 };
 use crate::dem::binning::{self, BinCounts};
 use crate::dem::dump::{dump_files, DumpReader, Frame};
@@ -1424,11 +1424,20 @@ mod tests {
             std::fs::write(d.join(format!("d_{ts:04}.dump")), s).unwrap();
         };
         frame(50, &[(1, 1, 0.01, 1.0), (2, 2, 0.01, 3.0)]);
-        frame(100, &[(1, 1, 0.01, 2.0), (2, 2, 0.01, 4.0), (3, 1, 0.01, 6.0)]);
-        frame(150, &[(1, 1, 0.01, 1.0), (2, 2, 0.07, 1.0), (3, 1, 0.01, 1.0)]);
+        frame(
+            100,
+            &[(1, 1, 0.01, 2.0), (2, 2, 0.01, 4.0), (3, 1, 0.01, 6.0)],
+        );
+        frame(
+            150,
+            &[(1, 1, 0.01, 1.0), (2, 2, 0.07, 1.0), (3, 1, 0.01, 1.0)],
+        );
         frame(200, &[(2, 2, 0.07, 1.0), (3, 1, 0.01, 1.0)]);
-        std::fs::write(d.join("s.toml"), "t_end_s = 0.2\n[[step]]\nt_s = 0.0\nrpm = 60.0\n")
-            .unwrap();
+        std::fs::write(
+            d.join("s.toml"),
+            "t_end_s = 0.2\n[[step]]\nt_s = 0.0\nrpm = 60.0\n",
+        )
+        .unwrap();
         std::fs::write(
             d.join("m.toml"),
             "name = \"avg\"\ngeometry = \"full-blender\"\ndeck = \"x.in\"\n\

@@ -201,7 +201,13 @@ impl WindowTransport {
             source: self
                 .source
                 .iter()
-                .map(|&s| if k > 0 { (s as f64 / k as f64) as f32 } else { 0.0 })
+                .map(|&s| {
+                    if k > 0 {
+                        (s as f64 / k as f64) as f32
+                    } else {
+                        0.0
+                    }
+                })
                 .collect(),
             stay: self.stay,
             exits: self.exits,
@@ -263,17 +269,32 @@ mod tests {
         assert_eq!(m, [(0, 1, 1), (3, 0, 1)]);
         assert!(mesh.face_neighbours(3, 0));
         assert_eq!(
-            (tally.vanished, tally.left_mesh, tally.new_ids, tally.reentered),
+            (
+                tally.vanished,
+                tally.left_mesh,
+                tally.new_ids,
+                tally.reentered
+            ),
             (1, 1, 1, 1)
         );
         assert!(t.check(4, 0, Path::new("x")).is_ok());
         // Unsorted ids are sorted; a repeated id is refused.
-        let r = FrameCells::new(&mesh, &[p(2, 1, 0.0, 0.0), p(1, 1, 0.0, 0.0)], Path::new("f"), 7)
-            .unwrap();
+        let r = FrameCells::new(
+            &mesh,
+            &[p(2, 1, 0.0, 0.0), p(1, 1, 0.0, 0.0)],
+            Path::new("f"),
+            7,
+        )
+        .unwrap();
         assert_eq!(r.ids, [(1, 0), (2, 0)]);
-        let e = FrameCells::new(&mesh, &[p(2, 1, 0.0, 0.0), p(2, 1, 0.0, 0.0)], Path::new("f"), 7)
-            .unwrap_err()
-            .to_string();
+        let e = FrameCells::new(
+            &mesh,
+            &[p(2, 1, 0.0, 0.0), p(2, 1, 0.0, 0.0)],
+            Path::new("f"),
+            7,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("timestep 7") && e.contains("id 2"), "{e}");
     }
 }

@@ -44,7 +44,11 @@ pub fn average_frames(frames: &[Vec<CellStats>]) -> (Vec<CellStats>, Vec<[f32; 2
             }
         }
         let total = n[0] + n[1];
-        let mean = if total > 0.0 { s.map(|x| x / total) } else { [0.0; 3] };
+        let mean = if total > 0.0 {
+            s.map(|x| x / total)
+        } else {
+            [0.0; 3]
+        };
         let mut v = [0.0f64; 3];
         for x in at() {
             let t = f64::from(x.total());
@@ -53,7 +57,11 @@ pub fn average_frames(frames: &[Vec<CellStats>]) -> (Vec<CellStats>, Vec<[f32; 2
                 *vk += t * (f64::from(x.var_u[k]) + d * d);
             }
         }
-        let var = if total > 0.0 { v.map(|x| x / total) } else { [0.0; 3] };
+        let var = if total > 0.0 {
+            v.map(|x| x / total)
+        } else {
+            [0.0; 3]
+        };
         let mean_count = n.map(|x| (x / n_frames) as f32);
         cells.push(CellStats {
             count: mean_count.map(|m| m.round() as u32),
