@@ -295,6 +295,8 @@ fn cell_4x8x8(x: [f64; 3]) -> Option<usize> {
 }
 
 #[test]
+// The hand count indexes samples, cells and materials side by side.
+#[allow(clippy::needless_range_loop)]
 fn tiny_deck_with_fine_frames_averages_and_counts_transport() {
     let Some(liggghts) = find_on_path("liggghts") else {
         if std::env::var("DEROM_REQUIRE_LIGGGHTS").as_deref() == Ok("1") {
@@ -368,7 +370,7 @@ fn tiny_deck_with_fine_frames_averages_and_counts_transport() {
     frames.sort_by_key(|f| f.timestep);
     assert_eq!(frames.len(), 26);
     // Windows (k·0.1 − 0.1, k·0.1]: frame 0 alone, then five frames each.
-    let window = |ts: u64| (ts + 1999) / 2000;
+    let window = |ts: u64| ts.div_ceil(2000);
     assert_eq!(ds.n_samples(), 6);
     let av = ds.averaging.as_ref().unwrap();
     assert_eq!(av.frames_per_sample, [1, 5, 5, 5, 5, 5]);

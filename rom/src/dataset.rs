@@ -1190,7 +1190,9 @@ mod tests {
         assert_eq!(back, v1);
         assert!(back.averaging.is_none() && back.transport.is_none());
         assert_eq!(back.frames_in_sample(0), 1);
-        assert_eq!(back.mean_count(0, 2), v1.cells[2].count.map(f64::from));
+        // Integer counts as f64: exact.
+        let mc = back.mean_count(0, 2).map(|x| x as u32);
+        assert_eq!(mc, v1.cells[2].count);
         // A version-1 preamble over v2 content is refused.
         let mut b = bytes(&ds);
         b[8..12].copy_from_slice(&1u32.to_le_bytes());
