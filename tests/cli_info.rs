@@ -1,0 +1,93 @@
+//! `derom info` on datasets, and the one-line errors of `derom info` and of
+//! `derom dem ingest --sample-interval-s`.
+
+mod common;
+
+use common::{campaign, derom};
+use rom::synthetic::{dataset, SyntheticSpec};
+
+fn one_line_exit_2(o: &std::process::Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    err
+}
+
+#[test]
+fn info_of_an_ingested_dataset_and_bad_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = campaign(dir.path(), "tiny");
+    let out = dir.path().join("tiny.drds");
+    let o = derom()
+        .args(["dem", "ingest", "--sample-interval-s", "0"])
+        .arg(&m)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = one_line_exit_2(&o);
+    assert!(err.contains("--sample-interval-s 0"), "{err}");
+    let o = derom()
+        .args(["dem", "ingest"])
+        .arg(&m)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = derom().arg("info").arg(&out).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success());
+    for want in [
+        "format version 2",
+        "periodic-section 4x8x8",
+        "frames averaged per sample: 1–1",
+        "transport counts: present",
+        "campaign 0 \"tiny\"",
+        "notes: test",
+        "| tiny | 30.00 | 0.00 | 0.1 | n/a |",
+    ] {
+        assert!(text.contains(want), "{want:?} not in\n{text}");
+    }
+    let o = derom()
+        .arg("info")
+        .arg(dir.path().join("nope.drds"))
+        .output()
+        .unwrap();
+    assert!(one_line_exit_2(&o).contains("nope.drds"));
+    let o = derom().arg("info").arg(&m).output().unwrap();
+    assert!(one_line_exit_2(&o).contains("bad magic"));
+}
+
+#[test]
+fn info_says_which_segments_settled() {
+    // 16 s levels of a constant hold-up (40 particles per cell) on a non-periodic mesh:
+    // settled; one level shorter than the 15 s window is not; v1-like data (no averaging,
+    // no transport) says so.
+    let mut ds = dataset(&SyntheticSpec {
+        mesh: (2, 2, 2),
+        levels: vec![60.0, 120.0],
+        samples_per_level: 160,
+        ..Default::default()
+    });
+    ds.mesh.periodic_x = false;
+    let short = 100;
+    ds.samples.truncate(160 + short);
+    ds.cells.truncate((160 + short) * ds.n_cells());
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("s.drds");
+    ds.write(&p).unwrap();
+    let o = derom().arg("info").arg(&p).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        text.contains("| synthetic | 60.00 | 60.00 | 16.0 | yes |"),
+        "{text}"
+    );
+    assert!(
+        text.contains("| synthetic | 120.00 | 60.00 | 10.0 | no (shorter than the window) |"),
+        "{text}"
+    );
+    assert!(text.contains("transport counts: absent"), "{text}");
+    assert!(text.contains("no averaging recorded"), "{text}");
+}
