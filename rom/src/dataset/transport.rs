@@ -10,6 +10,7 @@
 //! ```text
 //! stay_p + Σ_q moves_pq + exits_p = Σ_intervals n_p(start) = intervals · N̄_p
 //! k_pq = moves_pq / (duration · N̄_p)     (1/s), forward and backward separately
+//! v_pq = k_pq · Δ                          (m/s), Δ the spacing across their shared face
 //! ```
 //!
 //! `N̄_p` ([`SampleTransport::source`]) is the count of cell `p` averaged over the
@@ -280,6 +281,26 @@ impl Mesh {
 }
 
 impl Dataset {
+    /// Face transport velocity `k_pq · Δ` (m/s) of move `m` of sample `s`: its rate times
+    /// the cell spacing along the axis the two cells are adjacent on. `None` without
+    /// transport, for cells not sharing a face, or where the rate is undefined.
+    pub fn face_velocity_m_s(&self, s: usize, m: &Move) -> Option<f64> {
+        let t = self.transport.as_ref()?.get(s)?;
+        let (p, q) = (m.from as usize, m.to as usize);
+        if p >= self.n_cells() || q >= self.n_cells() || !self.mesh.face_neighbours(p, q) {
+            return None;
+        }
+        let (a, b) = (self.mesh.coords(p), self.mesh.coords(q));
+        let axis = if a.0 != b.0 {
+            0
+        } else if a.1 != b.1 {
+            1
+        } else {
+            2
+        };
+        Some(t.rate_per_s(m)? * self.mesh.spacing()[axis])
+    }
+
     /// Totals of the transport counts over all samples; `None` without transport.
     pub fn transport_summary(&self) -> Option<TransportSummary> {
         let tr = self.transport.as_ref()?;
@@ -314,6 +335,35 @@ mod tests {
         assert!(!m.face_neighbours(c(0, 1, 1), c(0, 1, 1)));
         m.periodic_x = false;
         assert!(!m.face_neighbours(c(0, 1, 1), c(3, 1, 1)));
+    }
+
+    #[test]
+    fn face_velocity_is_rate_times_spacing() {
+        // 4 x 1 x 1 periodic cells of 1 cm; 2 moves out of 5 particles over 0.04 s: 10 /s.
+        let mut ds = crate::synthetic::dataset(&crate::synthetic::SyntheticSpec {
+            mesh: (1, 1, 1),
+            samples_per_level: 1,
+            levels: vec![50.0],
+            ..Default::default()
+        });
+        ds.mesh = crate::dem::binning::periodic_section_mesh([4, 1, 1]);
+        let mv = |from, to| Move { from, to, count: 2 };
+        let mut t = SampleTransport {
+            intervals: 2,
+            duration_s: 0.04,
+            source: vec![5.0; 4],
+            stay: vec![10; 4],
+            exits: vec![0; 4],
+            entries: vec![0; 4],
+            moves: vec![],
+        };
+        t.stay[0] = 6;
+        t.moves = vec![mv(0, 2), mv(0, 3)];
+        ds.transport = Some(vec![t]);
+        let v = ds.face_velocity_m_s(0, &mv(0, 3)).unwrap();
+        assert!((v - 0.1).abs() < 1e-12, "{v}");
+        assert!(ds.face_velocity_m_s(0, &mv(0, 2)).is_none());
+        assert!(ds.face_velocity_m_s(1, &mv(0, 3)).is_none());
     }
 
     #[test]
