@@ -1,6 +1,7 @@
 //! The binned DEM run: state, input and output spaces of the DE-ROM method.
 //!
-//! A [`Dataset`] holds, for every sample (DEM frame, normally 0.1 s apart), the inputs
+//! A [`Dataset`] holds, for every sample (normally 0.1 s apart; in version 2 the average of
+//! the dump frames in the sample's window, see [`Averaging`]), the inputs
 //! `X = (previous rpm, rpm, time since the last rpm change)` and, per mesh cell, the particle
 //! count of each material and the mean and variance of the particle velocity
 //! `u = (u_x, u_y, u_z)` in m/s (variances in m²/s², the granular temperature per axis).
@@ -26,6 +27,30 @@
 //!   exits       Σ campaigns' n_exits records, each 24 bytes: f64 entry time (s),
 //!               f64 exit time (s), u32 material (1 or 2), u32 campaign index
 //! ```
+//!
+//! # On-disk format, version 2 (written by this build; version 1 is still read)
+//! ```text
+//! bytes 0..8    magic  b"DEROMDS\n"
+//! bytes 8..12   format version, u32 little-endian (= 2)
+//! bytes 12..    one gzip stream holding:
+//!   u64 LE      length L of the JSON header
+//!   L bytes     JSON header: as version 1, plus the optional keys
+//!               "frames_per_sample": [u32; n_samples]   (present = averaged samples)
+//!               "transport": bool                        (default false)
+//!   records     n_samples x n_cells cell records as in version 1 (32 bytes); with
+//!               frames_per_sample each record has 8 more bytes (40 in all):
+//!               f32 mean count of material 1, f32 of material 2 (u32 counts above are
+//!               these means rounded)
+//!   exits       as version 1
+//!   transport   with "transport": true, per sample:
+//!               f64 duration_s, u32 intervals, u32 n_moves,
+//!               n_cells x 16 bytes: f32 source N̄_p, u32 stay, u32 exits, u32 entries,
+//!               n_moves x 12 bytes: u32 from, u32 to, u32 count (sorted by (from, to))
+//! ```
+//! A version-1 file reads as one frame per sample ([`Dataset::averaging`] `None`: the
+//! integer counts are the means) without transport ([`Dataset::transport`] `None`).
+//! The sums of cell and move records are bounded by [`MAX_CELL_RECORDS`] each.
+//!
 //! Cells with no particles carry zero mean and variance. Readers never allocate from a
 //! count in the file before the bytes are there: records are read one at a time.
 
@@ -37,10 +62,18 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, RomError};
 
+mod averaging;
+mod transport;
+
+pub use averaging::{se_fraction, se_mean, Averaging};
+pub use transport::{Move, SampleTransport, TransportSummary};
+
 /// File magic of a dataset.
 pub const MAGIC: &[u8; 8] = b"DEROMDS\n";
-/// The dataset format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The dataset format version this build writes (it reads this and [`MIN_FORMAT_VERSION`]).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest dataset format version this build reads.
+pub const MIN_FORMAT_VERSION: u32 = 1;
 /// Largest JSON header accepted (bytes); a bigger claim is refused before allocating.
 pub const MAX_HEADER_BYTES: u64 = 256 << 20;
 /// Most cell records (samples × cells) accepted: 2^28, 8 GiB in memory. The stored
@@ -328,6 +361,12 @@ pub struct Header {
     pub campaigns: Vec<Campaign>,
     /// Samples in order.
     pub samples: Vec<SampleMeta>,
+    /// Frames averaged per sample (version 2; absent: one frame each, v1 records).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames_per_sample: Option<Vec<u32>>,
+    /// Whether the transport section follows the exits (version 2).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub transport: bool,
 }
 
 /// A binned DEM run (one or more campaigns on one mesh).
@@ -351,6 +390,10 @@ pub struct Dataset {
     pub cells: Vec<CellStats>,
     /// Particle passages (full blender).
     pub exits: Vec<ExitRecord>,
+    /// Frame averaging of the samples; `None`: one frame per sample, exact integer counts.
+    pub averaging: Option<Averaging>,
+    /// Measured cell-to-cell transport, one entry per sample; `None` when not measured.
+    pub transport: Option<Vec<SampleTransport>>,
 }
 
 /// Which velocity component.
@@ -478,6 +521,8 @@ impl Dataset {
             mask_min_particles: self.mask_min_particles,
             campaigns: self.campaigns.clone(),
             samples: self.samples.clone(),
+            frames_per_sample: self.averaging.as_ref().map(|a| a.frames_per_sample.clone()),
+            transport: self.transport.is_some(),
         }
     }
 
@@ -502,7 +547,19 @@ impl Dataset {
             samples: Vec::new(),
             cells: Vec::new(),
             exits: Vec::new(),
+            averaging: None,
+            transport: None,
         };
+        // Averaging is kept when any part has it (the others as one frame per sample);
+        // transport only when every part has it.
+        let mut averaging = parts
+            .iter()
+            .any(|(d, _)| d.averaging.is_some())
+            .then(Averaging::default);
+        let mut transport = parts
+            .iter()
+            .all(|(d, _)| d.transport.is_some())
+            .then(Vec::new);
         for (d, path) in parts {
             let differs = |field: &str, a: String, b: String| {
                 RomError::format(
@@ -558,7 +615,20 @@ impl Dataset {
                 campaign: e.campaign + shift,
                 ..*e
             }));
+            if let Some(a) = &mut averaging {
+                let own = d
+                    .averaging
+                    .clone()
+                    .unwrap_or_else(|| Averaging::single_frames(d.n_samples(), &d.cells));
+                a.frames_per_sample.extend(own.frames_per_sample);
+                a.mean_count.extend(own.mean_count);
+            }
+            if let (Some(t), Some(dt)) = (&mut transport, &d.transport) {
+                t.extend_from_slice(dt);
+            }
         }
+        out.averaging = averaging;
+        out.transport = transport;
         out.validate(Path::new(name))?;
         Ok(out)
     }
@@ -686,6 +756,21 @@ impl Dataset {
                 ));
             }
         }
+        if let Some(a) = &self.averaging {
+            a.check(self.samples.len(), &self.cells, path)?;
+        }
+        if let Some(tr) = &self.transport {
+            if tr.len() != self.samples.len() {
+                return Err(RomError::format(
+                    path,
+                    "transport",
+                    format!("{} entries for {} samples", tr.len(), self.samples.len()),
+                ));
+            }
+            for (s, t) in tr.iter().enumerate() {
+                t.check(n, s, path)?;
+            }
+        }
         Ok(())
     }
 
@@ -702,15 +787,21 @@ impl Dataset {
         let header = serde_json::to_vec(&self.header()).map_err(std::io::Error::other)?;
         gz.write_all(&(header.len() as u64).to_le_bytes())?;
         gz.write_all(&header)?;
-        let mut rec = [0u8; 32];
-        for c in &self.cells {
+        let mut rec = [0u8; 40];
+        let means = self.averaging.as_ref().map(|a| &a.mean_count);
+        let len = if means.is_some() { 40 } else { 32 };
+        for (i, c) in self.cells.iter().enumerate() {
             rec[0..4].copy_from_slice(&c.count[0].to_le_bytes());
             rec[4..8].copy_from_slice(&c.count[1].to_le_bytes());
             for k in 0..3 {
                 rec[8 + 4 * k..12 + 4 * k].copy_from_slice(&c.mean_u[k].to_le_bytes());
                 rec[20 + 4 * k..24 + 4 * k].copy_from_slice(&c.var_u[k].to_le_bytes());
             }
-            gz.write_all(&rec)?;
+            if let Some(m) = means {
+                rec[32..36].copy_from_slice(&m[i][0].to_le_bytes());
+                rec[36..40].copy_from_slice(&m[i][1].to_le_bytes());
+            }
+            gz.write_all(&rec[..len])?;
         }
         let mut rec = [0u8; 24];
         for e in &self.exits {
@@ -719,6 +810,9 @@ impl Dataset {
             rec[16..20].copy_from_slice(&e.material.to_le_bytes());
             rec[20..24].copy_from_slice(&e.campaign.to_le_bytes());
             gz.write_all(&rec)?;
+        }
+        if let Some(tr) = &self.transport {
+            transport::write_section(tr, &mut gz)?;
         }
         gz.finish()?.flush()
     }
@@ -750,7 +844,7 @@ impl Dataset {
             return Err(fmt("magic", "not a derom dataset (bad magic)".into()));
         }
         let version = u32::from_le_bytes(version);
-        if version != FORMAT_VERSION {
+        if !(MIN_FORMAT_VERSION..=FORMAT_VERSION).contains(&version) {
             return Err(RomError::Version {
                 path: path.into(),
                 found: version,
@@ -787,6 +881,13 @@ impl Dataset {
             ));
         }
         h.mesh.check(path)?;
+        if version < 2 && (h.frames_per_sample.is_some() || h.transport) {
+            return Err(fmt(
+                "header",
+                "frames_per_sample and transport need format version 2".into(),
+            ));
+        }
+        let averaged = h.frames_per_sample.is_some();
         let n_rec = h
             .samples
             .len()
@@ -813,17 +914,26 @@ impl Dataset {
             ));
         }
         let mut cells = Vec::new();
-        // One cell record: eight little-endian 4-byte words.
-        let mut rec = [[0u8; 4]; 8];
+        let mut mean_count = Vec::new();
+        // One cell record: eight little-endian 4-byte words, ten with mean counts.
+        let mut rec = [[0u8; 4]; 10];
+        let words = if averaged { 10 } else { 8 };
         for k in 0..n_rec {
-            gz.read_exact(rec.as_flattened_mut())
+            let buf = rec
+                .as_flattened_mut()
+                .get_mut(..4 * words)
+                .ok_or_else(|| fmt("cells", "record size".into()))?;
+            gz.read_exact(buf)
                 .map_err(|e| fmt("cells", format!("record {k} of {n_rec}: {e}")))?;
-            let [n1, n2, mx, my, mz, vx, vy, vz] = rec;
+            let [n1, n2, mx, my, mz, vx, vy, vz, m1, m2] = rec;
             cells.push(CellStats {
                 count: [u32::from_le_bytes(n1), u32::from_le_bytes(n2)],
                 mean_u: [mx, my, mz].map(f32::from_le_bytes),
                 var_u: [vx, vy, vz].map(f32::from_le_bytes),
             });
+            if averaged {
+                mean_count.push([m1, m2].map(f32::from_le_bytes));
+            }
         }
         let n_exits = n_exits_total(&h.campaigns)
             .ok_or_else(|| fmt("exits", "the campaigns' n_exits overflow u64".into()))?;
@@ -841,6 +951,16 @@ impl Dataset {
                 campaign: u32::from_le_bytes(campaign),
             });
         }
+        let transport = if h.transport {
+            Some(transport::read_section(
+                &mut gz,
+                h.samples.len(),
+                h.mesh.n_cells(),
+                path,
+            )?)
+        } else {
+            None
+        };
         let mut rest = [0u8; 1];
         match gz.read(&mut rest) {
             Ok(0) => {}
@@ -857,6 +977,11 @@ impl Dataset {
             samples: h.samples,
             cells,
             exits,
+            averaging: h.frames_per_sample.map(|f| Averaging {
+                frames_per_sample: f,
+                mean_count,
+            }),
+            transport,
         };
         ds.validate(path)?;
         Ok(ds)
@@ -993,6 +1118,147 @@ mod tests {
         ds.write(&p).unwrap();
         assert_eq!(Dataset::read(&p).unwrap(), ds);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// `small()` with frame averaging and transport counts, as a v2 ingest writes them.
+    fn small_v2() -> Dataset {
+        let mut ds = small();
+        let n = ds.n_cells();
+        let mut av = Averaging::single_frames(ds.n_samples(), &ds.cells);
+        av.frames_per_sample.fill(5);
+        av.mean_count[0] = [f32::from(ds.cells[0].count[0] as u16) + 0.4, 3.0];
+        ds.cells[0].count[1] = 3;
+        av.mean_count[1] = [
+            ds.cells[1].count[0] as f32 - 0.2,
+            ds.cells[1].count[1] as f32,
+        ];
+        ds.averaging = Some(av);
+        let tr = (0..ds.n_samples())
+            .map(|s| {
+                let mut t = SampleTransport {
+                    intervals: 5,
+                    duration_s: 0.1,
+                    source: vec![2.0; n],
+                    stay: vec![10; n],
+                    exits: vec![0; n],
+                    entries: vec![0; n],
+                    moves: Vec::new(),
+                };
+                if s % 2 == 0 {
+                    t.stay[0] = 7;
+                    t.exits[0] = 1;
+                    t.moves = vec![
+                        Move {
+                            from: 0,
+                            to: 1,
+                            count: 1,
+                        },
+                        Move {
+                            from: 0,
+                            to: 5,
+                            count: 1,
+                        },
+                    ];
+                    t.entries[3] = 2;
+                }
+                t
+            })
+            .collect();
+        ds.transport = Some(tr);
+        ds
+    }
+
+    #[test]
+    fn v2_round_trip_is_exact_and_v1_files_still_read() {
+        let ds = small_v2();
+        ds.validate(Path::new("v2")).unwrap();
+        let b = bytes(&ds);
+        assert_eq!(b[8..12], 2u32.to_le_bytes());
+        let back = Dataset::read_from(&b[..], Path::new("mem")).unwrap();
+        assert_eq!(back, ds);
+        assert_eq!(bytes(&back), b);
+        assert_eq!(back.frames_in_sample(3), 5);
+        let sum = back.transport_summary().unwrap();
+        // Cells 0 -> 1 share a face; 0 -> 5 (mesh 2x3x3: (0,1,2)) do not.
+        assert_eq!((sum.moves, sum.non_neighbour), (16, 8));
+        assert!((sum.non_neighbour_share().unwrap() - 0.5).abs() < 1e-12);
+        // A v1 file: the same records (no averaging, no transport) under version 1.
+        let v1 = small();
+        let mut b1 = bytes(&v1);
+        b1[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let back = Dataset::read_from(&b1[..], Path::new("v1.drds")).unwrap();
+        assert_eq!(back, v1);
+        assert!(back.averaging.is_none() && back.transport.is_none());
+        assert_eq!(back.frames_in_sample(0), 1);
+        // Integer counts as f64: exact.
+        let mc = back.mean_count(0, 2).map(|x| x as u32);
+        assert_eq!(mc, v1.cells[2].count);
+        // A version-1 preamble over v2 content is refused.
+        let mut b = bytes(&ds);
+        b[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let e = Dataset::read_from(&b[..], Path::new("x.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("x.drds") && e.contains("version 2"), "{e}");
+        // Merging v1 and v2: averaging kept (v1 as single frames), transport dropped.
+        let mut other = small();
+        other.campaigns[0].name = "other".into();
+        let m = Dataset::merge("m", &[(ds.clone(), "a".into()), (other, "b".into())]).unwrap();
+        assert_eq!(m.frames_in_sample(0), 5);
+        assert_eq!(m.frames_in_sample(ds.n_samples()), 1);
+        assert!(m.transport.is_none());
+    }
+
+    #[test]
+    fn hostile_v2_fields_are_refused() {
+        let ds = small_v2();
+        // Mean counts that do not round to the stored counts.
+        let mut bad = ds.clone();
+        bad.averaging.as_mut().unwrap().mean_count[2][0] += 0.7;
+        let e = bad.validate(Path::new("x")).unwrap_err().to_string();
+        assert!(e.contains("mean_count[2]"), "{e}");
+        // A transport section claiming more moves than cell pairs: refused before reading.
+        let b = bytes(&ds);
+        let mut gz = flate2::read::GzDecoder::new(&b[12..]);
+        let mut raw = Vec::new();
+        gz.read_to_end(&mut raw).unwrap();
+        let n = ds.n_cells();
+        let exits = 24 * ds.exits.len();
+        let start = raw.len() - transport_bytes(&ds);
+        assert_eq!(
+            start,
+            8 + raw_header_len(&raw) + 40 * n * ds.n_samples() + exits
+        );
+        raw[start + 12..start + 16].copy_from_slice(&u32::MAX.to_le_bytes());
+        let mut v = b[..12].to_vec();
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        enc.write_all(&raw).unwrap();
+        v.extend(enc.finish().unwrap());
+        let e = Dataset::read_from(&v[..], Path::new("t.drds"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("transport[0]") && e.contains("cell pairs"),
+            "{e}"
+        );
+        // Truncated inside the transport section.
+        raw.truncate(start + 20);
+        let mut v = b[..12].to_vec();
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        enc.write_all(&raw).unwrap();
+        v.extend(enc.finish().unwrap());
+        assert!(Dataset::read_from(&v[..], Path::new("t.drds")).is_err());
+    }
+
+    fn raw_header_len(raw: &[u8]) -> usize {
+        u64::from_le_bytes(raw[..8].try_into().unwrap()) as usize
+    }
+
+    fn transport_bytes(ds: &Dataset) -> usize {
+        let tr = ds.transport.as_ref().unwrap();
+        tr.iter()
+            .map(|t| 16 + 16 * ds.n_cells() + 12 * t.moves.len())
+            .sum()
     }
 
     #[test]
