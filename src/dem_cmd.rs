@@ -4,7 +4,7 @@ use clap::Subcommand;
 
 mod geometry_cmd;
 mod ingest_cmd;
-mod levels_cmd;
+pub(crate) mod levels_cmd;
 
 pub(crate) use ingest_cmd::share;
 

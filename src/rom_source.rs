@@ -126,9 +126,32 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
                 .with_context(|| format!("reading dataset {}", path.display()))?;
             let mut fit_params = p.clone();
             fit_params.allow_extrapolation = false;
+            let mut excluded = Vec::new();
+            for name in &r.exclude_campaigns {
+                match ds.campaigns.iter().position(|c| &c.name == name) {
+                    Some(i) => excluded.push(i as u32),
+                    None => {
+                        return Err(sc
+                            .err(
+                                "rom.exclude_campaigns",
+                                format!("{name:?}"),
+                                "no campaign of that name in the dataset",
+                            )
+                            .into())
+                    }
+                }
+            }
+            let rows: Option<Vec<usize>> = (!excluded.is_empty()).then(|| {
+                (0..ds.n_samples())
+                    .filter(|&s| !excluded.contains(&ds.samples[s].campaign))
+                    .collect()
+            });
             let mut h = Sha256::new();
             h.update(&bytes);
             h.update(serde_json::to_vec(&fit_params)?);
+            if !excluded.is_empty() {
+                h.update(format!("exclude {excluded:?}"));
+            }
             h.update(CACHE_VERSION);
             let key: String = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
             let file = cache_dir().join(format!("{}-{}.drom", ds.name, &key[..16]));
@@ -137,7 +160,7 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
                 None => {
                     let t = Instant::now();
                     let rom = fit_params
-                        .fit(&ds, None)
+                        .fit(&ds, rows.as_deref())
                         .with_context(|| format!("fitting the ROM to {}", path.display()))?;
                     let fit_s = t.elapsed().as_secs_f64();
                     if let Err(e) = std::fs::create_dir_all(cache_dir())

@@ -94,7 +94,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
 
     let mut run_reports = Vec::new();
     let mut csv = String::from(
-        "run,t_s,rpm,feed_fraction,holdup_1,holdup_2,holdup,outlet_flow_1_per_s,outlet_flow_2_per_s,outlet_fraction,outlet_rsd,outlet_window_rsd,tracer_holdup,tracer_outlet_per_s\n",
+        "run,t_s,rpm,feed_fraction,holdup_1,holdup_2,holdup,outlet_flow_1_per_s,outlet_flow_2_per_s,outlet_fraction,outlet_rsd,outlet_window_rsd,tracer_holdup,tracer_outlet_per_s,outlet_rsd_sampled\n",
     );
     let mut rtd_csv = String::from("run,age_s,e_per_s,cumulative,dispersion_model_e_per_s\n");
     let mut sim_s = 0.0;
@@ -474,7 +474,7 @@ fn append_csv(csv: &mut String, label: &str, run: &Run) {
     for r in &run.records {
         let _ = writeln!(
             csv,
-            "{label},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{label},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.t_s,
             r.rpm,
             r.feed_fraction,
@@ -488,6 +488,7 @@ fn append_csv(csv: &mut String, label: &str, run: &Run) {
             opt(r.outlet_window_rsd),
             opt(r.tracer.map(|t| t[0])),
             opt(r.tracer.map(|t| t[1])),
+            opt(r.outlet_rsd_sampled),
         );
     }
 }
@@ -549,6 +550,7 @@ fn run_summary(label: &str, spec: &RunSpec, run: &Run, feed: &pbm::schedule::Fee
             "outlet_flow_per_s": last.outlet_flow_per_s[0] + last.outlet_flow_per_s[1],
             "outlet_fraction": last.outlet_fraction,
             "outlet_rsd": last.outlet_rsd,
+            "outlet_rsd_sampled": last.outlet_rsd_sampled,
             "outlet_window_rsd": last.outlet_window_rsd,
         },
         "last_10s_mean": {
@@ -556,6 +558,7 @@ fn run_summary(label: &str, spec: &RunSpec, run: &Run, feed: &pbm::schedule::Fee
             "outlet_flow_per_s": q_tail,
             "outlet_fraction": tail_mean(run, 10.0, |r| r.outlet_fraction),
             "outlet_rsd": tail_mean(run, 10.0, |r| r.outlet_rsd),
+            "outlet_rsd_sampled": tail_mean(run, 10.0, |r| r.outlet_rsd_sampled),
             "outlet_window_rsd": tail_mean(run, 10.0, |r| r.outlet_window_rsd),
             "holdup_over_outflow_s": h_tail.zip(q_tail).and_then(|(h, q)| (q > 0.0).then(|| h / q)),
         },
@@ -617,6 +620,7 @@ pub fn compare_with_dem(ds: &Dataset, c: usize, run: &Run, rsd_min: f64) -> Valu
     let mut q = Vec::new();
     let mut f = Vec::new();
     let mut r = Vec::new();
+    let mut rs = Vec::new();
     for s in &dem {
         let Some(rec) = at(s.t_s) else { continue };
         h.push((rec.holdup[0] + rec.holdup[1], s.holdup));
@@ -629,13 +633,71 @@ pub fn compare_with_dem(ds: &Dataset, c: usize, run: &Run, rsd_min: f64) -> Valu
         if let (Some(a), Some(b)) = (rec.outlet_rsd, s.slice_rsd) {
             r.push((a, b));
         }
+        if let (Some(a), Some(b)) = (rec.outlet_rsd_sampled, s.slice_rsd) {
+            rs.push((a, b));
+        }
+    }
+    // Per constant-rpm window: the means over its last 10 s, DEM beside PBM, and whether
+    // the DEM settled there (drift over the last 15 s within ±2 %, as `derom dem levels`).
+    let dt = ds.sample_interval_s;
+    let mut windows = Vec::new();
+    for g in ds.segments().iter().filter(|g| g.campaign as usize == c) {
+        let (t0, t1) = (ds.samples[g.start].t_s - dt, ds.samples[g.end - 1].t_s);
+        let span: Vec<&DemPoint> = dem
+            .iter()
+            .filter(|p| p.t_s > t1 - 10.0 - 1e-9 && p.t_s <= t1 + 1e-9)
+            .collect();
+        let seg_h: Vec<f64> = dem
+            .iter()
+            .filter(|p| p.t_s > t0 + 1e-9 && p.t_s <= t1 + 1e-9)
+            .map(|p| p.holdup)
+            .collect();
+        let drift =
+            crate::dem_cmd::levels_cmd::drift(&seg_h, ((15.0 / dt).round() as usize).max(3));
+        let pairs: Vec<(f64, f64)> = span
+            .iter()
+            .filter_map(|p| at(p.t_s).map(|r| (r.holdup[0] + r.holdup[1], p.holdup)))
+            .collect();
+        if pairs.is_empty() {
+            continue;
+        }
+        let rsd_pairs: Vec<(f64, f64, f64)> = span
+            .iter()
+            .filter_map(|p| {
+                let r = at(p.t_s)?;
+                Some((r.outlet_rsd?, r.outlet_rsd_sampled?, p.slice_rsd?))
+            })
+            .collect();
+        let mean3 = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
+            (!rsd_pairs.is_empty())
+                .then(|| rsd_pairs.iter().map(f).sum::<f64>() / rsd_pairs.len() as f64)
+        };
+        let k = pairs.len() as f64;
+        let pbm_h = pairs.iter().map(|p| p.0).sum::<f64>() / k;
+        let dem_h = pairs.iter().map(|p| p.1).sum::<f64>() / k;
+        windows.push(json!({
+            "rpm": g.rpm,
+            "prev_rpm": g.prev_rpm,
+            "t_start_s": t0,
+            "t_end_s": t1,
+            "dem_holdup": dem_h,
+            "pbm_holdup": pbm_h,
+            "rel_error": (pbm_h - dem_h) / dem_h.max(f64::MIN_POSITIVE),
+            "dem_drift_15s": drift,
+            "dem_settled": drift.is_some_and(|d| d.abs() <= 0.02),
+            "pbm_outlet_rsd": mean3(&|p| p.0),
+            "pbm_outlet_rsd_sampled": mean3(&|p| p.1),
+            "dem_outlet_slice_rsd": mean3(&|p| p.2),
+        }));
     }
     json!({
         "campaign": ds.campaigns[c].name,
+        "windows": windows,
         "holdup_particles": rmse(&h),
         "outlet_flow_per_s": rmse(&q),
         "outlet_fraction": rmse(&f),
         "outlet_slice_rsd": rmse(&r),
+        "outlet_slice_rsd_sampled": rmse(&rs),
         "note": "DEM hold-up counts the particles inside the binning mesh; DEM outlet flow is a 21-frame centred mean",
     })
 }

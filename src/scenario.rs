@@ -114,6 +114,10 @@ pub struct RomSpec {
     /// Fraction of training samples in which a cell must hold ≥ 10 particles to be active
     /// (default 0.5).
     pub active_fraction: Option<f64>,
+    /// Campaigns of the dataset left out of the fit (by name): the PBM can then be compared
+    /// on a campaign the ROM has not seen (leave-one-campaign-out).
+    #[serde(default)]
+    pub exclude_campaigns: Vec<String>,
     /// Run rpm outside the fitted range instead of refusing.
     #[serde(default)]
     pub allow_extrapolation: bool,
@@ -538,7 +542,10 @@ impl Loaded {
         if !(d.is_finite() && d >= 0.0) {
             return Err(self.err("pbm.exchange_m2_s", d, "must be finite and >= 0"));
         }
-        Ok(pbm::flux_closure::FluxClosureParams { exchange_m2_s: d })
+        Ok(pbm::flux_closure::FluxClosureParams {
+            exchange_m2_s: d,
+            max_rate_per_s: None,
+        })
     }
 
     /// The face-velocity rule, checked (default upwind).

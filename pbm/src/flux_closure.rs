@@ -14,12 +14,13 @@
 //! with `J` first bounded to `|J_a,c| ≤ u_cap N_c` (`u_cap` = [`U_CAP_M_S`]) and
 //! `N_c ≥ N_floor` ([`N_FLOOR`]). These are not consistent with continuity (a ROM predicts
 //! each field separately), so they are projected: the fluxes closest to `F⁰, G⁰` in the
-//! weighted norm `Σ (F − F⁰)² / c` that conserve particles in every compartment at steady
-//! state under the nominal feed `s_i` (the rate the fields were measured under, spread by the
-//! inlet shares):
+//! weighted norm `Σ (F − F⁰)² / c` that satisfy continuity in every compartment under the
+//! nominal feed `s_i` (the rate the fields were measured under, spread by the inlet shares)
+//! and the predicted rate of change of the counts `dN_i/dt` (zero once settled; while a bed
+//! fills, the outflow is the feed less what it retains):
 //!
 //! ```text
-//! s_i + Σ_{faces into i} F − Σ_{faces out of i} F − G_i = 0      for every compartment i
+//! s_i − dN_i/dt + Σ_{faces into i} F − Σ_{faces out of i} F − G_i = 0   for every i
 //! c_pq = min(N_p, N_q),   c_i = N_i                               (weights, particles)
 //! ```
 //!
@@ -34,8 +35,10 @@
 //! `min(N_p, N_q)` put the corrections where particles are, so a nearly empty compartment's
 //! fluxes move little.
 //!
-//! Rates (1/s): `k_pq = max(F_pq, 0) / N_p`, `k_qp = max(−F_pq, 0) / N_q`, `k_out,i = G_i / N_i`.
-//! At the predicted counts the generator then carries exactly the projected fluxes, so
+//! Rates (1/s): `k_pq = max(F_pq, 0) / N_p`, `k_qp = max(−F_pq, 0) / N_q`, `k_out,i = G_i / N_i`,
+//! each at most `k_max` ([`FluxClosureParams::max_rate_per_s`]).
+//! At the predicted counts (where no rate is clipped) the generator carries exactly the
+//! projected fluxes, so
 //! `A N + s = 0`: **the steady state of the PBM under the nominal feed is the predicted
 //! count field**, and no set of compartments that receives particles can be closed (a closed
 //! set receiving flow would violate the continuity that the projection enforces), so no trap
@@ -49,7 +52,7 @@ use crate::error::{PbmError, Result};
 use crate::mesh::Compartments;
 
 /// Smallest count used in a rate denominator (particles).
-pub const N_FLOOR: f64 = 1e-6;
+pub const N_FLOOR: f64 = 1e-3;
 /// Bound on the speed implied by a flux density, `|J| ≤ u_cap N` (m/s): twice the 1.3 m/s blade
 /// tip speed of the full blender at 250 rpm.
 pub const U_CAP_M_S: f64 = 2.5;
@@ -63,7 +66,17 @@ pub struct FluxClosureParams {
     /// Axial exchange coefficient `D` (m²/s) of the symmetric exchange on x faces; 0: none.
     #[serde(default)]
     pub exchange_m2_s: f64,
+    /// Largest rate coefficient (1/s); `None`: [`MAX_RATE_PER_S`]. A rate above it belongs
+    /// to a compartment the ROM predicts nearly empty (residence under 1/k_max s); clipping
+    /// it keeps the integrator's work bounded and moves the steady state only there (to
+    /// `N = F / k_max`), with conservation and positivity untouched.
+    #[serde(default)]
+    pub max_rate_per_s: Option<f64>,
 }
+
+/// Default bound on a rate coefficient (1/s): a residence of 10 ms, a tenth of a coupling
+/// step of 0.1 s.
+pub const MAX_RATE_PER_S: f64 = 100.0;
 
 /// What the last projection did.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -139,8 +152,9 @@ impl FluxClosure {
     }
 
     /// Project: `n_pred` counts (per compartment), `j_pred` flux densities (`3 · n`,
-    /// component-major, particles·m/s), `source` the nominal feed per compartment
-    /// (particles/s). The result is in [`Self::face_flux`], [`Self::outlet_flux`], [`Self::n`].
+    /// component-major, particles·m/s), `source` the nominal feed per compartment less the
+    /// predicted rate of change of its count, `s_i − dN_i/dt` (particles/s; the
+    /// continuity the fluxes must satisfy while the bed fills or drains). The result is in [`Self::face_flux`], [`Self::outlet_flux`], [`Self::n`].
     ///
     /// Errors: buffers of the wrong length, non-finite values.
     pub fn project(&mut self, n_pred: &[f64], j_pred: &[f64], source: &[f64]) -> Result<()> {
@@ -182,7 +196,7 @@ impl FluxClosure {
             self.cg_[k] = self.n[i];
             self.open[k] = true;
         }
-        let feed: f64 = source.iter().sum();
+        let feed: f64 = source.iter().filter(|v| **v > 0.0).sum();
         let scale = if feed > 0.0 {
             feed
         } else {
@@ -356,6 +370,7 @@ impl FluxClosure {
     /// `k_out` (1/s), adding the symmetric axial exchange of `params`.
     pub fn rates(&self, params: &FluxClosureParams, face_k: &mut [(f64, f64)], out_k: &mut [f64]) {
         let d = params.exchange_m2_s.max(0.0);
+        let kmax = params.max_rate_per_s.unwrap_or(MAX_RATE_PER_S);
         for (k, &(p, q, a, dist)) in self.faces.iter().enumerate() {
             let (p, q) = (p as usize, q as usize);
             let f = self.face_flux[k];
@@ -366,10 +381,34 @@ impl FluxClosure {
                 fpq += e;
                 fqp += e;
             }
-            face_k[k] = (fpq / self.n[p], fqp / self.n[q]);
+            face_k[k] = ((fpq / self.n[p]).min(kmax), (fqp / self.n[q]).min(kmax));
         }
         for (k, &i) in self.outlet.iter().enumerate() {
-            out_k[k] = self.outlet_flux[k] / self.n[i as usize];
+            out_k[k] = (self.outlet_flux[k] / self.n[i as usize]).min(kmax);
+        }
+    }
+}
+
+/// Feed shares weighted by the predicted counts: species `s` enters inlet compartment
+/// `inlet[k]` with share `base[s·m + k] · N_k / Σ_j base[s·m + j] N_j` (`m` inlet
+/// compartments), so the feed lands where the bed is, not in the nearly empty cells above
+/// it; a species whose weighted shares are all zero keeps its base shares. `out` has the
+/// length of `base`.
+pub fn count_weighted_shares(base: &[f64], inlet: &[u32], n: &[f64], out: &mut [f64]) {
+    let m = inlet.len();
+    if m == 0 {
+        return;
+    }
+    for (b, o) in base.chunks_exact(m).zip(out.chunks_exact_mut(m)) {
+        let mut total = 0.0;
+        for ((ok, bk), &i) in o.iter_mut().zip(b).zip(inlet) {
+            *ok = bk * n[i as usize].max(0.0);
+            total += *ok;
+        }
+        if total > 0.0 {
+            o.iter_mut().for_each(|v| *v /= total);
+        } else {
+            o.copy_from_slice(b);
         }
     }
 }

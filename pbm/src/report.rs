@@ -43,6 +43,10 @@ pub struct Record {
     pub discharged: [f64; 2],
     /// Eq. 8 RSD over the outlet slice (when asked; `None` if fewer than two cells qualify).
     pub outlet_rsd: Option<f64>,
+    /// Expected Eq. 8 RSD of the outlet slice as a particle sample would measure it (when
+    /// asked): the mean-field cell fractions plus each cell's binomial counting variance
+    /// `C(1 − C)/N` ([`rsd_eq8_sampled`]), comparable with the DEM's binned RSD.
+    pub outlet_rsd_sampled: Option<f64>,
     /// RSD of the outlet fraction over the trailing window (when asked).
     pub outlet_window_rsd: Option<f64>,
     /// Tracer hold-up (particles), outlet flow (particles/s) and cumulative discharge
@@ -125,6 +129,35 @@ pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> O
     }))
 }
 
+/// Expected Eq. 8 RSD of a sample of the cells `(n1, n2)` with more than `min_particles`
+/// particles, when each cell's fraction is read off `N = n1 + n2` particles drawn from the
+/// mean-field fraction `C`: binomial counting adds `C(1 − C)/N` to the expected variance
+/// of every cell's fraction, so
+///
+/// ```text
+/// RSD_s = sqrt( σ_C² + (1/m) Σ_i C_i (1 − C_i) / N_i ) / C̄
+/// ```
+///
+/// with `σ_C²` the Eq. 8 variance of the mean-field fractions over the `m ≥ 2` cells and `C̄`
+/// their mean (the expectation of the sample variance is `σ_C²` plus the mean counting
+/// variance, for independent cells; `C̄` is unbiased). `None` with fewer than two cells.
+pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
+    let v: Vec<(f64, f64)> = cells
+        .filter_map(|(a, b)| {
+            let t = a + b;
+            (t > min_particles && t > 0.0).then(|| (a / t, t))
+        })
+        .collect();
+    if v.len() < 2 {
+        return None;
+    }
+    let m = v.len() as f64;
+    let mean = v.iter().map(|p| p.0).sum::<f64>() / m;
+    let var = v.iter().map(|p| (p.0 - mean).powi(2)).sum::<f64>() / (m - 1.0);
+    let counting = v.iter().map(|&(c, t)| c * (1.0 - c) / t).sum::<f64>() / m;
+    (mean > 0.0).then(|| (var + counting).sqrt() / mean)
+}
+
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn record(
     t_s: f64,
@@ -155,6 +188,14 @@ pub(crate) fn record(
             rq.rsd_min_particles,
         )
     });
+    let outlet_rsd_sampled = rq.outlet_rsd.then(|| {
+        rsd_eq8_sampled(
+            comp.outlet()
+                .iter()
+                .map(|&i| (state[i as usize], state[nr + i as usize])),
+            rq.rsd_min_particles,
+        )
+    });
     let min_count = (0..ns)
         .flat_map(|s| state[s * nr..s * nr + n].iter().copied())
         .fold(f64::INFINITY, f64::min);
@@ -167,6 +208,7 @@ pub(crate) fn record(
         outlet_fraction,
         discharged: [state[n], state[nr + n]],
         outlet_rsd: outlet_rsd.flatten(),
+        outlet_rsd_sampled: outlet_rsd_sampled.flatten(),
         outlet_window_rsd: None,
         tracer: (ns > 2).then(|| {
             let tr = &state[2 * nr..3 * nr];
@@ -223,6 +265,43 @@ mod tests {
         let r = rsd_eq8(cells.iter().copied(), 1.0).unwrap();
         assert!((r - 0.2 * 2f64.sqrt()).abs() < 1e-15, "{r}");
         assert!(rsd_eq8(cells.iter().copied(), 3.0).is_none());
+    }
+
+    #[test]
+    fn sampled_rsd_matches_binomial_draws() {
+        // Mean-field cells (fraction, count); draw each cell's material-1 count
+        // binomially and average the squared Eq. 8 RSD over many draws.
+        let cells = [(0.5, 40.0), (0.45, 60.0), (0.55, 35.0), (0.5, 100.0), (0.52, 50.0)];
+        let expected =
+            rsd_eq8_sampled(cells.iter().map(|&(c, t)| (c * t, (1.0 - c) * t)), 30.0).unwrap();
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let draws = 20_000;
+        let mut sum_var = 0.0;
+        let mut sum_mean = 0.0;
+        for _ in 0..draws {
+            let f: Vec<f64> = cells
+                .iter()
+                .map(|&(c, t)| {
+                    let n = t as usize;
+                    (0..n).filter(|_| uniform() < c).count() as f64 / t
+                })
+                .collect();
+            let m = f.iter().sum::<f64>() / f.len() as f64;
+            sum_mean += m;
+            sum_var += f.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (f.len() - 1) as f64;
+        }
+        let mc = (sum_var / draws as f64).sqrt() / (sum_mean / draws as f64);
+        // 20,000 draws: the sample variance's mean is known to ~1 % (2 % in the RSD bound).
+        assert!((mc - expected).abs() < 0.02 * expected, "{mc} against {expected}");
+        // Counting noise dominates the mean-field spread here.
+        let mean_field = rsd_eq8(cells.iter().map(|&(c, t)| (c * t, (1.0 - c) * t)), 30.0).unwrap();
+        assert!(expected > 2.0 * mean_field);
     }
 
     #[test]

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::capacity::{self, Capacity};
 use crate::error::{PbmError, Result};
 use crate::flux::{FaceVelocity, Generator};
-use crate::flux_closure::{FluxClosure, FluxClosureParams};
+use crate::flux_closure::{count_weighted_shares, FluxClosure, FluxClosureParams};
 use crate::integrate::{Integrator, Source, StepStats, Stepper};
 use crate::mesh::{CellSet, CompartmentParams, Compartments, FeedInlets};
 use crate::report::{self, Health, Run};
@@ -70,6 +70,9 @@ impl Default for ReportRequest {
         }
     }
 }
+
+/// Step of the forward difference that gives the flux closure the predicted `dN/dt` (s).
+pub const TRANSIENT_DT_S: f64 = 0.5;
 
 /// Model and numerics settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -294,13 +297,10 @@ pub fn simulate(
     let mut face_k = vec![(0.0, 0.0); comp.faces().len()];
     let mut out_k = vec![0.0; comp.outlet().len()];
     let mut nominal = vec![0.0; n];
-    {
-        let f_nom = field.transport_feed_rate();
-        let m = comp.inlet().len();
-        for (k, &i) in comp.inlet().iter().enumerate() {
-            nominal[i as usize] = f_nom * 0.5 * (shares[k] + shares[m + k]);
-        }
-    }
+    let mut tn2 = vec![0.0; if flux_mode { nf } else { 0 }];
+    let f_nom = field.transport_feed_rate();
+    let base_shares = shares.clone();
+    let mut shares = shares;
     let mut cu = vec![0.0; 3 * n];
     let mut gen_id = 0u64;
     let mut last_eval: Option<Query> = None;
@@ -348,6 +348,34 @@ pub fn simulate(
                         t_s: tm,
                         cell: comp.cell(k % n),
                     });
+                }
+                // The feed lands where the predicted bed is; the projection's nominal feed
+                // uses the same shares, so the predicted counts are the steady state.
+                count_weighted_shares(&base_shares, comp.inlet(), &cn, &mut shares);
+                let m = comp.inlet().len();
+                nominal.fill(0.0);
+                for (k, &i) in comp.inlet().iter().enumerate() {
+                    nominal[i as usize] = f_nom * 0.5 * (shares[k] + shares[m + k]);
+                }
+                // Transient continuity: the predicted dN/dt by a forward difference of
+                // the field in the time since the change (zero past the horizon).
+                let dtq = TRANSIENT_DT_S;
+                if q.t_since_change_s + dtq <= horizon && !in_ramp {
+                    let q2 = Query {
+                        t_since_change_s: q.t_since_change_s + dtq,
+                        ..q
+                    };
+                    // `tj` was copied into `cj` above and is free to reuse.
+                    field
+                        .transport_into(q2, &mut tn2, &mut tj)
+                        .map_err(|source| PbmError::Field { t_s: tm, source })?;
+                    for i in 0..n {
+                        let c = comp.cell(i);
+                        let dn = (tn2[c].max(0.0) - tn[c].max(0.0)) / dtq;
+                        if dn.is_finite() {
+                            nominal[i] -= dn;
+                        }
+                    }
                 }
                 closure.project(&cn, &cj, &nominal)?;
                 closure.rates(&params.flux, &mut face_k, &mut out_k);
@@ -405,9 +433,11 @@ pub fn simulate(
             }
             if let Some(p) = rq.tracer {
                 if !pulse_done && t0 >= p.t_s - 1e-9 * p.t_s.max(1.0) {
-                    let share = p.particles / comp.inlet().len() as f64;
-                    for &i in comp.inlet() {
-                        state[2 * nr + i as usize] += share;
+                    // Where the feed enters: the tracer's shares (uniform over the inlet
+                    // slice, or weighted by the predicted counts under the flux closure).
+                    let m = comp.inlet().len();
+                    for (k, &i) in comp.inlet().iter().enumerate() {
+                        state[2 * nr + i as usize] += p.particles * shares[2 * m + k];
                     }
                     fed[2] += p.particles;
                     pulse_done = true;

@@ -100,10 +100,15 @@ fn projection_conserves_and_the_predicted_counts_are_the_steady_state() {
             "the first guess is not conservative"
         );
         assert!(closure.stats.defect_after < 1e-9, "{:?}", closure.stats);
+        // No clipping of rates: the closed form is exact.
         for p in [
-            FluxClosureParams::default(),
+            FluxClosureParams {
+                max_rate_per_s: Some(f64::INFINITY),
+                ..Default::default()
+            },
             FluxClosureParams {
                 exchange_m2_s: 1e-3,
+                max_rate_per_s: Some(f64::INFINITY),
             },
         ] {
             let g = generator(&comp, &closure, &p);
@@ -199,6 +204,10 @@ fn simulated_holdup_settles_to_the_predicted_total() {
             ..Default::default()
         },
         closure: Closure::Flux,
+        flux: FluxClosureParams {
+            max_rate_per_s: Some(f64::INFINITY),
+            ..Default::default()
+        },
         ..PbmParams::default()
     };
     let scenario = Scenario {
@@ -229,6 +238,7 @@ fn stiff_schedule_stays_conservative_and_non_negative() {
         closure: Closure::Flux,
         flux: FluxClosureParams {
             exchange_m2_s: 5e-3,
+            ..Default::default()
         },
         ..PbmParams::default()
     };

@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# The PBM over every stored full-blender DEM campaign's own schedule and feed, DEM beside
+# PBM per constant-rpm window (means over each window's last 10 s).
+#
+#   [LOCO=1] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
+#
+# CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
+# checks the closure on the ROM's own data), or with LOCO=1 on all but the campaign
+# compared (leave-one-campaign-out: one fit per campaign). Prints a Markdown table and, per
+# campaign, the hold-up RMSE over the whole run relative to the DEM mean.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+CLOSURE=${1:-flux}
+DATA=${2:-data/dem/full-blender.drds}
+DEROM=${DEROM:-target/release/derom}
+[ -x "$DEROM" ] || cargo build --release --quiet
+TMP=$(mktemp -d)
+trap 'rm -rf "$TMP"' EXIT
+CAMPAIGNS=$("$DEROM" info "$DATA" | sed -n 's/^campaign [0-9]* "\(.*\)": .*/\1/p')
+[ -n "$CAMPAIGNS" ] || CAMPAIGNS="full-w08-a full-w08-b full-w08-c full-w08-d full-w08-e full-w08-f full-w08-i full-w08-j full-w08-k"
+echo "| campaign | rpm | window (s) | DEM hold-up | PBM hold-up | error | DEM settled | DEM outlet RSD | PBM sampled RSD | PBM mean-field RSD |"
+echo "|---|---|---|---|---|---|---|---|---|---|"
+for c in $CAMPAIGNS; do
+    cat > "$TMP/$c.toml" <<TOML
+description = "PBM against DEM campaign $c"
+dem_schedule = "$c"
+[rom]
+dataset = "$(realpath "$DATA")"
+active_fraction = 0.3
+$( [ "${LOCO:-0}" = 1 ] && printf "exclude_campaigns = [\"%s\"]\nallow_extrapolation = true" "$c" )
+[pbm]
+closure = "$CLOSURE"
+[reports]
+outlet_rsd = true
+compare_dem = true
+TOML
+    "$DEROM" run "$TMP/$c.toml" --no-plots --json -o "$TMP/out-$c" > "$TMP/$c.json"
+    python3 - "$TMP/$c.json" <<'PY'
+import json, sys
+d = json.load(open(sys.argv[1]))
+fmt = lambda v: "–" if v is None else f"{v:.3f}"
+for r in d["runs"]:
+    c = r["compare_dem"]
+    for w in c["windows"]:
+        print(f"| {c['campaign']} | {w['rpm']:.1f} | {max(w['t_start_s'], 0.0):.0f}–{w['t_end_s']:.0f} | "
+              f"{w['dem_holdup']:.0f} | {w['pbm_holdup']:.0f} | {100 * w['rel_error']:+.1f} % | "
+              f"{'yes' if w['dem_settled'] else 'no'} | {fmt(w['dem_outlet_slice_rsd'])} | "
+              f"{fmt(w['pbm_outlet_rsd_sampled'])} | {fmt(w['pbm_outlet_rsd'])} |")
+    h = c["holdup_particles"]
+    print(f"| {c['campaign']} | whole run | RMSE | {h['dem_mean']:.0f} (mean) | "
+          f"{h['pbm_mean']:.0f} (mean) | {100 * h['rmse'] / h['dem_mean']:.1f} % of the DEM mean | | | | |")
+PY
+done
