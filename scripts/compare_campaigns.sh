@@ -2,7 +2,7 @@
 # The PBM over every stored full-blender DEM campaign's own schedule and feed, DEM beside
 # PBM per constant-rpm window (means over each window's last 10 s).
 #
-#   [LOCO=1] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
+#   [LOCO=1] [INPUTS=history|paper] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
 # checks the closure on the ROM's own data), or with LOCO=1 on all but the campaign
@@ -27,6 +27,7 @@ dem_schedule = "$c"
 [rom]
 dataset = "$(realpath "$DATA")"
 active_fraction = 0.3
+inputs = "${INPUTS:-history}"
 $( [ "${LOCO:-0}" = 1 ] && printf "exclude_campaigns = [\"%s\"]\nallow_extrapolation = true" "$c" )
 [pbm]
 closure = "$CLOSURE"

@@ -376,6 +376,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         Some(r) => Some(r),
         None => (mesh.geometry == "full-blender").then_some(0.05),
     };
+    let own_mesh = pbm_mesh.is_none();
     let params = PbmParams {
         compartments: CompartmentParams {
             mesh: pbm_mesh,
@@ -397,11 +398,15 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         },
         feed_inlets: sc.inlets()?,
         capacity: sc.capacity(ds.and_then(particle_diameter))?,
+        // The flux closure reads counts on the field's own mesh: it is the default there
+        // (with transport fields measured under a feed), the velocity closure elsewhere.
         closure: sc.closure(
-            src.rom
-                .transport
-                .as_ref()
-                .is_some_and(|t| t.feed_rate_per_s > 0.0),
+            own_mesh
+                && src
+                    .rom
+                    .transport
+                    .as_ref()
+                    .is_some_and(|t| t.feed_rate_per_s > 0.0),
         )?,
         flux: sc.flux_params()?,
     };
@@ -776,6 +781,12 @@ fn ensemble(
     let mut frac = Vec::new();
     let mut rsd = Vec::new();
     let mut times = Vec::new();
+    // The members draw the velocity scores only, so they run the velocity closure (the
+    // report says so); draws of the transport scores are not implemented.
+    let params = &PbmParams {
+        closure: pbm::Closure::Velocity,
+        ..params.clone()
+    };
     for m in 0..members {
         let mut f = uncertainty::Member::new(&src.rom, &mut cache, seed, m as u64);
         let run = pbm::simulate(&mut f, params, scen)
@@ -815,6 +826,7 @@ fn ensemble(
     }
     let v = json!({
         "members": members,
+        "closure": "velocity",
         "seed": seed,
         "method": "score draws from the Kriging predictive distribution, one per member, score and schedule segment",
         "sigma_evaluations": cache.evaluations,

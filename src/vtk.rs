@@ -31,7 +31,8 @@ pub fn write_fields(
     every_s: f64,
 ) -> anyhow::Result<()> {
     let mut pred = rom.predictor();
-    let comp = Compartments::new(&params.compartments, &pred).context("PBM compartments")?;
+    let comp =
+        Compartments::new(&params.compartment_params(), &pred).context("PBM compartments")?;
     let mesh = comp.mesh().clone();
     let n_frames = ((scen.t_end_s / every_s).floor() as usize + 1).min(MAX_FRAMES);
     let mut fu = vec![0.0; 3 * comp.field_n_cells()];

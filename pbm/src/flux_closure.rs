@@ -326,7 +326,7 @@ impl FluxClosure {
         while it < max_it {
             self.apply_l(&p, &mut ap, ridge);
             let pap = dot(&p, &ap);
-            if !(pap > 0.0) {
+            if pap.is_nan() || pap <= 0.0 {
                 break;
             }
             let alpha = rz / pap;

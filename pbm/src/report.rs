@@ -271,7 +271,13 @@ mod tests {
     fn sampled_rsd_matches_binomial_draws() {
         // Mean-field cells (fraction, count); draw each cell's material-1 count
         // binomially and average the squared Eq. 8 RSD over many draws.
-        let cells = [(0.5, 40.0), (0.45, 60.0), (0.55, 35.0), (0.5, 100.0), (0.52, 50.0)];
+        let cells = [
+            (0.5, 40.0),
+            (0.45, 60.0),
+            (0.55, 35.0),
+            (0.5, 100.0),
+            (0.52, 50.0),
+        ];
         let expected =
             rsd_eq8_sampled(cells.iter().map(|&(c, t)| (c * t, (1.0 - c) * t)), 30.0).unwrap();
         let mut state = 0x2545_f491_4f6c_dd1du64;
@@ -298,7 +304,10 @@ mod tests {
         }
         let mc = (sum_var / draws as f64).sqrt() / (sum_mean / draws as f64);
         // 20,000 draws: the sample variance's mean is known to ~1 % (2 % in the RSD bound).
-        assert!((mc - expected).abs() < 0.02 * expected, "{mc} against {expected}");
+        assert!(
+            (mc - expected).abs() < 0.02 * expected,
+            "{mc} against {expected}"
+        );
         // Counting noise dominates the mean-field spread here.
         let mean_field = rsd_eq8(cells.iter().map(|&(c, t)| (c * t, (1.0 - c) * t)), 30.0).unwrap();
         assert!(expected > 2.0 * mean_field);

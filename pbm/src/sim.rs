@@ -100,6 +100,18 @@ pub struct PbmParams {
     pub flux: FluxClosureParams,
 }
 
+impl PbmParams {
+    /// The compartment settings a run uses: [`Self::compartments`], with every cell that
+    /// carries transport fields under the flux closure.
+    pub fn compartment_params(&self) -> CompartmentParams {
+        let mut c = self.compartments.clone();
+        if self.closure == Closure::Flux {
+            c.cells = CellSet::Transport;
+        }
+        c
+    }
+}
+
 /// How the compartment rates are built from the field source.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -242,11 +254,7 @@ pub fn simulate(
             msg: format!("{}: must be finite and >= 0", params.flux.exchange_m2_s),
         });
     }
-    let mut cparams = params.compartments.clone();
-    if flux_mode {
-        cparams.cells = CellSet::Transport;
-    }
-    let comp = Compartments::new(&cparams, field)?;
+    let comp = Compartments::new(&params.compartment_params(), field)?;
     let n = comp.len();
     let traced = rq.tracer.is_some();
     let ns = if traced { 3 } else { 2 };
@@ -369,11 +377,11 @@ pub fn simulate(
                     field
                         .transport_into(q2, &mut tn2, &mut tj)
                         .map_err(|source| PbmError::Field { t_s: tm, source })?;
-                    for i in 0..n {
+                    for (i, s) in nominal.iter_mut().enumerate() {
                         let c = comp.cell(i);
                         let dn = (tn2[c].max(0.0) - tn[c].max(0.0)) / dtq;
                         if dn.is_finite() {
-                            nominal[i] -= dn;
+                            *s -= dn;
                         }
                     }
                 }
