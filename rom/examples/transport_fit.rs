@@ -25,5 +25,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, k) in FIELD_NAMES.iter().zip(t.n_scores()) {
         println!("{name}: {k} scores");
     }
+    // Predicted total count at (prev rpm, rpm, time since change) triples given as
+    // further arguments `PREV:RPM:T`.
+    let mut scratch = t.scratch();
+    let nc = ds.n_cells();
+    let (mut n, mut j) = (vec![0.0; nc], vec![0.0; 3 * nc]);
+    for a in std::env::args().skip(3) {
+        let v: Vec<f64> = a.split(':').map(str::parse).collect::<Result<_, _>>()?;
+        let [prev_rpm, rpm, t_since_change_s] = v[..] else {
+            return Err(format!("{a}: expected PREV:RPM:T").into());
+        };
+        let q = rom::field::Query {
+            prev_rpm,
+            rpm,
+            t_since_change_s,
+        };
+        t.predict_into(&q, &mut scratch, &mut n, &mut j);
+        println!("{a}: predicted total count {:.0}", n.iter().sum::<f64>());
+    }
     Ok(())
 }

@@ -955,7 +955,7 @@ impl Rom {
         }
         let transport = file
             .transport
-            .map(|t| TransportRom::assemble(t, n, d))
+            .map(|t| TransportRom::assemble(t, n, 3))
             .transpose()
             .map_err(|e| RomError::format(path, "transport", e.to_string()))?;
         Ok(Rom {
@@ -1069,8 +1069,7 @@ impl Predictor<'_> {
             });
         };
         let (q, st) = rom.check_query(q)?;
-        rom.params.inputs.fill(q, &mut self.x);
-        t.predict_into(&self.x, scratch, n, j);
+        t.predict_into(&q, scratch, n, j);
         Ok(st)
     }
 }

@@ -17,8 +17,25 @@
 //!
 //! The machinery is that of the velocity fields: Savitzky–Golay smoothing within
 //! constant-rpm segments, PCA per field (the ROM's variance fraction), ordinary Kriging of
-//! every score (Eqs. 1–5) from the ROM's inputs, the four fields sharing one correlation
-//! model (each score its own sill and nugget under the leave-one-out rule).
+//! every score (Eqs. 1–5), the four fields sharing one correlation model (each score its own
+//! sill and nugget under the leave-one-out rule).
+//!
+//! # Inputs: the history relaxed toward the settled state
+//! The transport fields are Kriged from
+//!
+//! ```text
+//! x = ( rpm,  (prev_rpm − rpm) w,  w ),   w = (e^{−t/τ_s} − e^{−3})⁺ / (1 − e^{−3})
+//! ```
+//!
+//! (`t` the time since the change, s): `w` falls from 1 at the change to 0 at `3 τ_s`.
+//!
+//! with `τ_s` = [`TransportParams::settling_tau_s`] (10 s by default: the DEM's hold-up
+//! settles within 3–8 s after rises in rpm and 13–25 s after falls). Past `3 τ_s` a state
+//! counts as settled: every settled state at one rpm maps to the same point `(rpm, 0, 0)`
+//! whatever came before, where the 20–100 s holds of every campaign put their samples, so
+//! they all inform the settled counts, and a query long after a change never leaves the data
+//! in `t` (where ordinary Kriging would revert to the mean of all counts, a hold-up far from
+//! any level's).
 //!
 //! Modelled cells: every cell whose mean count over the training samples is at least
 //! [`TransportParams::min_mean_count`] (0.2 particles by default: a cell that holds a handful
@@ -35,7 +52,7 @@ use crate::dataset::Dataset;
 use crate::error::{Result, RomError};
 use crate::kriging::loo::LooShifts;
 use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
-use crate::model::{inputs_of, loo_smoothing_shifts, smooth_within_segments, RomParams};
+use crate::model::{loo_smoothing_shifts, smooth_within_segments, RomParams};
 use crate::pca::Pca;
 
 /// Number of transport fields: `N`, `J_x`, `J_y`, `J_z`.
@@ -51,6 +68,22 @@ pub struct TransportParams {
     pub enabled: bool,
     /// A cell is modelled when its mean count over the training samples reaches this.
     pub min_mean_count: f64,
+    /// Relaxation time of the inputs (s; see the module docs).
+    #[serde(default = "default_tau")]
+    pub settling_tau_s: f64,
+}
+
+fn default_tau() -> f64 {
+    10.0
+}
+
+/// The transport inputs of `q` into `out` (length 3; see the module docs).
+pub fn relaxed_inputs(q: &crate::field::Query, tau_s: f64, out: &mut [f64]) {
+    let floor = (-3.0f64).exp();
+    let w = (((-q.t_since_change_s.max(0.0) / tau_s).exp() - floor) / (1.0 - floor)).max(0.0);
+    out[0] = q.rpm;
+    out[1] = (q.prev_rpm - q.rpm) * w;
+    out[2] = w;
 }
 
 impl Default for TransportParams {
@@ -58,6 +91,7 @@ impl Default for TransportParams {
         TransportParams {
             enabled: true,
             min_mean_count: 0.2,
+            settling_tau_s: default_tau(),
         }
     }
 }
@@ -74,6 +108,8 @@ pub struct TransportRom {
     /// Mean feed rate of the training campaigns (particles/s; 0 without feed): the flow the
     /// fluxes were measured under.
     pub feed_rate_per_s: f64,
+    /// Relaxation time of the inputs (s).
+    pub settling_tau_s: f64,
 }
 
 /// On-disk form of [`TransportRom`].
@@ -84,6 +120,7 @@ pub struct TransportParts {
     pca: Vec<Pca>,
     kriging: Vec<KrigingParts>,
     feed_rate_per_s: f64,
+    settling_tau_s: f64,
 }
 
 /// Per-sample transport targets of the given cells: `N` and `J` (rows × cells each).
@@ -169,8 +206,23 @@ impl TransportRom {
             }
             None => vec![None; N_FIELDS],
         };
-        let d = p.inputs.dims();
-        let x = inputs_of(ds, rows, p.inputs);
+        if !(tp.settling_tau_s.is_finite() && tp.settling_tau_s > 0.0) {
+            return Err(RomError::InvalidParameter {
+                name: "transport.settling_tau_s",
+                msg: format!("{}: need a finite value > 0", tp.settling_tau_s),
+            });
+        }
+        let d = 3;
+        let mut x = vec![0.0; rows.len() * d];
+        for (k, &r) in rows.iter().enumerate() {
+            let s = &ds.samples[r];
+            let q = crate::field::Query {
+                prev_rpm: s.prev_rpm,
+                rpm: s.rpm,
+                t_since_change_s: s.t_since_change_s,
+            };
+            relaxed_inputs(&q, tp.settling_tau_s, &mut x[k * d..(k + 1) * d]);
+        }
         let ys: Vec<Vec<Vec<f64>>> = scores
             .iter()
             .map(|t| {
@@ -200,6 +252,7 @@ impl TransportRom {
             pca,
             kriging,
             feed_rate_per_s,
+            settling_tau_s: tp.settling_tau_s,
         })
     }
 
@@ -214,22 +267,23 @@ impl TransportRom {
     }
 
     /// Predict `N` (`n_cells` values, particles) and `J` (`3 · n_cells`, component-major,
-    /// particles·m/s) for the ROM input vector `x` (already in the input set's order, after
-    /// the query checks). Unmodelled cells get 0. Values are the raw Kriging reconstruction:
+    /// particles·m/s) for the query `q` (after the ROM's query checks). Unmodelled cells get 0. Values are the raw Kriging reconstruction:
     /// a count can come out slightly negative where the data hold almost nothing.
     pub fn predict_into(
         &self,
-        x: &[f64],
+        q: &crate::field::Query,
         scratch: &mut TransportScratch,
         n_out: &mut [f64],
         j_out: &mut [f64],
     ) {
+        let mut x = [0.0; 3];
+        relaxed_inputs(q, self.settling_tau_s, &mut x);
         let nc = n_out.len();
         n_out.fill(0.0);
         j_out.fill(0.0);
         for (f, (k, pc)) in self.kriging.iter().zip(&self.pca).enumerate() {
             let s = &mut scratch.scores[f];
-            k.predict_into(x, &mut scratch.ws, s);
+            k.predict_into(&x, &mut scratch.ws, s);
             pc.reconstruct_into(s, &mut scratch.cells);
             for (j, &cell) in self.cells.iter().enumerate() {
                 let v = scratch.cells[j];
@@ -262,6 +316,7 @@ impl TransportRom {
             pca: self.pca.clone(),
             kriging: self.kriging.iter().map(OrdinaryKriging::parts).collect(),
             feed_rate_per_s: self.feed_rate_per_s,
+            settling_tau_s: self.settling_tau_s,
         }
     }
 
@@ -297,11 +352,15 @@ impl TransportRom {
                 return Err(bad("Kriging outputs or inputs differ from the PCA".into()));
             }
         }
+        if !(parts.settling_tau_s.is_finite() && parts.settling_tau_s > 0.0) {
+            return Err(bad("settling_tau_s must be finite and > 0".into()));
+        }
         Ok(TransportRom {
             cells: parts.cells,
             pca: parts.pca,
             kriging,
             feed_rate_per_s: parts.feed_rate_per_s,
+            settling_tau_s: parts.settling_tau_s,
         })
     }
 }
@@ -312,4 +371,41 @@ pub struct TransportScratch {
     ws: Workspace,
     scores: Vec<Vec<f64>>,
     cells: Vec<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::field::Query;
+
+    fn x(prev_rpm: f64, rpm: f64, t: f64) -> [f64; 3] {
+        let mut o = [0.0; 3];
+        relaxed_inputs(
+            &Query {
+                prev_rpm,
+                rpm,
+                t_since_change_s: t,
+            },
+            10.0,
+            &mut o,
+        );
+        o
+    }
+
+    #[test]
+    fn relaxed_inputs_run_from_the_change_to_the_settled_point() {
+        // At the change: the full step and weight 1.
+        assert_eq!(x(250.0, 100.0, 0.0), [100.0, 150.0, 1.0]);
+        // w = (e^{-t/τ} − e^{-3}) / (1 − e^{-3}) at t = τ.
+        let f = (-3.0f64).exp();
+        let w = ((-1.0f64).exp() - f) / (1.0 - f);
+        let v = x(250.0, 100.0, 10.0);
+        assert!((v[2] - w).abs() < 1e-15 && (v[1] - 150.0 * w).abs() < 1e-12);
+        // Settled from 3 τ on, whatever came before.
+        assert_eq!(x(250.0, 100.0, 30.0), [100.0, 0.0, 0.0]);
+        assert_eq!(x(40.0, 100.0, 500.0), x(250.0, 100.0, 31.0));
+        // Monotone decay in between.
+        let ws: Vec<f64> = (0..31).map(|t| x(250.0, 100.0, f64::from(t))[2]).collect();
+        assert!(ws.windows(2).all(|p| p[1] <= p[0]));
+    }
 }
