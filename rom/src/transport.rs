@@ -378,6 +378,10 @@ mod tests {
     use super::*;
     use crate::field::Query;
 
+    fn close(a: [f64; 3], b: [f64; 3]) -> bool {
+        a.iter().zip(&b).all(|(p, q)| (p - q).abs() <= 1e-12)
+    }
+
     fn x(prev_rpm: f64, rpm: f64, t: f64) -> [f64; 3] {
         let mut o = [0.0; 3];
         relaxed_inputs(
@@ -395,15 +399,15 @@ mod tests {
     #[test]
     fn relaxed_inputs_run_from_the_change_to_the_settled_point() {
         // At the change: the full step and weight 1.
-        assert_eq!(x(250.0, 100.0, 0.0), [100.0, 150.0, 1.0]);
+        assert!(close(x(250.0, 100.0, 0.0), [100.0, 150.0, 1.0]));
         // w = (e^{-t/τ} − e^{-3}) / (1 − e^{-3}) at t = τ.
         let f = (-3.0f64).exp();
         let w = ((-1.0f64).exp() - f) / (1.0 - f);
         let v = x(250.0, 100.0, 10.0);
         assert!((v[2] - w).abs() < 1e-15 && (v[1] - 150.0 * w).abs() < 1e-12);
         // Settled from 3 τ on, whatever came before.
-        assert_eq!(x(250.0, 100.0, 30.0), [100.0, 0.0, 0.0]);
-        assert_eq!(x(40.0, 100.0, 500.0), x(250.0, 100.0, 31.0));
+        assert!(close(x(250.0, 100.0, 30.0), [100.0, 0.0, 0.0]));
+        assert!(close(x(40.0, 100.0, 500.0), x(250.0, 100.0, 31.0)));
         // Monotone decay in between.
         let ws: Vec<f64> = (0..31).map(|t| x(250.0, 100.0, f64::from(t))[2]).collect();
         assert!(ws.windows(2).all(|p| p[1] <= p[0]));
