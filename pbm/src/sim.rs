@@ -441,11 +441,13 @@ pub fn simulate(
             }
             if let Some(p) = rq.tracer {
                 if !pulse_done && t0 >= p.t_s - 1e-9 * p.t_s.max(1.0) {
-                    // Where the feed enters: the tracer's shares (uniform over the inlet
-                    // slice, or weighted by the predicted counts under the flux closure).
+                    // The tracer enters where the feed does: the two materials' shares
+                    // mixed at the feed's fraction (Little's law then holds for its RTD).
                     let m = comp.inlet().len();
+                    let f = scenario.feed.fraction_at(t0);
                     for (k, &i) in comp.inlet().iter().enumerate() {
-                        state[2 * nr + i as usize] += p.particles * shares[2 * m + k];
+                        let share = f * shares[k] + (1.0 - f) * shares[m + k];
+                        state[2 * nr + i as usize] += p.particles * share;
                     }
                     fed[2] += p.particles;
                     pulse_done = true;
