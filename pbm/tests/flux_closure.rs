@@ -81,6 +81,16 @@ fn generator(comp: &Compartments, closure: &FluxClosure, p: &FluxClosureParams) 
     g
 }
 
+/// 150 rpm with the nominal feed (250 /s, half material 1) from empty for `t_end_s`.
+fn constant_150(t_end_s: f64) -> Scenario {
+    Scenario {
+        schedule: RpmSchedule::constant(150.0).unwrap(),
+        feed: Feed::constant(250.0, 0.5),
+        t_end_s,
+        initial_per_compartment: [0.0; 2],
+    }
+}
+
 const Q: Query = Query {
     prev_rpm: 150.0,
     rpm: 150.0,
@@ -210,12 +220,7 @@ fn simulated_holdup_settles_to_the_predicted_total() {
         },
         ..PbmParams::default()
     };
-    let scenario = Scenario {
-        schedule: RpmSchedule::constant(150.0).unwrap(),
-        feed: Feed::constant(250.0, 0.5),
-        t_end_s: 400.0,
-        initial_per_compartment: [0.0; 2],
-    };
+    let scenario = constant_150(400.0);
     let run = simulate(&mut field, &params, &scenario).unwrap();
     assert!(run.health.mass_balance_rel_error < 1e-10);
     assert!(run.health.min_count >= 0.0);
@@ -269,12 +274,7 @@ fn flux_closure_without_transport_fields_is_refused() {
         closure: Closure::Flux,
         ..PbmParams::default()
     };
-    let scenario = Scenario {
-        schedule: RpmSchedule::constant(150.0).unwrap(),
-        feed: Feed::constant(250.0, 0.5),
-        t_end_s: 1.0,
-        initial_per_compartment: [0.0; 2],
-    };
+    let scenario = constant_150(1.0);
     let err = simulate(&mut field, &params, &scenario).unwrap_err();
     assert!(err.to_string().contains("transport"), "{err}");
 }
