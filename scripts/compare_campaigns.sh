@@ -17,7 +17,7 @@ DEROM=${DEROM:-target/release/derom}
 TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
 CAMPAIGNS=$("$DEROM" info "$DATA" | sed -n 's/^campaign [0-9]* "\(.*\)": .*/\1/p')
-[ -n "$CAMPAIGNS" ] || CAMPAIGNS="full-w08-a full-w08-b full-w08-c full-w08-d full-w08-e full-w08-f full-w08-i full-w08-j full-w08-k"
+[ -n "$CAMPAIGNS" ] || { echo "no campaigns found in $DATA" >&2; exit 2; }
 echo "| campaign | rpm | window (s) | DEM hold-up | PBM hold-up | error | DEM settled | DEM outlet RSD | PBM sampled RSD | PBM mean-field RSD |"
 echo "|---|---|---|---|---|---|---|---|---|---|"
 for c in $CAMPAIGNS; do

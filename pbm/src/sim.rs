@@ -340,79 +340,77 @@ pub fn simulate(
             let mut refilled = false;
             if reuse {
                 health.field_reuses += 1;
-            } else if flux_mode {
-                let status = field
-                    .transport_into(q, &mut tn, &mut tj)
-                    .map_err(|source| PbmError::Field { t_s: tm, source })?;
-                for i in 0..n {
-                    let c = comp.cell(i);
-                    cn[i] = tn[c];
-                    for a in 0..3 {
-                        cj[a * n + i] = tj[a * nf + c];
-                    }
-                }
-                if let Some(k) = cn.iter().chain(&cj).position(|v| !v.is_finite()) {
-                    return Err(PbmError::NonFiniteVelocity {
-                        t_s: tm,
-                        cell: comp.cell(k % n),
-                    });
-                }
-                // The feed lands where the predicted bed is; the projection's nominal feed
-                // uses the same shares, so the predicted counts are the steady state.
-                count_weighted_shares(&base_shares, comp.inlet(), &cn, &mut shares);
-                let m = comp.inlet().len();
-                nominal.fill(0.0);
-                for (k, &i) in comp.inlet().iter().enumerate() {
-                    nominal[i as usize] = f_nom * 0.5 * (shares[k] + shares[m + k]);
-                }
-                // Transient continuity: the predicted dN/dt by a forward difference of
-                // the field in the time since the change (zero past the horizon).
-                let dtq = TRANSIENT_DT_S;
-                if q.t_since_change_s + dtq <= horizon && !in_ramp {
-                    let q2 = Query {
-                        t_since_change_s: q.t_since_change_s + dtq,
-                        ..q
-                    };
-                    // `tj` was copied into `cj` above and is free to reuse.
-                    field
-                        .transport_into(q2, &mut tn2, &mut tj)
+            } else {
+                let status = if flux_mode {
+                    let status = field
+                        .transport_into(q, &mut tn, &mut tj)
                         .map_err(|source| PbmError::Field { t_s: tm, source })?;
-                    for (i, s) in nominal.iter_mut().enumerate() {
+                    for i in 0..n {
                         let c = comp.cell(i);
-                        let dn = (tn2[c].max(0.0) - tn[c].max(0.0)) / dtq;
-                        if dn.is_finite() {
-                            *s -= dn;
+                        cn[i] = tn[c];
+                        for a in 0..3 {
+                            cj[a * n + i] = tj[a * nf + c];
                         }
                     }
-                }
-                closure.project(&cn, &cj, &nominal)?;
-                closure.rates(&params.flux, &mut face_k, &mut out_k);
-                gen.fill_rates(&comp, &face_k, &out_k);
-                let st = closure.stats;
-                health.flux_defect_before = health.flux_defect_before.max(st.defect_before);
-                health.flux_defect_after = health.flux_defect_after.max(st.defect_after);
-                health.outlets_closed = health.outlets_closed.max(st.outlets_closed);
+                    if let Some(k) = cn.iter().chain(&cj).position(|v| !v.is_finite()) {
+                        return Err(PbmError::NonFiniteVelocity {
+                            t_s: tm,
+                            cell: comp.cell(k % n),
+                        });
+                    }
+                    // The feed lands where the predicted bed is; the projection's nominal feed
+                    // uses the same shares, so the predicted counts are the steady state.
+                    count_weighted_shares(&base_shares, comp.inlet(), &cn, &mut shares);
+                    let m = comp.inlet().len();
+                    nominal.fill(0.0);
+                    for (k, &i) in comp.inlet().iter().enumerate() {
+                        nominal[i as usize] = f_nom * 0.5 * (shares[k] + shares[m + k]);
+                    }
+                    // Transient continuity: the predicted dN/dt by a forward difference of
+                    // the field in the time since the change (zero past the horizon).
+                    let dtq = TRANSIENT_DT_S;
+                    if q.t_since_change_s + dtq <= horizon && !in_ramp {
+                        let q2 = Query {
+                            t_since_change_s: q.t_since_change_s + dtq,
+                            ..q
+                        };
+                        // `tj` was copied into `cj` above and is free to reuse.
+                        field
+                            .transport_into(q2, &mut tn2, &mut tj)
+                            .map_err(|source| PbmError::Field { t_s: tm, source })?;
+                        for (i, s) in nominal.iter_mut().enumerate() {
+                            let c = comp.cell(i);
+                            let dn = (tn2[c].max(0.0) - tn[c].max(0.0)) / dtq;
+                            if dn.is_finite() {
+                                *s -= dn;
+                            }
+                        }
+                    }
+                    closure.project(&cn, &cj, &nominal)?;
+                    closure.rates(&params.flux, &mut face_k, &mut out_k);
+                    gen.fill_rates(&comp, &face_k, &out_k);
+                    let st = closure.stats;
+                    health.flux_defect_before = health.flux_defect_before.max(st.defect_before);
+                    health.flux_defect_after = health.flux_defect_after.max(st.defect_after);
+                    health.outlets_closed = health.outlets_closed.max(st.outlets_closed);
+                    status
+                } else {
+                    let status = field
+                        .velocity_into(q, &mut fu)
+                        .map_err(|source| PbmError::Field { t_s: tm, source })?;
+                    if let Some(cell) = fu.iter().position(|v| !v.is_finite()) {
+                        return Err(PbmError::NonFiniteVelocity {
+                            t_s: tm,
+                            cell: cell % nf,
+                        });
+                    }
+                    comp.velocity_from_field(&fu, &mut cu);
+                    gen.fill(&comp, &cu, params.face_velocity);
+                    status
+                };
                 health.field_evaluations += 1;
                 health.extrapolated |= status.extrapolated;
                 health.max_t2_ratio = health.max_t2_ratio.max(status.t2_ratio);
-                gen_id += 1;
-                refilled = true;
-                last_eval = Some(q);
-            } else {
-                let status = field
-                    .velocity_into(q, &mut fu)
-                    .map_err(|source| PbmError::Field { t_s: tm, source })?;
-                if let Some(cell) = fu.iter().position(|v| !v.is_finite()) {
-                    return Err(PbmError::NonFiniteVelocity {
-                        t_s: tm,
-                        cell: cell % nf,
-                    });
-                }
-                health.field_evaluations += 1;
-                health.extrapolated |= status.extrapolated;
-                health.max_t2_ratio = health.max_t2_ratio.max(status.t2_ratio);
-                comp.velocity_from_field(&fu, &mut cu);
-                gen.fill(&comp, &cu, params.face_velocity);
                 gen_id += 1;
                 refilled = true;
                 last_eval = Some(q);
