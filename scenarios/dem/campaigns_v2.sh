@@ -5,6 +5,9 @@
 #
 #   nohup scenarios/dem/campaigns_v2.sh > /work/dem_runs/campaigns_v2.log 2>&1 &
 #
+# ONLY=NAME runs just that campaign (two queues, one per core, e.g. ONLY=full-v2-descending
+# beside SKIP=full-v2-descending for the others; LIGGGHTS runs best as one-rank jobs side by side).
+#
 # Frames every 0.02 s (the decks' dump_dt), restarts every 2 s simulated. Raw dumps stay in
 # /work/dem_runs/NAME/dump until ingested (`derom dem ingest`, which averages the five
 # frames of each 0.1 s sample and counts the moves between cells).
@@ -14,6 +17,12 @@ RUNS=${DEM_RUNS:-/work/dem_runs}
 run() {
     local name=$1
     shift
+    if [ -n "${ONLY:-}" ] && [ "$ONLY" != "$name" ]; then
+        return
+    fi
+    if [ -z "${ONLY:-}" ] && [ -n "${SKIP:-}" ] && [ "$SKIP" = "$name" ]; then
+        return
+    fi
     if [ -f "$RUNS/$name/campaign.toml" ] && grep -q '"exit code 0' "$RUNS/$name/campaign.toml"; then
         echo "$name: done"
         return
