@@ -89,7 +89,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     for n in meshes {
         let mut p = params.clone();
         if let Some(n) = n {
-            p.compartments.mesh = Some(rom::Mesh {
+            p.compartments.mesh = Some(field::Mesh {
                 nx: n,
                 ny: n,
                 nz: n,

@@ -12,9 +12,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use clap::Args;
-use rom::field::{Query, VelocityField};
+use dem::Dataset;
+use field::{Query, VelocityField};
 use rom::model::{InputSet, RomParams};
-use rom::Dataset;
 use serde_json::json;
 
 use crate::output::Staged;

@@ -43,7 +43,7 @@ fn run_merge(a: MergeArgs) -> anyhow::Result<()> {
         .inputs
         .iter()
         .map(|p| {
-            rom::Dataset::read(p)
+            dem::Dataset::read(p)
                 .with_context(|| format!("reading dataset {}", p.display()))
                 .map(|d| (d, p.clone()))
         })
@@ -53,7 +53,7 @@ fn run_merge(a: MergeArgs) -> anyhow::Result<()> {
             .file_stem()
             .map_or_else(|| "dataset".into(), |s| s.to_string_lossy().into_owned())
     });
-    let ds = rom::Dataset::merge(&name, &parts)?;
+    let ds = dem::Dataset::merge(&name, &parts)?;
     ds.write(&a.output)?;
     println!(
         "merged {} datasets into {}: {} campaigns, {} samples",

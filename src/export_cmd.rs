@@ -17,8 +17,8 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
+use dem::Dataset;
 use rom::cv::Folds;
-use rom::Dataset;
 
 /// Export formats.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -69,7 +69,7 @@ pub(crate) fn write_dir_atomic(
 }
 
 /// Cell centre (m) of flat cell index `c`.
-fn cell_centre(mesh: &rom::Mesh, c: usize) -> [f64; 3] {
+fn cell_centre(mesh: &field::Mesh, c: usize) -> [f64; 3] {
     let (ix, iy, iz) = mesh.coords(c);
     let d = mesh.spacing();
     [

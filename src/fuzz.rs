@@ -16,8 +16,8 @@
 use std::io::{Cursor, Write};
 use std::path::Path;
 
-use rom::dem::dump::DumpReader;
-use rom::field::{Query, VelocityField};
+use dem::dump::DumpReader;
+use field::{Query, VelocityField};
 
 /// Most frames or records looked at per input (keeps one execution short).
 const MAX_ITEMS: usize = 4096;
@@ -50,8 +50,8 @@ pub fn dump(data: &[u8]) {
     let Ok(mut reader) = DumpReader::from_source(&name("dump"), Cursor::new(data.to_vec())) else {
         return;
     };
-    let full = rom::dem::binning::full_blender_mesh([6, 6, 6]);
-    let periodic = rom::dem::binning::periodic_section_mesh([4, 8, 8]);
+    let full = dem::binning::full_blender_mesh([6, 6, 6]);
+    let periodic = dem::binning::periodic_section_mesh([4, 8, 8]);
     for frame in reader.by_ref().take(MAX_ITEMS) {
         let Ok(frame) = frame else { break };
         let mesh = if frame.bounds.periodic(0) {
@@ -59,35 +59,32 @@ pub fn dump(data: &[u8]) {
         } else {
             &full
         };
-        let binned = rom::dem::binning::bin_frame(mesh, &frame.particles);
-        let _ = rom::Dataset::rsd_of(&binned.cells, 30);
+        let binned = dem::binning::bin_frame(mesh, &frame.particles);
+        let _ = dem::Dataset::rsd_of(&binned.cells, 30);
     }
 }
 
 /// A `massflow/mesh ... writeTime` outflow file.
 pub fn outflow(data: &[u8]) {
-    let _ = rom::dem::outflow::read_outflow_from(
-        &name("outflow"),
-        Box::new(Cursor::new(data.to_vec())),
-    );
+    let _ = dem::outflow::read_outflow_from(&name("outflow"), Box::new(Cursor::new(data.to_vec())));
 }
 
 /// A dataset file (`.drds`); see the module notes for the mode byte. A dataset that reads
 /// back is queried as the ROM fit and the reports query it.
 pub fn dataset(data: &[u8]) {
-    let bytes = container(data, rom::dataset::MAGIC, rom::dataset::FORMAT_VERSION);
-    let Ok(ds) = rom::Dataset::read_from(Cursor::new(bytes), &name("dataset")) else {
+    let bytes = container(data, dem::dataset::MAGIC, dem::dataset::FORMAT_VERSION);
+    let Ok(ds) = dem::Dataset::read_from(Cursor::new(bytes), &name("dataset")) else {
         return;
     };
     let _ = ds.segments();
     let _ = ds.segment_of_sample();
     let _ = ds.rsd_series(ds.rsd_min_particles);
     let _ = ds.totals();
-    for comp in rom::Component::ALL {
+    for comp in dem::Component::ALL {
         let _ = ds.velocity(comp);
     }
-    let _ = rom::dem::ingest::rtd_per_segment(&ds);
-    let _ = rom::dem::ingest::outlet_stream_rsd(&ds, 1.0);
+    let _ = dem::ingest::rtd_per_segment(&ds);
+    let _ = dem::ingest::outlet_stream_rsd(&ds, 1.0);
 }
 
 /// A fitted-model file (`.drom`); see the module notes for the mode byte. A model that

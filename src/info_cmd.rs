@@ -78,8 +78,8 @@ pub fn run(a: InfoArgs) -> anyhow::Result<()> {
             )
         })?;
     let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
-    if &head[..8] == rom::dataset::MAGIC {
-        let ds = rom::Dataset::read(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if &head[..8] == dem::dataset::MAGIC {
+        let ds = dem::Dataset::read(path).map_err(|e| anyhow::anyhow!("{e}"))?;
         print!("{}", dataset_info(&ds, path, version, size));
         Ok(())
     } else if &head[..8] == rom::model::MODEL_MAGIC {
@@ -119,7 +119,7 @@ fn bytes(n: u64) -> String {
 }
 
 /// The report of a dataset read from `path` (format `version`, `size` bytes).
-pub fn dataset_info(ds: &rom::Dataset, path: &Path, version: u32, size: u64) -> String {
+pub fn dataset_info(ds: &dem::Dataset, path: &Path, version: u32, size: u64) -> String {
     use std::fmt::Write;
     let mut o = String::new();
     let m = &ds.mesh;

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
+use dem::Dataset;
 use rom::cv::{cross_validate, paper_reference, CvReport, Folds};
 use rom::model::{InputSet, RomParams};
-use rom::Dataset;
 
 /// Which Kriging inputs to use.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -166,7 +166,7 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
         "components": rom.n_scores(),
         "explained": rom.pca.iter().map(|p| p.explained_kept()).collect::<Vec<_>>(),
         "variograms": rom.groups.iter().map(|g| serde_json::json!({
-            "component": rom::Component::ALL[g.comp].name(),
+            "component": dem::Component::ALL[g.comp].name(),
             "model": g.kriging.variogram().model,
             "ranges_scaled": g.kriging.variogram().ranges,
             "nugget_ratio": g.kriging.nugget_ratio(),

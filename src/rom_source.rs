@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
+use dem::Dataset;
 use rom::model::{InputSet, Rom, RomParams};
-use rom::Dataset;
 use sha2::{Digest, Sha256};
 
 use crate::scenario::{Loaded, ScenarioError};

@@ -8,11 +8,11 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
+use dem::Dataset;
+use field::VelocityField;
 use pbm::mesh::CompartmentParams;
 use pbm::schedule::{FeedFraction, RpmSchedule};
 use pbm::{PbmParams, ReportRequest, Run, TracerPulse};
-use rom::field::VelocityField;
-use rom::Dataset;
 use serde_json::{json, Value};
 
 use crate::output::Staged;
@@ -361,7 +361,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
                     .err("pbm.mesh", format!("{:?}", [nx, ny, nz]), "each in 1..=256")
                     .into());
             }
-            Some(rom::Mesh {
+            Some(field::Mesh {
                 nx,
                 ny,
                 nz,

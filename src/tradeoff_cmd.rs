@@ -26,10 +26,10 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
+use dem::Dataset;
+use field::Query;
 use rom::cv::{cross_validate, CvReport, Folds};
-use rom::field::Query;
 use rom::model::InputSet;
-use rom::Dataset;
 use serde::Serialize;
 
 use crate::export_cmd::{dataset_stem, write_dir_atomic};

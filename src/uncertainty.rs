@@ -17,9 +17,9 @@
 
 use std::collections::HashMap;
 
-use rom::field::{FieldStatus, Query, VelocityField};
+use field::Mesh;
+use field::{FieldStatus, Query, VelocityField};
 use rom::model::{Predictor, Rom};
-use rom::Mesh;
 
 /// Grid of the time since change on which σ is evaluated (s).
 pub const SIGMA_GRID_S: f64 = 0.5;
@@ -105,7 +105,7 @@ impl VelocityField for Member<'_, '_> {
         self.pred.is_active(cell)
     }
 
-    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> rom::Result<FieldStatus> {
+    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> field::Result<FieldStatus> {
         let st = self.pred.predict_into(q, out)?;
         let Self {
             pred,

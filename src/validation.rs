@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use anyhow::Context;
+use dem::Dataset;
 use rom::cv::{cross_validate, paper_reference, CvReport, Folds};
-use rom::Dataset;
 use serde_json::json;
 
 use crate::output::Staged;

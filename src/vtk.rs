@@ -11,9 +11,9 @@
 //! breakpoint). This costs `O(frames × run)`; frames are limited to [`MAX_FRAMES`].
 
 use anyhow::Context;
+use field::VelocityField;
 use pbm::mesh::Compartments;
 use pbm::PbmParams;
-use rom::field::VelocityField;
 use rom::model::Rom;
 
 use crate::output::Staged;

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{campaign, derom};
-use rom::synthetic::{dataset, SyntheticSpec};
+use dem::synthetic::{dataset, SyntheticSpec};
 
 fn one_line_exit_2(o: &std::process::Output) -> String {
     let err = String::from_utf8_lossy(&o.stderr).into_owned();

@@ -48,8 +48,8 @@ fn wait_for(child: &mut Child, what: &str, cond: impl Fn() -> bool) {
     }
 }
 
-fn read(p: &Path) -> rom::Dataset {
-    rom::Dataset::read(p).unwrap()
+fn read(p: &Path) -> dem::Dataset {
+    dem::Dataset::read(p).unwrap()
 }
 
 #[test]

@@ -129,7 +129,7 @@ fn a_full_disk_while_saving_a_model_or_merging_keeps_the_earlier_file() {
     // `derom dem merge` onto a dataset, under the same limit.
     let ds_before = std::fs::read(&ds).unwrap();
     let other = dir.path().join("other.drds");
-    let mut d = rom::Dataset::read(&ds).unwrap();
+    let mut d = dem::Dataset::read(&ds).unwrap();
     for c in &mut d.campaigns {
         c.name.push_str("-2");
     }
@@ -165,7 +165,7 @@ fn a_full_disk_while_saving_a_model_or_merging_keeps_the_earlier_file() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(rom::Dataset::read(&ds).unwrap().campaigns.len(), 2);
+    assert_eq!(dem::Dataset::read(&ds).unwrap().campaigns.len(), 2);
 }
 
 #[test]

@@ -20,7 +20,7 @@ struct RawFrame {
     rows: Vec<(u64, u32, [f64; 3], [f64; 3])>,
 }
 
-/// A deliberately simple reader of one-frame dump files, independent of `rom::dem::dump`.
+/// A deliberately simple reader of one-frame dump files, independent of `dem::dump`.
 fn read_raw(path: &Path) -> RawFrame {
     let text = std::fs::read_to_string(path).unwrap();
     let lines: Vec<&str> = text.lines().collect();
@@ -127,7 +127,7 @@ radius_type2_m = 0.0025
     let stderr = String::from_utf8_lossy(&out.stderr);
     eprintln!("{stderr}");
     assert!(out.status.success(), "derom dem ingest failed: {stderr}");
-    let ds = rom::Dataset::read(&drds).unwrap();
+    let ds = dem::Dataset::read(&drds).unwrap();
 
     // The raw frames, in timestep order.
     let mut frames: Vec<RawFrame> = std::fs::read_dir(dir)
@@ -273,13 +273,13 @@ radius_type2_m = 0.0025
         frames.iter().map(|f| f.rows.len()).max().unwrap()
     );
     // The outlet-stream measures run on the real data.
-    let rtd = rom::dem::ingest::rtd_per_segment(&ds);
+    let rtd = dem::ingest::rtd_per_segment(&ds);
     assert_eq!(rtd.len(), 2);
     assert_eq!(
         rtd.iter().map(|r| r.n_exits).sum::<u64>() as usize,
         known.len()
     );
-    assert!(rom::dem::ingest::outlet_stream_rsd(&ds, 0.05).is_ok());
+    assert!(dem::ingest::outlet_stream_rsd(&ds, 0.05).is_ok());
 }
 
 /// Flat cell of a position on the 4x8x8 periodic-section mesh, by hand: x wrapped modulo
@@ -357,7 +357,7 @@ fn tiny_deck_with_fine_frames_averages_and_counts_transport() {
     eprintln!("{stderr}");
     assert!(out.status.success(), "derom dem ingest failed: {stderr}");
     assert!(stderr.contains("not sharing a face"), "{stderr}");
-    let ds = rom::Dataset::read(&dir.join("fine.drds")).unwrap();
+    let ds = dem::Dataset::read(&dir.join("fine.drds")).unwrap();
 
     let mut frames: Vec<RawFrame> = std::fs::read_dir(dir)
         .unwrap()

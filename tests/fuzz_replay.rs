@@ -62,8 +62,8 @@ fn inner(file: &[u8]) -> Vec<u8> {
     out
 }
 
-fn tiny_synthetic(levels: Vec<f64>, samples_per_level: usize) -> rom::Dataset {
-    rom::synthetic::dataset(&rom::synthetic::SyntheticSpec {
+fn tiny_synthetic(levels: Vec<f64>, samples_per_level: usize) -> dem::Dataset {
+    dem::synthetic::dataset(&dem::synthetic::SyntheticSpec {
         mesh: (2, 2, 2),
         levels,
         samples_per_level,

@@ -9,13 +9,13 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use field::{Query, VelocityField};
 use pbm::flux::Generator;
 use pbm::integrate::{equal_shares, Source, Stepper};
 use pbm::mesh::Compartments;
 use pbm::prelude::*;
-use rom::field::{Query, VelocityField};
 
-fn cube(n: usize) -> rom::Mesh {
+fn cube(n: usize) -> field::Mesh {
     pbm::test_field::cube_mesh(n, 0.1)
 }
 
@@ -124,31 +124,5 @@ fn scenario(c: &mut Criterion) {
     g.finish();
 }
 
-/// The same 90 s scenario driven by a fitted ROM (evaluated at every step), fitted on a
-/// synthetic analytic field of the full-blender shape (6 × 6 × 6 cells, 50 rpm levels × 40
-/// samples = 2,000 samples; `rom::synthetic`, not DEM data): the cost is that of the real
-/// ROM path, whatever the field's values.
-fn scenario_rom(c: &mut Criterion) {
-    let spec = rom::synthetic::bench_spec();
-    let mut ds = rom::synthetic::dataset(&spec);
-    ds.mesh.lo = [0.0, -0.05, -0.05];
-    ds.mesh.hi = [0.33, 0.05, 0.05];
-    ds.mesh.periodic_x = false;
-    let fitted = rom::model::RomParams::default().fit(&ds, None).unwrap();
-    let sc = ten_changes_90s();
-    let mut params = PbmParams::default();
-    params.compartments.housing_radius_m = Some(0.05);
-    let mut g = c.benchmark_group("pbm_scenario_rom");
-    g.sample_size(10).measurement_time(Duration::from_secs(5));
-    g.bench_function(BenchmarkId::new("90s_dt0.1_uniformization", "6^3"), |b| {
-        b.iter(|| {
-            let mut f = fitted.predictor();
-            let run = simulate(&mut f, black_box(&params), black_box(&sc)).unwrap();
-            run.health.holdup
-        })
-    });
-    g.finish();
-}
-
-criterion_group!(benches, step, scenario, scenario_rom);
+criterion_group!(benches, step, scenario);
 criterion_main!(benches);

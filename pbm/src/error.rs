@@ -1,6 +1,6 @@
 //! Errors of the `pbm` crate: one enum, variants that say where.
 
-use rom::RomError;
+use field::FieldError;
 
 /// Every failure the `pbm` crate reports. Library code never panics on user data.
 #[derive(Debug, thiserror::Error)]
@@ -51,14 +51,18 @@ pub enum PbmError {
         /// Why it was refused.
         msg: String,
     },
-    /// The velocity field failed to evaluate.
-    #[error("t = {t_s} s: velocity field evaluation failed")]
+    /// The field source failed to evaluate.
+    #[error("t = {t_s} s: field evaluation failed")]
     Field {
         /// Time of the step whose field was asked for (s).
         t_s: f64,
         /// The field's error.
-        source: RomError,
+        source: FieldError,
     },
+    /// A schedule or mesh the `field` crate refused for a reason the variants above do not
+    /// name.
+    #[error(transparent)]
+    Schedule(FieldError),
     /// The velocity field returned a non-finite value.
     #[error("t = {t_s} s: non-finite velocity in field cell {cell}")]
     NonFiniteVelocity {
@@ -100,3 +104,39 @@ pub enum PbmError {
 
 /// Result with [`PbmError`].
 pub type Result<T> = std::result::Result<T, PbmError>;
+
+impl From<FieldError> for PbmError {
+    /// The `field` crate's refusals under the names the PBM has always given them.
+    fn from(e: FieldError) -> Self {
+        match e {
+            FieldError::RpmOutOfRange { t_s, rpm, min, max } => {
+                PbmError::RpmOutOfRange { t_s, rpm, min, max }
+            }
+            FieldError::InvalidValue { what, value, msg } => {
+                PbmError::InvalidRate { what, value, msg }
+            }
+            FieldError::ScheduleOrder {
+                what,
+                index,
+                t_s,
+                prev_t_s,
+            } => PbmError::ScheduleOrder {
+                what,
+                index,
+                t_s,
+                prev_t_s,
+            },
+            FieldError::InvalidParameter { name, msg } => PbmError::InvalidParameter { name, msg },
+            FieldError::DimensionMismatch {
+                what,
+                expected,
+                found,
+            } => PbmError::DimensionMismatch {
+                what,
+                expected,
+                found,
+            },
+            e => PbmError::Schedule(e),
+        }
+    }
+}

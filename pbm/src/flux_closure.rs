@@ -2,7 +2,7 @@
 //! consistent with continuity.
 //!
 //! The field source predicts per cell the count `N_c` and the flux density
-//! `J_a,c = N_c ū_a,c` (particles·m/s, [`rom::transport`]). For a face between compartments
+//! `J_a,c = N_c ū_a,c` (particles·m/s, from the field source). For a face between compartments
 //! `p` and `q` (`q` above `p` along axis `a`, centre distance `Δx_a`) and for the outlet face
 //! `x = hi_x` of a last-slice compartment `i`, the first-guess net fluxes (particles/s) are
 //!

@@ -4,7 +4,7 @@
 //! housing, [`mesh`]); the state is the number of particles of each material in each
 //! compartment (and of a passive tracer when an RTD is asked for). The fluxes between
 //! neighbouring compartments come from a velocity field — a reduced-order model of DEM data,
-//! or any [`rom::field::VelocityField`] — evaluated at every coupling step for the blade-speed
+//! or any [`field::VelocityField`] — evaluated at every coupling step for the blade-speed
 //! schedule ([`schedule`], [`sim`]). Within a step the field is frozen, so
 //!
 //! ```text

@@ -54,8 +54,8 @@
 //! field cells carry no velocity and are dropped; the weights of the others are
 //! renormalised). Outside the outermost centres the value is held constant (clamped ξ).
 
-use rom::field::VelocityField;
-use rom::Mesh;
+use field::Mesh;
+use field::VelocityField;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
@@ -532,7 +532,7 @@ fn housing_fraction(y: [f64; 2], z: [f64; 2], c: [f64; 2], r: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::test_field::TestField;
-    use rom::field::Query;
+    use field::Query;
 
     fn fine(n: usize) -> Mesh {
         crate::test_field::cube_mesh(n, 0.1)
@@ -570,7 +570,7 @@ mod tests {
             rpm: 100.0,
             t_since_change_s: 1.0,
         };
-        rom::field::VelocityField::velocity_into(&mut f, q, &mut fu).unwrap();
+        field::VelocityField::velocity_into(&mut f, q, &mut fu).unwrap();
         let mut cu = vec![0.0; 3 * c.len()];
         c.velocity_from_field(&fu, &mut cu);
         let n = c.len();
@@ -606,7 +606,7 @@ mod tests {
             rpm: 100.0,
             t_since_change_s: 1.0,
         };
-        rom::field::VelocityField::velocity_into(&mut f2, q, &mut fu).unwrap();
+        field::VelocityField::velocity_into(&mut f2, q, &mut fu).unwrap();
         let mut cu = vec![0.0; 3 * c.len()];
         c.velocity_from_field(&fu, &mut cu);
         for v in &cu[..c.len()] {

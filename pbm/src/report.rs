@@ -123,7 +123,7 @@ pub struct Run {
 /// Eq. 8 RSD over `(n1, n2)` pairs holding more than `min_particles`; `None` when fewer than
 /// two qualify or the mean fraction is zero.
 pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
-    rom::dataset::rsd(cells.filter_map(|(a, b)| {
+    field::rsd(cells.filter_map(|(a, b)| {
         let t = a + b;
         (t > min_particles && t > 0.0).then(|| a / t)
     }))
@@ -227,7 +227,7 @@ pub fn fill_window_rsd(records: &mut [Record], window_s: f64) {
             lo += 1;
         }
         records[j].outlet_window_rsd =
-            rom::dataset::rsd(records[lo..=j].iter().filter_map(|r| r.outlet_fraction));
+            field::rsd(records[lo..=j].iter().filter_map(|r| r.outlet_fraction));
     }
 }
 

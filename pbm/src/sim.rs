@@ -22,7 +22,7 @@
 
 use std::time::Instant;
 
-use rom::field::{Query, VelocityField};
+use field::{Query, VelocityField};
 use serde::{Deserialize, Serialize};
 
 use crate::capacity::{self, Capacity};

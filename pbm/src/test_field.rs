@@ -18,15 +18,15 @@
 //!
 //! ```
 //! use pbm::test_field::TestField;
-//! use rom::field::{Query, VelocityField};
+//! use field::{Query, VelocityField};
 //! let mut f = TestField::line(3, 0.3).with_axial(1e-3);
 //! let mut u = vec![0.0; 9];
 //! f.velocity_into(Query { prev_rpm: 100.0, rpm: 100.0, t_since_change_s: 1.0 }, &mut u).unwrap();
 //! assert!((u[0] - 0.1).abs() < 1e-15);
 //! ```
 
-use rom::field::{FieldStatus, Query, VelocityField};
-use rom::Mesh;
+use field::Mesh;
+use field::{FieldStatus, Query, VelocityField};
 
 /// The analytic test field (see the module docs).
 #[derive(Debug, Clone)]
@@ -213,16 +213,16 @@ impl VelocityField for TestField {
         q: Query,
         n: &mut [f64],
         j: &mut [f64],
-    ) -> rom::Result<FieldStatus> {
+    ) -> field::Result<FieldStatus> {
         let nc = self.mesh.n_cells();
         let Some((counts, _)) = self.transport.clone() else {
-            return Err(rom::RomError::InvalidParameter {
+            return Err(field::FieldError::InvalidParameter {
                 name: "transport",
                 msg: "this test field has no transport fields".into(),
             });
         };
         if n.len() != nc || j.len() != 3 * nc || counts.len() != nc {
-            return Err(rom::RomError::DimensionMismatch {
+            return Err(field::FieldError::DimensionMismatch {
                 what: "transport buffers",
                 expected: 4 * nc,
                 found: n.len() + j.len(),
@@ -238,10 +238,10 @@ impl VelocityField for TestField {
         Ok(st)
     }
 
-    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> rom::Result<FieldStatus> {
+    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> field::Result<FieldStatus> {
         let n = self.mesh.n_cells();
         if out.len() != 3 * n {
-            return Err(rom::RomError::DimensionMismatch {
+            return Err(field::FieldError::DimensionMismatch {
                 what: "velocity buffer",
                 expected: 3 * n,
                 found: out.len(),

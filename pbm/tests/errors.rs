@@ -3,9 +3,9 @@
 mod common;
 
 use common::*;
+use field::{FieldError, FieldStatus, Query, VelocityField};
 use pbm::prelude::*;
 use pbm::PbmError;
-use rom::field::{FieldStatus, Query, VelocityField};
 
 #[test]
 fn rpm_outside_the_fitted_range_names_time_and_rpm() {
@@ -65,11 +65,11 @@ fn negative_or_non_finite_rates_are_refused() {
     ));
     assert!(matches!(
         RpmSchedule::constant(f64::NAN),
-        Err(PbmError::InvalidRate { .. })
+        Err(FieldError::InvalidValue { .. })
     ));
     assert!(matches!(
         RpmSchedule::constant(-10.0),
-        Err(PbmError::InvalidRate { .. })
+        Err(FieldError::InvalidValue { .. })
     ));
 }
 
@@ -77,7 +77,7 @@ fn negative_or_non_finite_rates_are_refused() {
 fn schedules_out_of_order_are_refused() {
     let e = RpmSchedule::steps(&[(0.0, 100.0), (10.0, 150.0), (5.0, 200.0)]).unwrap_err();
     match e {
-        PbmError::ScheduleOrder {
+        FieldError::ScheduleOrder {
             index,
             t_s,
             prev_t_s,
@@ -87,7 +87,7 @@ fn schedules_out_of_order_are_refused() {
     }
     assert!(matches!(
         RpmSchedule::steps(&[(0.0, 100.0), (0.0, 150.0)]),
-        Err(PbmError::ScheduleOrder { .. })
+        Err(FieldError::ScheduleOrder { .. })
     ));
     let mut field = blender_field();
     let mut sc = scenario(RpmSchedule::constant(100.0).unwrap(), 5.0);
@@ -102,7 +102,7 @@ fn schedules_out_of_order_are_refused() {
 struct NanField(TestField);
 
 impl VelocityField for NanField {
-    fn mesh(&self) -> &rom::Mesh {
+    fn mesh(&self) -> &field::Mesh {
         self.0.mesh()
     }
     fn rpm_range(&self) -> (f64, f64) {
@@ -114,7 +114,7 @@ impl VelocityField for NanField {
     fn is_active(&self, cell: usize) -> bool {
         self.0.is_active(cell)
     }
-    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> rom::Result<FieldStatus> {
+    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> field::Result<FieldStatus> {
         let s = self.0.velocity_into(q, out)?;
         out[7] = f64::NAN;
         Ok(s)

@@ -2,12 +2,12 @@
 //! state equal to the predicted count field, no trap for any predicted field, conservation
 //! and positivity under stiff schedules.
 
+use field::{Query, VelocityField};
 use pbm::flux::Generator;
 use pbm::flux_closure::{FluxClosure, FluxClosureParams};
 use pbm::mesh::{CellSet, CompartmentParams, Compartments};
 use pbm::prelude::*;
 use pbm::Closure;
-use rom::field::{Query, VelocityField};
 
 /// Deterministic pseudo-random numbers in [0, 1) (64-bit LCG).
 struct Lcg(u64);

@@ -127,7 +127,7 @@ fn the_tracer_spans_the_whole_inlet_slice_whatever_the_feed_inlets() {
 /// receives k_y = 1 /s from (1, 0) and has no outflow (walls at ±x, the box at +y, its own
 /// u_x = 0). (0, 1) and (2, 1) are inactive.
 fn trap_field() -> TestField {
-    let mesh = rom::Mesh {
+    let mesh = field::Mesh {
         geometry: "test-field".into(),
         nx: 3,
         ny: 2,
@@ -206,8 +206,8 @@ fn capacity_bounds_a_trap_that_grows_linearly_without_it() {
     assert!(rel(q, f) < 1e-9, "{q}");
 }
 
-fn field_mesh(f: &TestField) -> rom::Mesh {
-    rom::field::VelocityField::mesh(f).clone()
+fn field_mesh(f: &TestField) -> field::Mesh {
+    field::VelocityField::mesh(f).clone()
 }
 
 #[test]

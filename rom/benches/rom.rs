@@ -14,10 +14,10 @@ use std::time::Duration;
 use criterion::{
     black_box, criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
 };
+use dem::synthetic::{bench_spec, dataset};
+use field::Query;
 use rom::cv::{cross_validate, Folds};
-use rom::field::Query;
 use rom::model::RomParams;
-use rom::synthetic::{bench_spec, dataset};
 
 fn bench(c: &mut Criterion) {
     let ds = dataset(&bench_spec());

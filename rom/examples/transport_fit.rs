@@ -2,9 +2,9 @@
 //! `cargo run --release -p rom --example transport_fit -- data/dem/full-blender.drds [STRIDE]`.
 use std::time::Instant;
 
+use dem::Dataset;
 use rom::model::RomParams;
 use rom::transport::{TransportRom, FIELD_NAMES};
-use rom::Dataset;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = std::env::args()
@@ -35,7 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let [prev_rpm, rpm, t_since_change_s] = v[..] else {
             return Err(format!("{a}: expected PREV:RPM:T").into());
         };
-        let q = rom::field::Query {
+        let q = field::Query {
             prev_rpm,
             rpm,
             t_since_change_s,

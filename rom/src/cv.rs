@@ -32,10 +32,10 @@ use rand::SeedableRng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::Dataset;
 use crate::error::{Result, RomError};
-use crate::field::Query;
 use crate::model::{training_state, RomParams};
+use dem::dataset::Dataset;
+use field::Query;
 
 /// How samples are split.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -257,7 +257,7 @@ pub fn cross_validate(ds: &Dataset, params: &RomParams, folds: Folds) -> Result<
             .map(|&(cell, z)| (z - sum[cell] / cnt[cell] as f64).powi(2))
             .sum();
         errors.push(stats(
-            crate::dataset::Component::ALL[c].name(),
+            dem::dataset::Component::ALL[c].name(),
             &acc,
             ss_mean,
             true,
@@ -374,7 +374,7 @@ pub fn paper_reference(case: &str) -> Option<PaperTable> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{dataset, SyntheticSpec};
+    use dem::synthetic::{dataset, SyntheticSpec};
 
     fn small() -> Dataset {
         dataset(&SyntheticSpec {

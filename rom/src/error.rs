@@ -99,6 +99,12 @@ pub enum RomError {
         /// Highest fitted value.
         max: f64,
     },
+    /// A dataset that could not be read or was refused.
+    #[error(transparent)]
+    Dataset(#[from] dem::DemError),
+    /// A mesh or schedule the `field` crate refused.
+    #[error(transparent)]
+    Field(#[from] field::FieldError),
 }
 
 /// Result with [`RomError`].
@@ -133,5 +139,12 @@ fn version_advice(found: &u32, expected: &u32) -> &'static str {
         "it was written by a newer derom; read it with that version"
     } else {
         "it was written by an older derom; rewrite it (re-ingest a dataset, refit a model)"
+    }
+}
+
+impl From<RomError> for field::FieldError {
+    /// A ROM failure seen through the field interface: the ROM's error, chained.
+    fn from(e: RomError) -> Self {
+        field::FieldError::Source(Box::new(e))
     }
 }

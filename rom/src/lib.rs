@@ -1,6 +1,6 @@
 //! # rom — the DE-ROM core
 //!
-//! Turns a binned DEM run ([`dataset::Dataset`]) into a reduced-order model of the blender's
+//! Turns a binned DEM run ([`dem::Dataset`]) into a reduced-order model of the blender's
 //! velocity field and mixing output, after Rogers, Hashemi & Ierapetritou (AIChE J. 60 (2014)
 //! 3184, "Discrete element reduced-order modeling of dynamic particulate systems"):
 //!
@@ -9,25 +9,21 @@
 //! 3. ordinary Kriging from the inputs to every PC score and to the RSD (Eqs. 1–5) ([`kriging`]);
 //! 4. PLS of the RSD on the leading scores (Eq. 9) ([`pls`]);
 //! 5. reconstruction `Z_new = T_pred P'` (Eq. 7) ([`model`]);
-//! 6. k-fold and leave-one-segment-out cross-validation ([`cv`]).
+//! 6. k-fold and leave-one-segment-out cross-validation ([`cv`]);
+//! 7. the transport fields the PBM moves particles with ([`transport`]).
 //!
-//! The `dem` module reads LIGGGHTS output and bins it into datasets.
+//! The datasets come from the `dem` crate; the [`model::Predictor`] serves them to the PBM
+//! through [`field::VelocityField`].
 #![warn(missing_docs)]
 #![deny(clippy::float_cmp)]
 
 pub mod cv;
-pub mod dataset;
-pub mod dem;
 pub mod error;
-pub mod field;
-pub mod io;
 pub mod kriging;
 pub mod model;
 pub mod pca;
 pub mod pls;
 pub mod savgol;
-pub mod synthetic;
 pub mod transport;
 
-pub use dataset::{CellStats, Component, Dataset, Mesh};
 pub use error::{Result, RomError};

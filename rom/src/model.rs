@@ -37,15 +37,16 @@ use faer::Mat;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{Component, Dataset, Mesh};
 use crate::error::{Result, RomError};
-use crate::field::{FieldStatus, Query, VelocityField};
 use crate::kriging::loo::LooShifts;
 use crate::kriging::{KrigingParams, KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
 use crate::pca::{Pca, PcaParams};
 use crate::pls::{Pls, PlsParams};
 use crate::savgol::SavGol;
 use crate::transport::{TransportParams, TransportParts, TransportRom, TransportScratch};
+use dem::dataset::{Component, Dataset};
+use field::Mesh;
+use field::{FieldStatus, Query, VelocityField};
 
 /// Serde for faer matrices as `{ nrows, ncols, data }` (column-major).
 pub mod mat_serde {
@@ -831,14 +832,15 @@ impl Rom {
             dataset: self.dataset.clone(),
             transport: self.transport.as_ref().map(TransportRom::parts),
         };
-        crate::io::write_atomic(path, |w| {
+        dem::io::write_atomic(path, |w| {
             w.write_all(MODEL_MAGIC)?;
             w.write_all(&MODEL_VERSION.to_le_bytes())?;
             let mut gz = flate2::write::GzEncoder::new(w, flate2::Compression::new(6));
             serde_json::to_writer(&mut gz, &file).map_err(std::io::Error::other)?;
             gz.finish()?;
             Ok(())
-        })
+        })?;
+        Ok(())
     }
 
     /// Load a model saved by [`Rom::save`].
@@ -897,7 +899,9 @@ impl Rom {
         if file.format != "derom-model" {
             return Err(bad("format", "expected \"derom-model\""));
         }
-        file.mesh.check(path)?;
+        file.mesh
+            .check()
+            .map_err(|e| RomError::format(path, "mesh", e.to_string()))?;
         let n = file.mesh.n_cells();
         if file.pca.len() != 3
             || file.active.iter().any(|&c| c >= n)
@@ -1092,8 +1096,8 @@ impl VelocityField for Predictor<'_> {
         self.rom.active.binary_search(&cell).is_ok()
     }
 
-    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> Result<FieldStatus> {
-        self.predict_into(q, out)
+    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> field::Result<FieldStatus> {
+        Ok(self.predict_into(q, out)?)
     }
 
     fn has_transport(&self) -> bool {
@@ -1114,15 +1118,20 @@ impl VelocityField for Predictor<'_> {
             .map_or(0.0, |t| t.feed_rate_per_s)
     }
 
-    fn transport_into(&mut self, q: Query, n: &mut [f64], j: &mut [f64]) -> Result<FieldStatus> {
-        Predictor::transport_into(self, q, n, j)
+    fn transport_into(
+        &mut self,
+        q: Query,
+        n: &mut [f64],
+        j: &mut [f64],
+    ) -> field::Result<FieldStatus> {
+        Ok(Predictor::transport_into(self, q, n, j)?)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{dataset, SyntheticSpec};
+    use dem::synthetic::{dataset, SyntheticSpec};
 
     fn fitted() -> (Dataset, Rom) {
         let ds = dataset(&SyntheticSpec {

@@ -48,12 +48,12 @@ use faer::Mat;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::Dataset;
 use crate::error::{Result, RomError};
 use crate::kriging::loo::LooShifts;
 use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
 use crate::model::{loo_smoothing_shifts, smooth_within_segments, RomParams};
 use crate::pca::Pca;
+use dem::dataset::Dataset;
 
 /// Number of transport fields: `N`, `J_x`, `J_y`, `J_z`.
 pub const N_FIELDS: usize = 4;
@@ -78,7 +78,7 @@ fn default_tau() -> f64 {
 }
 
 /// The transport inputs of `q` into `out` (length 3; see the module docs).
-pub fn relaxed_inputs(q: &crate::field::Query, tau_s: f64, out: &mut [f64]) {
+pub fn relaxed_inputs(q: &field::Query, tau_s: f64, out: &mut [f64]) {
     let floor = (-3.0f64).exp();
     let w = (((-q.t_since_change_s.max(0.0) / tau_s).exp() - floor) / (1.0 - floor)).max(0.0);
     out[0] = q.rpm;
@@ -216,7 +216,7 @@ impl TransportRom {
         let mut x = vec![0.0; rows.len() * d];
         for (k, &r) in rows.iter().enumerate() {
             let s = &ds.samples[r];
-            let q = crate::field::Query {
+            let q = field::Query {
                 prev_rpm: s.prev_rpm,
                 rpm: s.rpm,
                 t_since_change_s: s.t_since_change_s,
@@ -271,7 +271,7 @@ impl TransportRom {
     /// a count can come out slightly negative where the data hold almost nothing.
     pub fn predict_into(
         &self,
-        q: &crate::field::Query,
+        q: &field::Query,
         scratch: &mut TransportScratch,
         n_out: &mut [f64],
         j_out: &mut [f64],
@@ -376,7 +376,7 @@ pub struct TransportScratch {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::field::Query;
+    use field::Query;
 
     fn close(a: [f64; 3], b: [f64; 3]) -> bool {
         a.iter().zip(&b).all(|(p, q)| (p - q).abs() <= 1e-12)

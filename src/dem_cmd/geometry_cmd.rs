@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use rom::dem::geometry::BlenderGeometry;
-use rom::dem::liggghts::schedule_include_from;
-use rom::dem::schedule::{RandomScheduleParams, Schedule};
+use dem::geometry::BlenderGeometry;
+use dem::liggghts::schedule_include_from;
+use dem::schedule::{RandomScheduleParams, Schedule};
 
 /// Arguments of `derom dem geometry`.
 #[derive(clap::Args)]

@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use rom::dem::binning;
-use rom::dem::ingest::{self, IngestOptions, Source};
+use dem::binning;
+use dem::ingest::{self, IngestOptions, Source};
 use sha2::{Digest, Sha256};
 
 /// Arguments of `derom dem ingest`.
@@ -23,10 +23,10 @@ pub struct IngestArgs {
     #[arg(long)]
     pub name: Option<String>,
     /// Eq. 8 threshold: cells with more than this many particles enter the RSD.
-    #[arg(long, default_value_t = rom::dataset::DEFAULT_RSD_MIN_PARTICLES)]
+    #[arg(long, default_value_t = field::DEFAULT_RSD_MIN_PARTICLES)]
     pub rsd_min_particles: u32,
     /// Cells with fewer than this many particles are masked in the state space.
-    #[arg(long, default_value_t = rom::dataset::DEFAULT_MASK_MIN_PARTICLES)]
+    #[arg(long, default_value_t = dem::dataset::DEFAULT_MASK_MIN_PARTICLES)]
     pub mask_min_particles: u32,
     /// Re-segregate the material labels at every rpm change (y < 0: material 1, else 2), so
     /// that each segment's RSD measures mixing from a segregated start; the materials are
@@ -128,7 +128,7 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
     let mut files_before = 0usize;
     for ((src, ck), &resume) in sources.iter().zip(&checkpoints).zip(&resumable) {
         if resume {
-            let ds = rom::Dataset::read(ck).map_err(one_line)?;
+            let ds = dem::Dataset::read(ck).map_err(one_line)?;
             eprintln!("{}: resumed from {}", src.manifest.name, ck.display());
             parts.push((ds, ck.clone()));
         } else {
@@ -164,7 +164,7 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         // One campaign: its dataset is the result (no copy through a merge).
         parts.swap_remove(0).0
     } else {
-        rom::Dataset::merge(&opts.name, &parts).map_err(one_line)?
+        dem::Dataset::merge(&opts.name, &parts).map_err(one_line)?
     };
     ds.write(&a.output).map_err(one_line)?;
     state.finish();
@@ -280,7 +280,7 @@ impl ResumeState {
     fn checkpoint(&self, src: &Source, opts: &IngestOptions) -> anyhow::Result<PathBuf> {
         let mut h = Sha256::new();
         h.update(b"derom-ingest-checkpoint-1\0");
-        h.update(rom::dataset::FORMAT_VERSION.to_le_bytes());
+        h.update(dem::dataset::FORMAT_VERSION.to_le_bytes());
         let manifest = std::fs::read(&src.manifest_path)
             .with_context(|| format!("cannot read {}", src.manifest_path.display()))?;
         h.update(&manifest);
@@ -350,8 +350,8 @@ pub(crate) fn share(part: u64, whole: u64) -> String {
     }
 }
 
-/// A [`rom::RomError`] as one message: its text already names the file and the cause, so the
+/// A [`dem::DemError`] as one message: its text already names the file and the cause, so the
 /// source chain is not repeated.
-fn one_line(e: rom::RomError) -> anyhow::Error {
+fn one_line(e: dem::DemError) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }

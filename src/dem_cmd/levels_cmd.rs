@@ -62,7 +62,7 @@ pub fn drift(h: &[f64], w: usize) -> Option<f64> {
 }
 
 /// Statistics of every segment of `ds`.
-pub fn levels(ds: &rom::Dataset, a: &LevelsArgs) -> Vec<Level> {
+pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
     let dt = ds.sample_interval_s;
     let n_mean = ((a.mean_window_s / dt).round() as usize).max(1);
     let n_drift = ((a.drift_window_s / dt).round() as usize).max(3);
@@ -109,7 +109,7 @@ pub fn levels(ds: &rom::Dataset, a: &LevelsArgs) -> Vec<Level> {
 
 /// Run `derom dem levels`.
 pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
-    let ds = rom::Dataset::read(&a.dataset)
+    let ds = dem::Dataset::read(&a.dataset)
         .with_context(|| format!("reading dataset {}", a.dataset.display()))?;
     let lv = levels(&ds, &a);
     if a.json {

@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
 
-use rom::synthetic::{dataset, SyntheticSpec};
-use rom::Dataset;
+use dem::synthetic::{dataset, SyntheticSpec};
+use dem::Dataset;
 
 /// The `derom` binary under test.
 pub fn derom() -> Command {

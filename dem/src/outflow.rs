@@ -22,8 +22,8 @@
 
 use std::path::Path;
 
-use crate::dem::dump::Lines;
-use crate::error::{Result, RomError};
+use crate::dump::Lines;
+use crate::error::{DemError, Result};
 
 /// One particle crossing the outlet.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,7 +48,7 @@ pub fn read_outflow(path: &Path) -> Result<Vec<OutflowRecord>> {
 }
 
 /// [`read_outflow`] on any reader; `name` labels it in errors. Lines longer than
-/// [`crate::dem::dump::MAX_LINE_BYTES`] are refused, so memory is bounded by one line plus
+/// [`crate::dump::MAX_LINE_BYTES`] are refused, so memory is bounded by one line plus
 /// the records read.
 pub fn read_outflow_from(
     name: &Path,
@@ -87,7 +87,7 @@ fn read_lines(mut lines: Lines) -> Result<Vec<OutflowRecord>> {
         out.push(rec);
     }
     if !have_header {
-        return Err(RomError::format(
+        return Err(DemError::format(
             path,
             "header",
             "no `# ID time diameter x y z u v w` header line (empty file?)",

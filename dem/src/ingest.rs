@@ -7,7 +7,7 @@
 //! geometry = "periodic-section"      # or "full-blender"
 //! deck = "decks/periodic.in"         # repository-relative, recorded as given
 //! deck_sha256 = "3f5a..."
-//! schedule = "case1.schedule.toml"   # rom::dem::schedule::Schedule
+//! schedule = "case1.schedule.toml"   # dem::schedule::Schedule
 //! dt_s = 2e-5                        # DEM time step (s)
 //! dump = "post/dump_*.liggghts"      # one file, or one file per frame with `*`
 //! log = "log.liggghts"
@@ -29,7 +29,7 @@
 //! # Samples
 //! A dump frame is at `t = timestep · dt_s` (s). The frames of each sample window
 //! `(t_k − Δ, t_k]`, `t_k = k·Δ` on the grid of [`IngestOptions::sample_interval_s`] (`Δ`,
-//! default 0.1 s), are averaged into one sample ([`crate::dem::window`]): its time is that
+//! default 0.1 s), are averaged into one sample ([`crate::window`]): its time is that
 //! of the window's last frame (`t_k` when the dumps are aligned with the grid), and the
 //! number of frames is kept in [`crate::dataset::Averaging`]. With one frame per window
 //! (dumps every `Δ`) a sample is that frame, exactly. The rpm, the previous rpm and the
@@ -40,7 +40,7 @@
 //!
 //! # Transport
 //! Between every two consecutive frames the particles are followed by id
-//! ([`crate::dem::transport`]); each interval belongs to the window of its end frame (when
+//! ([`crate::transport`]); each interval belongs to the window of its end frame (when
 //! that frame is stored), so a sample's [`crate::dataset::SampleTransport`] sums the
 //! intervals ending in its window. The first frame of a campaign has no interval. A frame whose
 //! timestep repeats the previous one is skipped; a timestep that goes backwards is an
@@ -84,21 +84,22 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
+use field::{Mesh, Query, DEFAULT_RSD_MIN_PARTICLES};
 use rayon::prelude::*;
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
+use crate::binning::{self, BinCounts};
 use crate::dataset::{
     Averaging, Campaign, CellStats, Dataset, ExitRecord, Feed, OutletSample, Provenance,
-    SampleMeta, DEFAULT_MASK_MIN_PARTICLES, DEFAULT_RSD_MIN_PARTICLES,
+    SampleMeta, DEFAULT_MASK_MIN_PARTICLES,
 };
-use crate::dem::binning::{self, BinCounts};
-use crate::dem::dump::{dump_files, DumpReader, Frame};
-use crate::dem::outflow::{read_outflow, OutflowRecord};
-use crate::dem::schedule::Schedule;
-use crate::dem::transport::{FrameCells, IntervalTally, WindowTransport};
-use crate::dem::window;
-use crate::error::{Result, RomError};
+use crate::dump::{dump_files, DumpReader, Frame};
+use crate::error::{DemError, Result};
+use crate::outflow::{read_outflow, OutflowRecord};
+use crate::schedule::Schedule;
+use crate::transport::{FrameCells, IntervalTally, WindowTransport};
+use crate::window;
 
 /// One campaign manifest, as written next to a DEM run.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -151,9 +152,9 @@ impl Manifest {
                 .span()
                 .map(|sp| text.bytes().take(sp.start).filter(|&b| b == b'\n').count() + 1);
             let field = line.map_or_else(|| "manifest".to_string(), |l| format!("line {l}"));
-            RomError::format(path, field, e.message().trim().replace('\n', " "))
+            DemError::format(path, field, e.message().trim().replace('\n', " "))
         })?;
-        let bad = |field: &str, msg: &str| Err(RomError::format(path, field, msg));
+        let bad = |field: &str, msg: &str| Err(DemError::format(path, field, msg));
         if m.name.trim().is_empty() {
             return bad("name", "must not be empty");
         }
@@ -188,7 +189,7 @@ impl Manifest {
 
     /// Read and check a manifest file.
     pub fn read(path: &Path) -> Result<Manifest> {
-        let text = std::fs::read_to_string(path).map_err(|e| RomError::io(path, e))?;
+        let text = std::fs::read_to_string(path).map_err(|e| DemError::io(path, e))?;
         Self::from_toml(&text, path)
     }
 }
@@ -348,7 +349,7 @@ pub fn ingest(
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<(Dataset, IngestReport)> {
     let Some(first) = sources.first() else {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "manifests",
             msg: "need at least one campaign manifest".into(),
         });
@@ -356,7 +357,7 @@ pub fn ingest(
     let geometry = first.manifest.geometry.clone();
     for s in sources {
         if s.manifest.geometry != geometry {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 &s.manifest_path,
                 "geometry",
                 format!(
@@ -371,7 +372,7 @@ pub fn ingest(
     let mut names = HashSet::new();
     for s in sources {
         if !names.insert(s.manifest.name.clone()) {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 &s.manifest_path,
                 "name",
                 format!("campaign name {:?} used twice", s.manifest.name),
@@ -380,7 +381,7 @@ pub fn ingest(
     }
     let mesh = binning::preset_mesh(&geometry, opts.mesh_dims)?;
     if !(opts.sample_interval_s.is_finite() && opts.sample_interval_s > 0.0) {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "sample_interval_s",
             msg: format!("{}: must be finite and > 0", opts.sample_interval_s),
         });
@@ -403,7 +404,7 @@ pub fn ingest(
     let mut files_done = 0usize;
     for (ci, src) in sources.iter().enumerate() {
         check_side_files(src, &mut report.warnings);
-        let ci32 = u32::try_from(ci).map_err(|_| RomError::InvalidParameter {
+        let ci32 = u32::try_from(ci).map_err(|_| DemError::InvalidParameter {
             name: "manifests",
             msg: "too many campaigns".into(),
         })?;
@@ -441,7 +442,7 @@ pub fn ingest(
         }
         let mp = src.manifest_path.display();
         if rep.frames_kept == 0 {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 &src.manifest_path,
                 "dump",
                 format!(
@@ -471,7 +472,7 @@ pub fn ingest(
         report.campaigns.push(rep);
     }
     ds.sample_interval_s = nominal_interval(&ds).ok_or_else(|| {
-        RomError::format(
+        DemError::format(
             &first.manifest_path,
             "dump",
             "need at least two stored frames in one campaign to know the sampling interval",
@@ -686,7 +687,7 @@ impl<'a> CampaignRun<'a> {
     fn new(
         src: &'a Source,
         campaign: u32,
-        mesh: &crate::Mesh,
+        mesh: &Mesh,
         interval_s: f64,
     ) -> Result<CampaignRun<'a>> {
         let outflow = match &src.outflow {
@@ -774,7 +775,7 @@ impl<'a> CampaignRun<'a> {
                 return Ok(());
             }
             if f.timestep < *last {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     file,
                     format!("timestep {}", f.timestep),
                     format!(
@@ -806,7 +807,7 @@ impl<'a> CampaignRun<'a> {
         let sched = &self.src.schedule;
         let eps = 1e-3 * m.dt_s;
         let Some(first_step) = sched.steps.first() else {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 &self.src.manifest_path,
                 "schedule",
                 "a schedule needs at least one step",
@@ -826,7 +827,7 @@ impl<'a> CampaignRun<'a> {
                 || (f.bounds.lo[0] - lo).abs() > tol
                 || (f.bounds.hi[0] - hi).abs() > tol
             {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     file,
                     format!("timestep {} BOX BOUNDS", f.timestep),
                     format!(
@@ -838,13 +839,18 @@ impl<'a> CampaignRun<'a> {
         }
         let tl = t + eps;
         let k = sched.step_index(tl);
-        // `step_index` is an index of the (non-empty) steps.
-        let step_t = sched.steps.get(k).map_or(first_step.t_s, |s| s.t_s);
-        let mut since = (t - step_t).max(0.0);
-        if since < eps {
-            since = 0.0;
-        }
-        let (prev_rpm, _) = sched.history_at(tl);
+        // The one history rule (`field::RpmSchedule::query_at`), as the PBM's queries use it.
+        let q = sched.query_at(tl).unwrap_or(Query {
+            prev_rpm: first_step.rpm,
+            rpm: first_step.rpm,
+            t_since_change_s: t,
+        });
+        let since = if q.t_since_change_s < 2.0 * eps {
+            0.0
+        } else {
+            q.t_since_change_s - eps
+        };
+        let prev_rpm = q.prev_rpm;
         let b = match &mut self.relabel {
             None => binning::bin_frame(&ds.mesh, &f.particles),
             Some(rl) => {
@@ -1011,7 +1017,7 @@ impl OutletWindow {
 /// first sample time `t0` to its last sample time (a final partial window is dropped).
 pub fn outlet_windows(ds: &Dataset, window_s: f64) -> Result<Vec<OutletWindow>> {
     if !(window_s.is_finite() && window_s > 0.0) {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "window_s",
             msg: format!("{window_s}: must be finite and > 0"),
         });
@@ -1064,7 +1070,7 @@ pub fn outlet_windows(ds: &Dataset, window_s: f64) -> Result<Vec<OutletWindow>> 
 /// RSD (σ / mean, σ with n − 1) of the material-1 fraction over the non-empty windows;
 /// `None` with fewer than two or a zero mean.
 pub fn stream_rsd_of(windows: &[OutletWindow]) -> Option<f64> {
-    crate::dataset::rsd(windows.iter().filter_map(OutletWindow::fraction))
+    field::rsd(windows.iter().filter_map(OutletWindow::fraction))
 }
 
 /// Outlet-stream RSD of one constant-rpm segment.

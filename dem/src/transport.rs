@@ -3,7 +3,7 @@
 //! counted and stored).
 //!
 //! A particle is *in a cell* when its atom type is 1 or 2 and [`Mesh::locate`] places it
-//! (periodic x wrapped), exactly the particles [`crate::dem::binning::bin_frame`] bins, so
+//! (periodic x wrapped), exactly the particles [`crate::binning::bin_frame`] bins, so
 //! the source counts of an interval are the binned counts of its start frame. An *exit* is
 //! a particle in a cell at the start whose id is not listed at the end (it simply vanished:
 //! LIGGGHTS deleted it, normally at the outlet; the outflow file is not consulted, and a
@@ -25,9 +25,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use crate::dataset::{Mesh, Move, SampleTransport};
-use crate::dem::dump::Particle;
-use crate::error::{Result, RomError};
+use field::Mesh;
+
+use crate::dataset::{Move, SampleTransport};
+use crate::dump::Particle;
+use crate::error::{DemError, Result};
 
 /// Marks a particle that is in no cell.
 const NO_CELL: u32 = u32::MAX;
@@ -61,7 +63,7 @@ impl FrameCells {
         }
         if let Some(w) = ids.windows(2).find(|w| matches!(w, [a, b] if a.0 == b.0)) {
             let id = w.first().map_or(0, |x| x.0);
-            return Err(RomError::format(
+            return Err(DemError::format(
                 file,
                 format!("timestep {timestep}"),
                 format!("particle id {id} is listed twice"),
@@ -224,7 +226,7 @@ impl WindowTransport {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dem::binning::periodic_section_mesh;
+    use crate::binning::periodic_section_mesh;
 
     fn p(id: u64, ty: u32, x: f64, y: f64) -> Particle {
         Particle {

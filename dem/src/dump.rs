@@ -38,7 +38,7 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 
-use crate::error::{Result, RomError};
+use crate::error::{DemError, Result};
 
 /// Longest line accepted (bytes).
 pub const MAX_LINE_BYTES: usize = 1 << 20;
@@ -161,14 +161,14 @@ pub(crate) struct Lines {
 impl Lines {
     /// Open `path`, decompressing gzip (detected by its magic bytes).
     pub(crate) fn open(path: &Path) -> Result<Lines> {
-        let f = File::open(path).map_err(|e| RomError::io(path, e))?;
+        let f = File::open(path).map_err(|e| DemError::io(path, e))?;
         Self::sniff(path, f)
     }
 
     /// Lines of `source`, decompressed when it starts with the gzip magic.
     pub(crate) fn sniff(path: &Path, source: impl Read + Send + 'static) -> Result<Lines> {
         let mut br = BufReader::with_capacity(1 << 16, source);
-        let magic = br.fill_buf().map_err(|e| RomError::io(path, e))?;
+        let magic = br.fill_buf().map_err(|e| DemError::io(path, e))?;
         let reader: Box<dyn BufRead + Send> = if magic.starts_with(&[0x1f, 0x8b]) {
             Box::new(BufReader::with_capacity(
                 1 << 16,
@@ -194,9 +194,9 @@ impl Lines {
     pub(crate) fn next_line(&mut self) -> Result<Option<&str>> {
         let got = read_line_bounded(&mut *self.reader, &mut self.buf).map_err(|e| {
             if e.kind() == std::io::ErrorKind::InvalidData {
-                RomError::format(&self.path, format!("line {}", self.line + 1), e.to_string())
+                DemError::format(&self.path, format!("line {}", self.line + 1), e.to_string())
             } else {
-                RomError::io(&self.path, e)
+                DemError::io(&self.path, e)
             }
         })?;
         if got.is_none() {
@@ -204,7 +204,7 @@ impl Lines {
         }
         self.line += 1;
         let s = std::str::from_utf8(&self.buf).map_err(|_| {
-            RomError::format(&self.path, format!("line {}", self.line), "not UTF-8 text")
+            DemError::format(&self.path, format!("line {}", self.line), "not UTF-8 text")
         })?;
         Ok(Some(s.trim_end()))
     }
@@ -218,8 +218,8 @@ impl Lines {
         &self.path
     }
 
-    pub(crate) fn err(&self, msg: impl Into<String>) -> RomError {
-        RomError::format(&self.path, format!("line {}", self.line), msg)
+    pub(crate) fn err(&self, msg: impl Into<String>) -> DemError {
+        DemError::format(&self.path, format!("line {}", self.line), msg)
     }
 }
 
@@ -263,7 +263,7 @@ impl DumpReader {
     fn expect_line(&mut self, what: &str) -> Result<String> {
         match self.lines.next_line()? {
             Some(l) => Ok(l.to_string()),
-            None => Err(RomError::format(
+            None => Err(DemError::format(
                 self.lines.path(),
                 format!("line {}", self.lines.line_no() + 1),
                 format!("file ends where {what} was expected"),
@@ -384,7 +384,7 @@ impl DumpReader {
             let l = match self.lines.next_line()? {
                 Some(l) => l,
                 None => {
-                    return Err(RomError::format(
+                    return Err(DemError::format(
                         self.lines.path(),
                         format!("line {}", self.lines.line_no() + 1),
                         format!("file ends after {i} of the {n} atoms of timestep {timestep}"),
@@ -392,7 +392,7 @@ impl DumpReader {
                 }
             };
             let p = parse_atom(l, &map).map_err(|m| {
-                RomError::format(
+                DemError::format(
                     self.lines.path(),
                     format!("line {}", self.lines.line_no()),
                     format!("atom {} of {n} (timestep {timestep}): {m}", i + 1),
@@ -495,10 +495,10 @@ pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
     let name = pattern
         .file_name()
         .and_then(|n| n.to_str())
-        .ok_or_else(|| RomError::format(pattern, "dump", "no usable file name"))?;
+        .ok_or_else(|| DemError::format(pattern, "dump", "no usable file name"))?;
     if let Some(dir) = pattern.parent().and_then(|d| d.to_str()) {
         if dir.contains('*') {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 pattern,
                 "dump",
                 "`*` is only allowed in the file name, not in folders",
@@ -509,16 +509,16 @@ pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
         return Ok(vec![pattern.to_path_buf()]);
     };
     if suffix.contains('*') {
-        return Err(RomError::format(pattern, "dump", "more than one `*`"));
+        return Err(DemError::format(pattern, "dump", "more than one `*`"));
     }
     let dir = match pattern.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let rd = std::fs::read_dir(&dir).map_err(|e| RomError::io(&dir, e))?;
+    let rd = std::fs::read_dir(&dir).map_err(|e| DemError::io(&dir, e))?;
     let mut found: Vec<(String, PathBuf)> = Vec::new();
     for entry in rd {
-        let entry = entry.map_err(|e| RomError::io(&dir, e))?;
+        let entry = entry.map_err(|e| DemError::io(&dir, e))?;
         let fname = entry.file_name();
         let Some(f) = fname.to_str() else { continue };
         if f.len() >= prefix.len() + suffix.len() && f.starts_with(prefix) && f.ends_with(suffix) {
@@ -529,7 +529,7 @@ pub fn dump_files(pattern: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     if found.is_empty() {
-        return Err(RomError::format(
+        return Err(DemError::format(
             pattern,
             "dump",
             "no file matches this pattern",

@@ -17,7 +17,7 @@
 //! rest (`rpm = 0`).
 //!
 //! ```
-//! use rom::dem::{liggghts::schedule_include, schedule::Schedule};
+//! use dem::{liggghts::schedule_include, schedule::Schedule};
 //! let s = Schedule::from_toml("t_end_s = 2.0\n[[step]]\nt_s = 0.0\nrpm = 60.0\n",
 //!                             std::path::Path::new("s.toml")).unwrap();
 //! let inc = schedule_include(&s, 1e-4).unwrap();
@@ -37,15 +37,15 @@
 
 use std::fmt::Write as _;
 
-use crate::dem::schedule::Schedule;
-use crate::error::{Result, RomError};
+use crate::error::{DemError, Result};
+use crate::schedule::Schedule;
 
 /// Time steps in `t` seconds at step `dt`; `t` must be a whole number of steps (to 1e-6).
 pub fn steps_of(t: f64, dt: f64) -> Result<u64> {
     let n = t / dt;
     let r = n.round();
     if !(n.is_finite() && r >= 0.0 && (n - r).abs() <= 1e-6 * r.max(1.0)) {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "schedule time",
             msg: format!("{t} s is not a whole number of {dt} s steps"),
         });
@@ -69,13 +69,13 @@ pub fn schedule_include(schedule: &Schedule, dt: f64) -> Result<String> {
 /// formula are absolute in steps, so they go on where the restart stopped).
 pub fn schedule_include_from(schedule: &Schedule, dt: f64, from_step: u64) -> Result<String> {
     if !(dt.is_finite() && dt > 0.0) {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "dt",
             msg: format!("must be finite and > 0, got {dt}"),
         });
     }
     let Some(first) = schedule.steps.first() else {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "schedule",
             msg: "a schedule needs at least one step".into(),
         });
@@ -95,7 +95,7 @@ pub fn schedule_include_from(schedule: &Schedule, dt: f64, from_step: u64) -> Re
         .collect();
     for (k, &(s0, s1)) in spans.iter().enumerate() {
         if s1 <= s0 {
-            return Err(RomError::InvalidParameter {
+            return Err(DemError::InvalidParameter {
                 name: "schedule",
                 msg: format!("step {k} is shorter than one time step of {dt} s"),
             });
@@ -111,7 +111,7 @@ pub fn schedule_include_from(schedule: &Schedule, dt: f64, from_step: u64) -> Re
         num(dt),
     );
     if from_step >= end_step {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "from step",
             msg: format!("step {from_step} is at or after the schedule's end (step {end_step})"),
         });
@@ -162,7 +162,7 @@ pub fn schedule_include_from(schedule: &Schedule, dt: f64, from_step: u64) -> Re
 #[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
-    use crate::dem::schedule::RandomScheduleParams;
+    use crate::schedule::RandomScheduleParams;
     use std::path::Path;
 
     #[test]

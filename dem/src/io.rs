@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::error::{Result, RomError};
+use crate::error::{DemError, Result};
 
 /// Write `path` atomically: the content goes to `path` + `.tmp-<pid>`, is synced, and is
 /// renamed over `path` only when `fill` succeeded. A failure removes the temporary file and
@@ -24,7 +24,7 @@ pub fn write_atomic(
     })();
     result.map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        RomError::io(path, e)
+        DemError::io(path, e)
     })
 }
 

@@ -3,18 +3,18 @@
 //! the fitting thread, after clearing the upper SIMD state and on a fresh thread, a breakdown
 //! of one prediction with replicas of the private kernels, and the PBM meshes of the benches
 //! (compartments, faces, Poisson terms) with one sparse product in CSR and in a fixed-width
-//! 6-neighbour layout. Run: `cargo run --release -p pbm --example limits_probe`.
+//! 6-neighbour layout. Run: `cargo run --release --example limits_probe`.
 
+use field::{Query, VelocityField};
 use pbm::flux::Generator;
 use pbm::integrate::{equal_shares, Source, Stepper};
 use pbm::mesh::Compartments;
 use pbm::prelude::*;
-use rom::field::{Query, VelocityField};
 
 fn main() {
     // ---- ROM bench case ----
-    let spec = rom::synthetic::bench_spec();
-    let ds = rom::synthetic::dataset(&spec);
+    let spec = dem::synthetic::bench_spec();
+    let ds = dem::synthetic::dataset(&spec);
     let rom = rom::model::RomParams::default().fit(&ds, None).unwrap();
     println!(
         "ROM: n_cells {} active {} n_train {}",
@@ -359,8 +359,8 @@ fn main() {
             gen.max_exit_rate(), gen.max_exit_rate()*0.1, st.matvecs, row_len.iter().max().unwrap());
     }
     // ---- PBM scenario with ROM ----
-    let spec = rom::synthetic::bench_spec();
-    let mut ds = rom::synthetic::dataset(&spec);
+    let spec = dem::synthetic::bench_spec();
+    let mut ds = dem::synthetic::dataset(&spec);
     ds.mesh.lo = [0.0, -0.05, -0.05];
     ds.mesh.hi = [0.33, 0.05, 0.05];
     ds.mesh.periodic_x = false;

@@ -1,8 +1,8 @@
-//! The small interface the PBM consumes: a velocity field on a mesh for given operating
-//! inputs, written into a caller-owned buffer.
+//! The small interface the PBM consumes: a velocity field (and optionally the transport
+//! fields) on a mesh for given operating inputs, written into caller-owned buffers.
 
-use crate::dataset::Mesh;
-use crate::error::Result;
+use crate::error::{FieldError, Result};
+use crate::mesh::Mesh;
 
 /// Operating inputs of a query.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,7 +45,7 @@ pub trait VelocityField {
     /// Write the field for `q` into `out` (length `3 · n_cells`).
     fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> Result<FieldStatus>;
 
-    /// Whether the source predicts the transport fields `N` and `J` ([`crate::transport`]).
+    /// Whether the source predicts the transport fields `N` and `J` (the ROM's transport model).
     fn has_transport(&self) -> bool {
         false
     }
@@ -65,9 +65,6 @@ pub trait VelocityField {
     /// particles·m/s, component-major) for `q`. The default: no transport fields.
     fn transport_into(&mut self, q: Query, n: &mut [f64], j: &mut [f64]) -> Result<FieldStatus> {
         let _ = (q, n, j);
-        Err(crate::error::RomError::InvalidParameter {
-            name: "transport",
-            msg: "this field source has no transport fields".into(),
-        })
+        Err(FieldError::NoTransport)
     }
 }

@@ -28,7 +28,7 @@
 use std::path::Path;
 
 use super::{CellStats, Dataset};
-use crate::error::{Result, RomError};
+use crate::error::{DemError, Result};
 
 /// Frame averaging of a dataset's samples (absent for version-1 data: one frame per
 /// sample, exact integer counts).
@@ -75,7 +75,7 @@ impl Averaging {
     )]
     pub(crate) fn check(&self, n_samples: usize, cells: &[CellStats], path: &Path) -> Result<()> {
         if self.frames_per_sample.len() != n_samples {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 "frames_per_sample",
                 format!(
@@ -85,14 +85,14 @@ impl Averaging {
             ));
         }
         if let Some(s) = self.frames_per_sample.iter().position(|&f| f == 0) {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 format!("frames_per_sample[{s}]"),
                 "a sample averages at least one frame",
             ));
         }
         if self.mean_count.len() != cells.len() {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 "mean_count",
                 format!(
@@ -105,14 +105,14 @@ impl Averaging {
         for (k, (m, c)) in self.mean_count.iter().zip(cells).enumerate() {
             for (mm, cc) in m.iter().zip(&c.count) {
                 if !(mm.is_finite() && *mm >= 0.0) {
-                    return Err(RomError::format(
+                    return Err(DemError::format(
                         path,
                         format!("mean_count[{k}]"),
                         format!("{mm}: must be finite and >= 0"),
                     ));
                 }
                 if (f64::from(*mm) - f64::from(*cc)).abs() > 0.5 {
-                    return Err(RomError::format(
+                    return Err(DemError::format(
                         path,
                         format!("mean_count[{k}]"),
                         format!("mean {mm} does not round to the stored count {cc}"),

@@ -22,8 +22,8 @@
 use std::io::{Read, Write};
 use std::path::Path;
 
-use super::{Dataset, Mesh};
-use crate::error::{Result, RomError};
+use super::Dataset;
+use crate::error::{DemError, Result};
 
 /// Particles moving from cell `from` to cell `to` (`from ≠ to`) in a sample window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -82,7 +82,7 @@ impl SampleTransport {
     )]
     pub(crate) fn check(&self, n_cells: usize, s: usize, path: &Path) -> Result<()> {
         let f = |field: &str| format!("transport[{s}].{field}");
-        let bad = |field: &str, msg: String| Err(RomError::format(path, f(field), msg));
+        let bad = |field: &str, msg: String| Err(DemError::format(path, f(field), msg));
         if !(self.duration_s.is_finite() && self.duration_s >= 0.0) {
             return bad(
                 "duration_s",
@@ -191,7 +191,7 @@ pub(super) fn read_section(
     n_cells: usize,
     path: &Path,
 ) -> Result<Vec<SampleTransport>> {
-    let fmt = |s: usize, msg: String| RomError::format(path, format!("transport[{s}]"), msg);
+    let fmt = |s: usize, msg: String| DemError::format(path, format!("transport[{s}]"), msg);
     let limit = super::MAX_CELL_RECORDS;
     if (n_samples as u64).saturating_mul(n_cells as u64) > limit {
         return Err(fmt(0, format!("more than {limit} cell records")));
@@ -266,20 +266,6 @@ impl TransportSummary {
     }
 }
 
-impl Mesh {
-    /// Whether cells `p` and `q` share a face; with periodic x the first and last slices
-    /// do. A cell is not its own neighbour.
-    pub fn face_neighbours(&self, p: usize, q: usize) -> bool {
-        let (a, b) = (self.coords(p), self.coords(q));
-        let d = |x: usize, y: usize| x.abs_diff(y);
-        let mut dx = d(a.0, b.0);
-        if self.periodic_x && self.nx > 1 {
-            dx = dx.min(self.nx - dx);
-        }
-        dx + d(a.1, b.1) + d(a.2, b.2) == 1
-    }
-}
-
 impl Dataset {
     /// Face transport velocity `k_pq · Δ` (m/s) of move `m` of sample `s`: its rate times
     /// the cell spacing along the axis the two cells are adjacent on. `None` without
@@ -326,7 +312,7 @@ mod tests {
 
     #[test]
     fn face_neighbours_wrap_periodic_x() {
-        let mut m = crate::dem::binning::periodic_section_mesh([4, 3, 3]);
+        let mut m = crate::binning::periodic_section_mesh([4, 3, 3]);
         let c = |i: usize, j: usize, k: usize| (i * 3 + j) * 3 + k;
         assert!(m.face_neighbours(c(0, 1, 1), c(1, 1, 1)));
         assert!(m.face_neighbours(c(0, 1, 1), c(3, 1, 1)));
@@ -346,7 +332,7 @@ mod tests {
             levels: vec![50.0],
             ..Default::default()
         });
-        ds.mesh = crate::dem::binning::periodic_section_mesh([4, 1, 1]);
+        ds.mesh = crate::binning::periodic_section_mesh([4, 1, 1]);
         let mv = |from, to| Move { from, to, count: 2 };
         let mut t = SampleTransport {
             intervals: 2,

@@ -27,8 +27,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::ScheduleStep;
-use crate::error::{Result, RomError};
+use field::{Query, RpmPoint, RpmSchedule};
+
+use crate::error::{DemError, Result};
 
 /// A validated rpm schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -38,7 +39,7 @@ pub struct Schedule {
     pub t_end_s: f64,
     /// Steps in time order.
     #[serde(rename = "step")]
-    pub steps: Vec<ScheduleStep>,
+    pub steps: Vec<RpmPoint>,
 }
 
 impl Schedule {
@@ -49,7 +50,7 @@ impl Schedule {
                 .span()
                 .map(|r| 1 + text.bytes().take(r.start).filter(|&b| b == b'\n').count());
             let field = line.map_or_else(|| "schedule".to_string(), |l| format!("line {l}"));
-            RomError::format(path, field, e.message().replace('\n', " "))
+            DemError::format(path, field, e.message().replace('\n', " "))
         })?;
         s.validate(path)?;
         Ok(s)
@@ -57,30 +58,30 @@ impl Schedule {
 
     /// Read and validate a schedule file.
     pub fn read(path: &Path) -> Result<Schedule> {
-        let text = std::fs::read_to_string(path).map_err(|e| RomError::io(path, e))?;
+        let text = std::fs::read_to_string(path).map_err(|e| DemError::io(path, e))?;
         Self::from_toml(&text, path)
     }
 
     /// Check ordering and values.
     pub fn validate(&self, path: &Path) -> Result<()> {
         let Some(last) = self.steps.last() else {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 "step",
                 "a schedule needs at least one step",
             ));
         };
-        let mut prev: Option<&ScheduleStep> = None;
+        let mut prev: Option<&RpmPoint> = None;
         for (k, s) in self.steps.iter().enumerate() {
             if !(s.t_s.is_finite() && s.rpm.is_finite() && s.rpm >= 0.0) {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     format!("step[{k}]"),
                     "t_s and rpm must be finite, rpm >= 0",
                 ));
             }
             if let Some(p) = prev.filter(|p| s.t_s <= p.t_s) {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     format!("step[{k}].t_s"),
                     format!("{} is not after {}", s.t_s, p.t_s),
@@ -88,8 +89,15 @@ impl Schedule {
             }
             prev = Some(s);
         }
+        if last.ramp {
+            return Err(DemError::format(
+                path,
+                format!("step[{}].ramp", self.steps.len() - 1),
+                "the last step cannot ramp: there is no next step",
+            ));
+        }
         if !(self.t_end_s.is_finite() && self.t_end_s > last.t_s) {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 "t_end_s",
                 "must be after the last step",
@@ -118,22 +126,19 @@ impl Schedule {
         }
     }
 
-    /// `(previous rpm, time since the last change)` at `t`: the change is the start of the
-    /// step in force; the previous rpm is the rpm just before it (the first step's own rpm
-    /// for the first step). `(0, 0)` for a schedule without steps (which
-    /// [`Schedule::validate`] refuses).
-    pub fn history_at(&self, t: f64) -> (f64, f64) {
-        let k = self.step_index(t);
-        let Some(s) = self.steps.get(k) else {
-            return (0.0, 0.0);
-        };
-        let prev = match k.checked_sub(1).and_then(|j| self.steps.get(j)) {
-            // The rpm at the end of step k - 1: the rpm a ramp reaches, else its own.
-            Some(p) if p.ramp => s.rpm,
-            Some(p) => p.rpm,
-            None => s.rpm,
-        };
-        (prev, (t - s.t_s).max(0.0))
+    /// The schedule as the [`RpmSchedule`] whose history rule gives every sample's inputs.
+    pub fn rpm_schedule(&self) -> Result<RpmSchedule> {
+        Ok(RpmSchedule::new(self.steps.clone())?)
+    }
+
+    /// The field inputs at `t` by the one history rule ([`RpmSchedule::query_at`]): a ramp is
+    /// one change, counted from its start; a hold after a ramp counts from the ramp's end
+    /// with the rpm before the ramp as the previous rpm; consecutive steps at the same rpm
+    /// are one hold. `None` for a schedule [`Schedule::validate`] refuses.
+    pub fn query_at(&self, t: f64) -> Option<Query> {
+        RpmSchedule::new(self.steps.clone())
+            .ok()
+            .map(|s| s.query_at(t).0)
     }
 }
 
@@ -163,7 +168,7 @@ impl RandomScheduleParams {
     /// Draw the schedule. Levels are rounded to 0.01 rpm.
     pub fn generate(&self) -> Result<Schedule> {
         use rand::{Rng, SeedableRng};
-        let bad = |name: &'static str, msg: String| RomError::InvalidParameter { name, msg };
+        let bad = |name: &'static str, msg: String| DemError::InvalidParameter { name, msg };
         if self.levels == 0 {
             return Err(bad("levels", "need at least one level".into()));
         }
@@ -199,7 +204,7 @@ impl RandomScheduleParams {
                     format!("need rpm >= 0 and duration > 0, got ({rpm}, {dur})"),
                 ));
             }
-            steps.push(ScheduleStep {
+            steps.push(RpmPoint {
                 t_s: t,
                 rpm,
                 ramp: false,
@@ -209,7 +214,7 @@ impl RandomScheduleParams {
         for _ in 0..self.levels {
             let u: f64 = rng.gen();
             let rpm = ((self.min_rpm + u * (self.max_rpm - self.min_rpm)) * 100.0).round() / 100.0;
-            steps.push(ScheduleStep {
+            steps.push(RpmPoint {
                 t_s: t,
                 rpm,
                 ramp: false,
@@ -225,7 +230,7 @@ impl RandomScheduleParams {
 impl Schedule {
     /// The schedule as TOML text (the format [`Schedule::from_toml`] reads).
     pub fn to_toml(&self) -> Result<String> {
-        toml::to_string(self).map_err(|e| RomError::InvalidParameter {
+        toml::to_string(self).map_err(|e| DemError::InvalidParameter {
             name: "schedule",
             msg: e.to_string(),
         })
@@ -253,16 +258,16 @@ mod tests {
     }
 
     #[test]
-    fn ramps_interpolate_and_history_counts_from_the_step_start() {
+    fn ramps_interpolate_and_history_follows_the_one_rule() {
         let s = Schedule {
             t_end_s: 10.0,
             steps: vec![
-                ScheduleStep {
+                RpmPoint {
                     t_s: 0.0,
                     rpm: 40.0,
                     ramp: true,
                 },
-                ScheduleStep {
+                RpmPoint {
                     t_s: 4.0,
                     rpm: 240.0,
                     ramp: false,
@@ -271,8 +276,14 @@ mod tests {
         };
         assert!((s.rpm_at(1.0) - 90.0).abs() < 1e-12);
         assert!((s.rpm_at(5.0) - 240.0).abs() < 1e-12);
-        let (prev, t) = s.history_at(6.5);
-        assert!((prev - 240.0).abs() < 1e-12 && (t - 2.5).abs() < 1e-12);
+        // A hold after a ramp: the rpm before the ramp is the previous rpm, the time counts
+        // from the ramp's end.
+        let q = s.query_at(6.5).unwrap();
+        assert!((q.prev_rpm - 40.0).abs() < 1e-12 && (q.t_since_change_s - 2.5).abs() < 1e-12);
+        // Inside the ramp: one change, counted from its start.
+        let q = s.query_at(3.0).unwrap();
+        assert!((q.prev_rpm - 40.0).abs() < 1e-12 && (q.t_since_change_s - 3.0).abs() < 1e-12);
+        assert!((q.rpm - 190.0).abs() < 1e-12);
     }
 
     #[test]
@@ -283,7 +294,6 @@ mod tests {
         };
         assert!(s.validate(Path::new("s")).is_err());
         assert!(s.rpm_at(0.5).abs() < 1e-12);
-        let (prev, t) = s.history_at(0.5);
-        assert!(prev.abs() < 1e-12 && t.abs() < 1e-12);
+        assert!(s.query_at(0.5).is_none());
     }
 }

@@ -76,8 +76,8 @@ pub fn average_frames(frames: &[Vec<CellStats>]) -> (Vec<CellStats>, Vec<[f32; 2
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dem::binning::{bin_frame, periodic_section_mesh};
-    use crate::dem::dump::Particle;
+    use crate::binning::{bin_frame, periodic_section_mesh};
+    use crate::dump::Particle;
 
     #[test]
     fn windows_of_a_tenth_of_a_second() {

@@ -5,9 +5,10 @@
 //! with a first-order transient after each change, `u(rpm, t) = u∞(rpm) + (u∞(prev) −
 //! u∞(rpm)) e^{−t/τ}`, times fixed spatial patterns, plus seeded Gaussian-like noise.
 
+use field::{Mesh, RpmPoint};
 use rand::{Rng, SeedableRng};
 
-use crate::dataset::{Campaign, CellStats, Dataset, Mesh, Provenance, SampleMeta, ScheduleStep};
+use crate::dataset::{Campaign, CellStats, Dataset, Provenance, SampleMeta};
 
 /// Settings of a synthetic dataset.
 #[derive(Debug, Clone)]
@@ -80,7 +81,7 @@ pub fn dataset(spec: &SyntheticSpec) -> Dataset {
     let mut prev = spec.levels.first().copied().unwrap_or(100.0);
     for (li, &rpm) in spec.levels.iter().enumerate() {
         let p = if li == 0 { rpm } else { prev };
-        steps.push(ScheduleStep {
+        steps.push(RpmPoint {
             t_s: t,
             rpm,
             ramp: false,

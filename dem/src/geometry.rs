@@ -17,7 +17,7 @@
 //! material along `n`, i.e. toward −x for α > 0 and toward +x for α < 0.
 //!
 //! ```
-//! use rom::dem::geometry::{CylinderParams, cylinder};
+//! use dem::geometry::{CylinderParams, cylinder};
 //! let c = CylinderParams { x0_m: 0.0, x1_m: 0.04, radius_m: 0.01, segments: 24, caps: false,
 //!                          inward_normals: false };
 //! let mesh = cylinder("shaft", &c).unwrap();
@@ -35,7 +35,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, RomError};
+use crate::error::{DemError, Result};
 
 /// One triangle with its outward unit normal.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,7 +96,7 @@ impl TriMesh {
         let n = cross(sub(b, a), sub(c, a));
         let len = norm(n);
         if !(len.is_finite() && len > 2e-18) {
-            return Err(RomError::InvalidParameter {
+            return Err(DemError::InvalidParameter {
                 name: "geometry",
                 msg: format!(
                     "{}: degenerate or non-finite triangle {a:?} {b:?} {c:?}",
@@ -163,7 +163,7 @@ impl TriMesh {
 
     /// Write the mesh as an ASCII STL file.
     pub fn write_stl(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_ascii_stl()).map_err(|e| RomError::io(path, e))
+        std::fs::write(path, self.to_ascii_stl()).map_err(|e| DemError::io(path, e))
     }
 }
 
@@ -171,7 +171,7 @@ fn positive(name: &'static str, v: f64) -> Result<()> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(RomError::InvalidParameter {
+        Err(DemError::InvalidParameter {
             name,
             msg: format!("must be finite and > 0, got {v}"),
         })
@@ -182,7 +182,7 @@ fn finite(name: &'static str, v: f64) -> Result<()> {
     if v.is_finite() {
         Ok(())
     } else {
-        Err(RomError::InvalidParameter {
+        Err(DemError::InvalidParameter {
             name,
             msg: format!("must be finite, got {v}"),
         })
@@ -214,7 +214,7 @@ pub fn cylinder(name: &str, p: &CylinderParams) -> Result<TriMesh> {
     positive("radius_m", p.radius_m)?;
     positive("x1_m - x0_m", p.x1_m - p.x0_m)?;
     if p.segments < 3 {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "segments",
             msg: format!("need at least 3, got {}", p.segments),
         });
@@ -304,7 +304,7 @@ pub fn blades(name: &str, p: &BladeParams) -> Result<TriMesh> {
         p.tip_radius_m - p.root_radius_m,
     )?;
     if p.blades_per_row == 0 || p.rows.is_empty() {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "blades",
             msg: "need at least one row and one blade per row".into(),
         });
@@ -315,7 +315,7 @@ pub fn blades(name: &str, p: &BladeParams) -> Result<TriMesh> {
         finite("phase_deg", row.phase_deg)?;
         finite("pitch_deg", row.pitch_deg)?;
         if row.pitch_deg.abs() >= 90.0 {
-            return Err(RomError::InvalidParameter {
+            return Err(DemError::InvalidParameter {
                 name: "pitch_deg",
                 msg: format!("must lie in (-90, 90), got {}", row.pitch_deg),
             });
@@ -390,7 +390,7 @@ pub fn weir(name: &str, p: &WeirParams) -> Result<TriMesh> {
     positive("drum_radius_m", p.drum_radius_m)?;
     positive("height_m", p.height_m)?;
     if p.strips == 0 {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "strips",
             msg: "need at least one strip".into(),
         });
@@ -416,7 +416,7 @@ pub fn weir(name: &str, p: &WeirParams) -> Result<TriMesh> {
         )?;
     }
     if m.facets.is_empty() {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "weir",
             msg: "no strip has a positive width".into(),
         });
@@ -451,7 +451,7 @@ pub fn rectangle(name: &str, p: &RectParams) -> Result<TriMesh> {
     let pt = |a: f64, b: f64| match p.normal_axis {
         0 => Ok([p.at_m, a, b]),
         2 => Ok([a, b, p.at_m]),
-        k => Err(RomError::InvalidParameter {
+        k => Err(DemError::InvalidParameter {
             name: "normal_axis",
             msg: format!("0 (x) or 2 (z), got {k}"),
         }),
@@ -622,7 +622,7 @@ impl BlenderGeometry {
             "periodic-case1" => Ok(Self::periodic_case1()),
             "periodic-case2" => Ok(Self::periodic_case2()),
             "full-blender" => Ok(Self::full_blender()),
-            _ => Err(RomError::InvalidParameter {
+            _ => Err(DemError::InvalidParameter {
                 name: "preset",
                 msg: format!(
                     "unknown preset {name:?} (periodic-case1, periodic-case2, full-blender)"
@@ -650,7 +650,7 @@ impl BlenderGeometry {
 
     /// Write every STL file and `geometry.json` (these parameters) into `dir`, creating it.
     pub fn write_all(&self, dir: &Path) -> Result<Vec<PathBuf>> {
-        std::fs::create_dir_all(dir).map_err(|e| RomError::io(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|e| DemError::io(dir, e))?;
         let mut written = Vec::new();
         for (file, mesh) in self.meshes()? {
             let path = dir.join(file);
@@ -658,11 +658,11 @@ impl BlenderGeometry {
             written.push(path);
         }
         let path = dir.join("geometry.json");
-        let json = serde_json::to_string_pretty(self).map_err(|e| RomError::InvalidParameter {
+        let json = serde_json::to_string_pretty(self).map_err(|e| DemError::InvalidParameter {
             name: "geometry",
             msg: e.to_string(),
         })?;
-        std::fs::write(&path, json + "\n").map_err(|e| RomError::io(&path, e))?;
+        std::fs::write(&path, json + "\n").map_err(|e| DemError::io(&path, e))?;
         written.push(path);
         Ok(written)
     }

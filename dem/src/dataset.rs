@@ -60,7 +60,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, RomError};
+use field::{rsd, Mesh, RpmPoint};
+
+use crate::error::{DemError, Result};
 
 mod averaging;
 mod transport;
@@ -76,144 +78,11 @@ pub const FORMAT_VERSION: u32 = 2;
 pub const MIN_FORMAT_VERSION: u32 = 1;
 /// Largest JSON header accepted (bytes); a bigger claim is refused before allocating.
 pub const MAX_HEADER_BYTES: u64 = 256 << 20;
-/// Most cell records (samples × cells) accepted: 2^28, 8 GiB in memory. The stored
-/// full-blender dataset holds 1.1e6. Records are read one at a time, so memory grows only
+/// Most cell records (samples × cells) accepted: 2^28, 8 GiB in memory. Records are read one at a time, so memory grows only
 /// with the records a file really holds, and a decompression bomb stops at this bound.
 pub const MAX_CELL_RECORDS: u64 = 1 << 28;
-/// Default Eq. 8 threshold: cells with more than this many particles enter the RSD.
-pub const DEFAULT_RSD_MIN_PARTICLES: u32 = 30;
 /// Default state-space mask: cells with fewer than this many particles are masked.
 pub const DEFAULT_MASK_MIN_PARTICLES: u32 = 10;
-
-/// A regular box mesh cut from the blender geometry; x is the blender axis.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Mesh {
-    /// Geometry the mesh was cut from (`periodic-section`, `full-blender`, ...).
-    pub geometry: String,
-    /// Axial slices.
-    pub nx: usize,
-    /// Cells along y.
-    pub ny: usize,
-    /// Cells along z (vertical).
-    pub nz: usize,
-    /// Lower corner of the box (m).
-    pub lo: [f64; 3],
-    /// Upper corner of the box (m).
-    pub hi: [f64; 3],
-    /// Whether x is periodic (positions are wrapped modulo the length when binned).
-    pub periodic_x: bool,
-}
-
-impl Mesh {
-    /// Number of cells, `nx · ny · nz`.
-    pub fn n_cells(&self) -> usize {
-        self.nx * self.ny * self.nz
-    }
-
-    /// Flat cell index `ix·ny·nz + iy·nz + iz`.
-    pub fn index(&self, ix: usize, iy: usize, iz: usize) -> usize {
-        (ix * self.ny + iy) * self.nz + iz
-    }
-
-    /// `(ix, iy, iz)` of a flat cell index.
-    pub fn coords(&self, c: usize) -> (usize, usize, usize) {
-        (
-            c / (self.ny * self.nz),
-            (c / self.nz) % self.ny,
-            c % self.nz,
-        )
-    }
-
-    /// Cell edge lengths `(dx, dy, dz)` in m.
-    pub fn spacing(&self) -> [f64; 3] {
-        [
-            (self.hi[0] - self.lo[0]) / self.nx as f64,
-            (self.hi[1] - self.lo[1]) / self.ny as f64,
-            (self.hi[2] - self.lo[2]) / self.nz as f64,
-        ]
-    }
-
-    /// The cell holding point `p` (m), or `None` outside the box. Periodic x is wrapped.
-    pub fn locate(&self, p: [f64; 3]) -> Option<usize> {
-        let d = self.spacing();
-        let mut idx = [0usize; 3];
-        let n = [self.nx, self.ny, self.nz];
-        for k in 0..3 {
-            let mut q = p[k] - self.lo[k];
-            if k == 0 && self.periodic_x {
-                let len = self.hi[0] - self.lo[0];
-                q = q.rem_euclid(len);
-            }
-            if !q.is_finite() || q < 0.0 {
-                return None;
-            }
-            let i = (q / d[k]).floor() as usize;
-            // A point exactly on the upper face belongs to the last cell.
-            idx[k] = if i == n[k] && q <= d[k] * n[k] as f64 {
-                n[k] - 1
-            } else {
-                i
-            };
-            if idx[k] >= n[k] {
-                return None;
-            }
-        }
-        Some(self.index(idx[0], idx[1], idx[2]))
-    }
-
-    /// Check the dimensions (at least one cell each, at most 2^24 cells, so that
-    /// [`Mesh::n_cells`] cannot overflow) and the box; `path` names the source in errors.
-    #[cfg_attr(
-        not(test),
-        deny(
-            clippy::unwrap_used,
-            clippy::expect_used,
-            clippy::indexing_slicing,
-            clippy::panic
-        )
-    )]
-    pub(crate) fn check(&self, path: &Path) -> Result<()> {
-        if self.nx == 0 || self.ny == 0 || self.nz == 0 {
-            return Err(RomError::format(
-                path,
-                "mesh",
-                "every dimension needs at least one cell",
-            ));
-        }
-        let n_cells = self
-            .nx
-            .checked_mul(self.ny)
-            .and_then(|n| n.checked_mul(self.nz));
-        if n_cells.is_none_or(|n| n > 1 << 24) {
-            return Err(RomError::format(path, "mesh", "more than 2^24 cells"));
-        }
-        for (k, (lo, hi)) in self.lo.iter().zip(&self.hi).enumerate() {
-            if !(lo.is_finite() && hi.is_finite() && hi > lo) {
-                return Err(RomError::format(
-                    path,
-                    "mesh.lo/hi",
-                    format!("axis {k}: need finite lo < hi"),
-                ));
-            }
-        }
-        Ok(())
-    }
-}
-
-/// One step of an rpm schedule: from `t_s` on, the blades turn at `rpm` (or ramp linearly to
-/// the next step's rpm when `ramp` is set).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScheduleStep {
-    /// Start time (s).
-    pub t_s: f64,
-    /// Blade speed (rpm).
-    pub rpm: f64,
-    /// Ramp linearly to the next step instead of holding.
-    #[serde(default)]
-    pub ramp: bool,
-}
 
 /// Where a campaign's data came from.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -230,7 +99,7 @@ pub struct Provenance {
     /// Geometry and material parameters (SI units, names as in the deck).
     pub parameters: BTreeMap<String, f64>,
     /// The rpm schedule the deck ran.
-    pub schedule: Vec<ScheduleStep>,
+    pub schedule: Vec<RpmPoint>,
     /// Seed of the schedule and the particle insertion.
     pub seed: Option<u64>,
     /// DEM time step (s).
@@ -326,14 +195,14 @@ pub struct ExitRecord {
     pub campaign: u32,
 }
 
-/// A run of constant rpm inside one campaign: samples `start..end`.
+/// A run of samples sharing one rpm change inside one campaign: samples `start..end`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Segment {
     /// First sample.
     pub start: usize,
     /// One past the last sample.
     pub end: usize,
-    /// Blade speed (rpm).
+    /// Blade speed at the first sample (rpm; a ramp segment varies from it).
     pub rpm: f64,
     /// Blade speed before (rpm).
     pub prev_rpm: f64,
@@ -434,25 +303,33 @@ impl Dataset {
         &self.cells[s * n..(s + 1) * n]
     }
 
-    /// Runs of constant rpm, never crossing a campaign boundary.
+    /// Runs of samples that share one rpm change (the change time `t_s − t_since_change_s`
+    /// and the previous rpm, by [`field::RpmSchedule::query_at`]), never crossing a campaign
+    /// boundary: a hold is one segment, and so is a ramp (its rpm varies inside it).
     pub fn segments(&self) -> Vec<Segment> {
         let mut out: Vec<Segment> = Vec::new();
+        let mut change_t = f64::NAN;
         for (i, s) in self.samples.iter().enumerate() {
+            let t0 = s.t_s - s.t_since_change_s;
             let same = out.last().is_some_and(|g| {
                 g.end == i
                     && g.campaign == s.campaign
-                    && g.rpm.to_bits() == s.rpm.to_bits()
+                    && g.prev_rpm.to_bits() == s.prev_rpm.to_bits()
                     && s.t_since_change_s > 0.0
+                    && (t0 - change_t).abs() <= 1e-6 * self.sample_interval_s.max(1e-300)
             });
             match out.last_mut() {
                 Some(g) if same => g.end = i + 1,
-                _ => out.push(Segment {
-                    start: i,
-                    end: i + 1,
-                    rpm: s.rpm,
-                    prev_rpm: s.prev_rpm,
-                    campaign: s.campaign,
-                }),
+                _ => {
+                    change_t = t0;
+                    out.push(Segment {
+                        start: i,
+                        end: i + 1,
+                        rpm: s.rpm,
+                        prev_rpm: s.prev_rpm,
+                        campaign: s.campaign,
+                    })
+                }
             }
         }
         out
@@ -532,7 +409,7 @@ impl Dataset {
     /// in errors. This lets a new campaign join a stored dataset whose raw dumps are gone.
     pub fn merge(name: &str, parts: &[(Dataset, PathBuf)]) -> Result<Dataset> {
         let Some((first, _)) = parts.first() else {
-            return Err(RomError::InvalidParameter {
+            return Err(DemError::InvalidParameter {
                 name: "merge",
                 msg: "needs at least one dataset".into(),
             });
@@ -562,7 +439,7 @@ impl Dataset {
             .then(Vec::new);
         for (d, path) in parts {
             let differs = |field: &str, a: String, b: String| {
-                RomError::format(
+                DemError::format(
                     path,
                     field,
                     format!("{a} differs from the first dataset's {b}"),
@@ -595,10 +472,10 @@ impl Dataset {
                 ));
             }
             let shift = u32::try_from(out.campaigns.len())
-                .map_err(|_| RomError::format(path, "campaigns", "too many campaigns"))?;
+                .map_err(|_| DemError::format(path, "campaigns", "too many campaigns"))?;
             for c in &d.campaigns {
                 if out.campaigns.iter().any(|o| o.name == c.name) {
-                    return Err(RomError::format(
+                    return Err(DemError::format(
                         path,
                         "campaigns",
                         format!("campaign {:?} is already in an earlier dataset", c.name),
@@ -644,10 +521,12 @@ impl Dataset {
         )
     )]
     pub fn validate(&self, path: &Path) -> Result<()> {
-        self.mesh.check(path)?;
+        self.mesh
+            .check()
+            .map_err(|e| DemError::format(path, "mesh", e.to_string()))?;
         let n = self.n_cells();
         if self.samples.len().checked_mul(n) != Some(self.cells.len()) {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 "cells",
                 format!(
@@ -658,14 +537,14 @@ impl Dataset {
             ));
         }
         if !(self.sample_interval_s.is_finite() && self.sample_interval_s > 0.0) {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 "sample_interval_s",
                 "must be finite and > 0",
             ));
         }
         if n_exits_total(&self.campaigns) != Some(self.exits.len() as u64) {
-            return Err(RomError::format(
+            return Err(DemError::format(
                 path,
                 "exits",
                 "count differs from campaigns' n_exits",
@@ -675,7 +554,7 @@ impl Dataset {
         for (i, s) in self.samples.iter().enumerate() {
             let f = |field: &str| format!("samples[{i}].{field}");
             if s.campaign as usize >= self.campaigns.len() {
-                return Err(RomError::format(path, f("campaign"), "no such campaign"));
+                return Err(DemError::format(path, f("campaign"), "no such campaign"));
             }
             for (name, v) in [
                 ("t_s", s.t_s),
@@ -684,7 +563,7 @@ impl Dataset {
                 ("t_since_change_s", s.t_since_change_s),
             ] {
                 if !v.is_finite() {
-                    return Err(RomError::format(
+                    return Err(DemError::format(
                         path,
                         f(name),
                         format!("non-finite value {v}"),
@@ -692,7 +571,7 @@ impl Dataset {
                 }
             }
             if s.rpm < 0.0 || s.prev_rpm < 0.0 || s.t_since_change_s < 0.0 {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     f("rpm"),
                     "rpm and time since change must be >= 0",
@@ -700,14 +579,14 @@ impl Dataset {
             }
             if let Some(p) = prev {
                 if p.campaign == s.campaign && s.t_s <= p.t_s {
-                    return Err(RomError::format(
+                    return Err(DemError::format(
                         path,
                         f("t_s"),
                         format!("time {} not after {}", s.t_s, p.t_s),
                     ));
                 }
                 if p.campaign > s.campaign {
-                    return Err(RomError::format(
+                    return Err(DemError::format(
                         path,
                         f("campaign"),
                         "campaigns out of order",
@@ -722,14 +601,14 @@ impl Dataset {
                 .chain(c.var_u.iter())
                 .any(|v| !v.is_finite())
             {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     format!("cells[sample {}, cell {}]", k / n.max(1), k % n.max(1)),
                     "non-finite velocity statistic",
                 ));
             }
             if c.var_u.iter().any(|v| *v < 0.0) {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     format!("cells[{k}]"),
                     "negative variance",
@@ -737,7 +616,7 @@ impl Dataset {
             }
             // `CellStats::total` adds the two counts in u32.
             if c.count[0].checked_add(c.count[1]).is_none() {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     format!("cells[{k}]"),
                     "particle count overflows u32",
@@ -749,7 +628,7 @@ impl Dataset {
                 || e.exit_s < e.entry_s
                 || e.campaign as usize >= self.campaigns.len()
             {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     format!("exits[{k}]"),
                     "bad exit record",
@@ -761,7 +640,7 @@ impl Dataset {
         }
         if let Some(tr) = &self.transport {
             if tr.len() != self.samples.len() {
-                return Err(RomError::format(
+                return Err(DemError::format(
                     path,
                     "transport",
                     format!("{} entries for {} samples", tr.len(), self.samples.len()),
@@ -819,7 +698,7 @@ impl Dataset {
 
     /// Read and validate a dataset file.
     pub fn read(path: &Path) -> Result<Dataset> {
-        let f = std::fs::File::open(path).map_err(|e| RomError::io(path, e))?;
+        let f = std::fs::File::open(path).map_err(|e| DemError::io(path, e))?;
         Self::read_from(BufReader::new(f), path)
     }
 
@@ -834,7 +713,7 @@ impl Dataset {
         )
     )]
     pub fn read_from(mut r: impl Read, path: &Path) -> Result<Dataset> {
-        let fmt = |field: &str, msg: String| RomError::format(path, field, msg);
+        let fmt = |field: &str, msg: String| DemError::format(path, field, msg);
         let mut magic = [0u8; 8];
         let mut version = [0u8; 4];
         r.read_exact(&mut magic)
@@ -845,7 +724,7 @@ impl Dataset {
         }
         let version = u32::from_le_bytes(version);
         if !(MIN_FORMAT_VERSION..=FORMAT_VERSION).contains(&version) {
-            return Err(RomError::Version {
+            return Err(DemError::Version {
                 path: path.into(),
                 found: version,
                 expected: FORMAT_VERSION,
@@ -880,7 +759,9 @@ impl Dataset {
                 format!("expected \"derom-dataset\", found {:?}", h.format),
             ));
         }
-        h.mesh.check(path)?;
+        h.mesh
+            .check()
+            .map_err(|e| DemError::format(path, "mesh", e.to_string()))?;
         if version < 2 && (h.frames_per_sample.is_some() || h.transport) {
             return Err(fmt(
                 "header",
@@ -999,43 +880,6 @@ fn n_exits_total(campaigns: &[Campaign]) -> Option<u64> {
     campaigns
         .iter()
         .try_fold(0u64, |sum, c| sum.checked_add(c.n_exits))
-}
-
-/// Eq. 8: `RSD = σ / C̄` of `values`, with the sample standard deviation (`N − 1`).
-/// `None` for fewer than two values or a mean `≤ 0`. One pass (Welford's update), so it
-/// is accurate for values close to their mean and allocates nothing.
-pub fn rsd(values: impl IntoIterator<Item = f64>) -> Option<f64> {
-    let (mut n, mut mean, mut m2) = (0usize, 0.0, 0.0);
-    for v in values {
-        n += 1;
-        let d = v - mean;
-        mean += d / n as f64;
-        m2 += d * (v - mean);
-    }
-    if n < 2 || mean <= 0.0 {
-        return None;
-    }
-    Some((m2.max(0.0) / (n as f64 - 1.0)).sqrt() / mean)
-}
-
-/// `(previous rpm, time since the last rpm change)` for each `(t_s, rpm)` sample of one
-/// campaign, when no schedule is at hand: a change happens at the first sample whose rpm
-/// differs from its predecessor's, and the time since change counts from that sample.
-/// The DEM ingest uses the schedule's own change times instead.
-pub fn history_from_rpm(times_s: &[f64], rpm: &[f64]) -> Vec<(f64, f64)> {
-    let mut out = Vec::with_capacity(times_s.len());
-    let mut t0 = times_s.first().copied().unwrap_or(0.0);
-    let mut prev = rpm.first().copied().unwrap_or(0.0);
-    let mut cur = prev;
-    for (i, (&t, &r)) in times_s.iter().zip(rpm).enumerate() {
-        if i > 0 && r.to_bits() != cur.to_bits() {
-            prev = cur;
-            cur = r;
-            t0 = t;
-        }
-        out.push((prev, t - t0));
-    }
-    out
 }
 
 #[cfg(test)]

@@ -19,9 +19,11 @@
 
 use rayon::prelude::*;
 
-use crate::dataset::{CellStats, Mesh};
-use crate::dem::dump::Particle;
-use crate::error::{Result, RomError};
+use field::Mesh;
+
+use crate::dataset::CellStats;
+use crate::dump::Particle;
+use crate::error::{DemError, Result};
 
 /// Geometry name of the periodic section.
 pub const PERIODIC_SECTION: &str = "periodic-section";
@@ -74,12 +76,12 @@ pub fn default_dims(geometry: &str) -> Option<[usize; 3]> {
 pub fn preset_mesh(geometry: &str, dims: Option<[usize; 3]>) -> Result<Mesh> {
     let d = dims
         .or_else(|| default_dims(geometry))
-        .ok_or_else(|| RomError::InvalidParameter {
+        .ok_or_else(|| DemError::InvalidParameter {
             name: "geometry",
             msg: format!("{geometry:?}: expected \"{PERIODIC_SECTION}\" or \"{FULL_BLENDER}\""),
         })?;
     if d.iter().any(|&k| k == 0 || k > 1024) {
-        return Err(RomError::InvalidParameter {
+        return Err(DemError::InvalidParameter {
             name: "mesh",
             msg: format!(
                 "{}x{}x{}: each dimension must be 1..=1024",
@@ -90,7 +92,7 @@ pub fn preset_mesh(geometry: &str, dims: Option<[usize; 3]>) -> Result<Mesh> {
     match geometry {
         PERIODIC_SECTION => Ok(periodic_section_mesh(d)),
         FULL_BLENDER => Ok(full_blender_mesh(d)),
-        _ => Err(RomError::InvalidParameter {
+        _ => Err(DemError::InvalidParameter {
             name: "geometry",
             msg: format!("{geometry:?}: expected \"{PERIODIC_SECTION}\" or \"{FULL_BLENDER}\""),
         }),
@@ -100,7 +102,7 @@ pub fn preset_mesh(geometry: &str, dims: Option<[usize; 3]>) -> Result<Mesh> {
 /// Parse `NXxNYxNZ` (like `6x6x6`).
 pub fn parse_dims(s: &str) -> Result<[usize; 3]> {
     let parts: Vec<&str> = s.split(['x', 'X']).collect();
-    let bad = || RomError::InvalidParameter {
+    let bad = || DemError::InvalidParameter {
         name: "mesh",
         msg: format!("{s:?}: expected NXxNYxNZ, like 6x6x6"),
     };
@@ -313,7 +315,7 @@ pub fn bin_frame(mesh: &Mesh, particles: &[Particle]) -> Binned {
 #[allow(clippy::float_cmp)]
 mod tests {
     use super::*;
-    use crate::dem::dump::DumpReader;
+    use crate::dump::DumpReader;
     use std::path::Path;
 
     fn particle(id: u64, t: u32, pos: [f64; 3], vel: [f64; 3]) -> Particle {
