@@ -10,7 +10,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use pbm::sim::{default_cases, work_precision, WorkPrecisionRow};
+use pbm::precision::{default_cases, work_precision, WorkPrecisionRow};
 
 use crate::run_cmd::{prepare, Prepared};
 
@@ -43,7 +43,7 @@ struct IntegratorsArgs {
 }
 
 fn print(rows: &[WorkPrecisionRow]) {
-    print!("{}", pbm::sim::format_work_precision(rows));
+    print!("{}", pbm::precision::format_work_precision(rows));
 }
 
 /// Run `derom bench`.

@@ -322,7 +322,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         };
         let mut f = rom.predictor();
         let run = pbm::simulate(&mut f, &p, &scen)?;
-        let dem = crate::run_cmd::dem_series(&ds, c, 30.0);
+        let dem = derom::compare::dem_series(&ds, c, 30.0);
         let t_dem: Vec<f64> = dem.iter().map(|d| d.t_s).collect();
         let h_dem: Vec<f64> = dem.iter().map(|d| d.holdup).collect();
         let t_pbm: Vec<f64> = run.records.iter().map(|r| r.t_s).collect();
@@ -358,7 +358,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
                 log_x: false,
             },
         )?;
-        Some(crate::run_cmd::compare_with_dem(&ds, c, &run, 30.0))
+        Some(derom::compare::compare_with_dem(&ds, c, &run, 30.0))
     } else {
         None
     };

@@ -9,11 +9,15 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use dem::Dataset;
+use derom::report::{
+    Outcome, PbmInfo, Percentiles, Report, RomInfo, RtdReport, RunReport, TailMeans, Timing,
+    Uncertainty, Vrr, REPORT_SCHEMA_VERSION,
+};
 use field::VelocityField;
 use pbm::mesh::CompartmentParams;
 use pbm::schedule::{FeedFraction, RpmSchedule};
 use pbm::{PbmParams, ReportRequest, Run, TracerPulse};
-use serde_json::{json, Value};
+use serde_json::Value;
 
 use crate::output::Staged;
 use crate::plot::{self, Band, LinePlot, Series};
@@ -49,6 +53,21 @@ fn spinner(msg: &str) -> indicatif::ProgressBar {
     pb
 }
 
+/// A progress bar over `steps` PBM steps on stderr (only when stderr is a terminal).
+fn progress(msg: &str, steps: u64) -> indicatif::ProgressBar {
+    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(steps);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} steps, eta {eta}")
+    {
+        pb.set_style(style);
+    }
+    pb.set_message(msg.to_string());
+    pb
+}
+
 /// One PBM run of a scenario.
 pub struct RunSpec {
     /// Label.
@@ -63,6 +82,11 @@ pub struct RunSpec {
 pub fn run(a: RunArgs) -> anyhow::Result<()> {
     let sc = scenario::load(&a.scenario)?;
     sc.check_schedule_sources()?;
+    if let Some(t) = sc.file.t_end_s {
+        if sc.file.validation.is_none() && sc.file.dt_s > 0.0 {
+            sc.check_step_budget(t, None)?;
+        }
+    }
     let out_dir = a
         .output
         .clone()
@@ -89,6 +113,20 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         params.dt_s,
         params.compartments.housing_radius_m,
     );
+    // The exact step count of every run, before any output is staged.
+    let mut planned = Vec::with_capacity(runs.len());
+    for r in &runs {
+        let scen = pbm::Scenario {
+            schedule: r.schedule.clone(),
+            feed: feed.clone(),
+            t_end_s: r.t_end_s,
+            initial_per_compartment: sc.file.pbm.initial_per_compartment,
+        };
+        let n = pbm::planned_steps(&params, &scen)
+            .with_context(|| format!("{}: {}", sc.path.display(), r.label))?;
+        sc.check_step_budget(r.t_end_s, Some(n))?;
+        planned.push(n);
+    }
     let staged = Staged::new(&out_dir)?;
     let plots = rq.plots && !a.no_plots;
 
@@ -100,12 +138,10 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     let mut sim_s = 0.0;
     let mut finished = Vec::new();
     for (k, r) in runs.iter().enumerate() {
-        let pb = spinner(&format!(
-            "simulating {} ({}/{})",
-            r.label,
-            k + 1,
-            runs.len()
-        ));
+        let pb = progress(
+            &format!("simulating {} ({}/{})", r.label, k + 1, runs.len()),
+            planned[k],
+        );
         let scen = pbm::Scenario {
             schedule: r.schedule.clone(),
             feed: feed.clone(),
@@ -114,8 +150,31 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         };
         let mut field = src.rom.predictor();
         let t = Instant::now();
-        let run = pbm::simulate(&mut field, &params, &scen)
+        // One pass: the VTK frames, when asked for, are written by an observer of this run.
+        let frames = rq
+            .fields
+            .as_ref()
+            .map(|f| crate::vtk::frame_times(scen.t_end_s, f.every_s));
+        let stops = frames.clone().unwrap_or_default();
+        let mut writer =
+            frames.map(|times| crate::vtk::FrameWriter::new(&staged, &src.rom, &scen, times));
+        let sim = pbm::Simulation::with_stops(&mut field, &params, &scen, &stops)
             .with_context(|| format!("{}: simulating {}", sc.path.display(), r.label))?;
+        let mut observe = |s: &pbm::Simulation<'_>| -> Result<(), pbm::simulation::ObserverError> {
+            if s.steps_taken() % 64 == 0 {
+                pb.set_position(s.steps_taken());
+            }
+            match writer.as_mut() {
+                Some(w) => pbm::Observer::observe(w, s),
+                None => Ok(()),
+            }
+        };
+        let run = sim
+            .run(&mut observe)
+            .with_context(|| format!("{}: simulating {}", sc.path.display(), r.label))?;
+        if let Some(w) = writer {
+            w.finish()?;
+        }
         sim_s += t.elapsed().as_secs_f64();
         pb.finish_and_clear();
         append_csv(&mut csv, &r.label, &run);
@@ -125,21 +184,22 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         }
         if rq.compare_dem {
             if let (Some(ds), Some(c)) = (ds, campaign) {
-                rep["compare_dem"] =
-                    compare_with_dem(ds, c, &run, params.reports.rsd_min_particles);
+                rep.compare_dem = Some(derom::compare::compare_with_dem(
+                    ds,
+                    c,
+                    &run,
+                    params.reports.rsd_min_particles,
+                ));
             }
         }
         if let Some(u) = &rq.uncertainty {
             let pb = spinner(&format!("uncertainty ensemble of {} members", u.members));
             let (v, bands) = ensemble(&src, &params, &scen, u.members, u.seed)?;
             pb.finish_and_clear();
-            rep["uncertainty"] = v;
+            rep.uncertainty = Some(v);
             if plots {
                 plot_bands(&staged, &r.label, &run, &bands, runs.len() > 1)?;
             }
-        }
-        if let Some(f) = &rq.fields {
-            crate::vtk::write_fields(&staged, &src.rom, &params, &scen, f.every_s)?;
         }
         run_reports.push(rep);
         finished.push(run);
@@ -154,43 +214,45 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         plot_velocity(&staged, &src, &runs[0])?;
         pb.finish_and_clear();
     }
-    let report = json!({
-        "scenario": sc.name,
-        "scenario_file": sc.path,
-        "description": sc.file.description,
-        "rom": {
-            "source": src.path,
-            "dataset": src.rom.dataset,
-            "cached": src.cached,
-            "fit_s": src.fit_s,
-            "load_s": src.load_s,
-            "inputs": src.rom.params.inputs.name(),
-            "components": src.rom.n_scores(),
-            "active_cells": src.rom.active.len(),
-            "rpm_range": [lo, hi],
-            "settling_horizon_s": src.rom.predictor().settling_horizon_s(),
-            "allow_extrapolation": sc.file.rom.allow_extrapolation,
+    let report = Report {
+        schema_version: REPORT_SCHEMA_VERSION,
+        scenario: sc.name.clone(),
+        scenario_file: sc.path.clone(),
+        description: sc.file.description.clone(),
+        rom: RomInfo {
+            source: src.path.clone(),
+            dataset: src.rom.dataset.clone(),
+            cached: src.cached,
+            fit_s: src.fit_s,
+            load_s: src.load_s,
+            inputs: src.rom.params.inputs.name(),
+            components: src.rom.n_scores(),
+            active_cells: src.rom.active.len(),
+            rpm_range: [lo, hi],
+            settling_horizon_s: src.rom.predictor().settling_horizon_s(),
+            allow_extrapolation: sc.file.rom.allow_extrapolation,
         },
-        "pbm": {
-            "integrator": integrator,
-            "face_velocity": face,
-            "closure": params.closure,
-            "flux": params.flux,
-            "dt_s": dt,
-            "mesh": sc.file.pbm.mesh.unwrap_or([mesh.nx, mesh.ny, mesh.nz]),
-            "housing_radius_m": housing,
-            "feed": feed,
-            "rsd_min_particles": params.reports.rsd_min_particles,
-            "feed_inlets": params.feed_inlets,
-            "capacity": params.capacity,
+        pbm: PbmInfo {
+            integrator,
+            face_velocity: face,
+            closure: params.closure,
+            flux: params.flux,
+            dt_s: dt,
+            mesh: sc.file.pbm.mesh.unwrap_or([mesh.nx, mesh.ny, mesh.nz]),
+            housing_radius_m: housing,
+            feed: feed.clone(),
+            rsd_min_particles: params.reports.rsd_min_particles,
+            feed_inlets: params.feed_inlets,
+            capacity: params.capacity,
         },
-        "runs": run_reports,
-        "timing_s": {
-            "total": t_wall.elapsed().as_secs_f64(),
-            "rom_load_or_fit": src.load_s,
-            "pbm": sim_s,
+        runs: run_reports,
+        timing_s: Timing {
+            total: t_wall.elapsed().as_secs_f64(),
+            rom_load_or_fit: src.load_s,
+            pbm: sim_s,
         },
-    });
+    };
+    let report = serde_json::to_value(&report)?;
     staged.write("report.json", serde_json::to_string_pretty(&report)?)?;
     let dir = staged.commit()?;
     if a.json {
@@ -498,22 +560,11 @@ fn append_csv(csv: &mut String, label: &str, run: &Run) {
     }
 }
 
-/// Open–open axial-dispersion E(t) at Péclet `pe` and mean `tau` (Levenspiel eq. 13.14):
-/// `E(t) = (1/τ) √(Pe / (4π θ)) exp(−Pe (1 − θ)² / (4 θ))`, `θ = t/τ`.
-pub fn dispersion_e(t: f64, tau: f64, pe: f64) -> f64 {
-    if t <= 0.0 || tau <= 0.0 || pe <= 0.0 {
-        return 0.0;
-    }
-    let th = t / tau;
-    (pe / (4.0 * std::f64::consts::PI * th)).sqrt() * (-pe * (1.0 - th).powi(2) / (4.0 * th)).exp()
-        / tau
-}
-
 fn append_rtd_csv(csv: &mut String, label: &str, rtd: &pbm::Rtd) {
     for j in 0..rtd.age_s.len() {
         let model = rtd
             .peclet
-            .map(|pe| dispersion_e(rtd.age_s[j], rtd.mean_s, pe));
+            .map(|pe| pbm::rtd::dispersion_e(rtd.age_s[j], rtd.mean_s, pe));
         let _ = writeln!(
             csv,
             "{label},{},{},{},{}",
@@ -537,232 +588,63 @@ fn tail_mean(run: &Run, window_s: f64, f: impl Fn(&pbm::Record) -> Option<f64>) 
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
-fn run_summary(label: &str, spec: &RunSpec, run: &Run, feed: &pbm::schedule::Feed) -> Value {
+fn run_summary(label: &str, spec: &RunSpec, run: &Run, feed: &pbm::schedule::Feed) -> RunReport {
     let last = run.records.last().cloned().unwrap_or_default();
     let h_tail = tail_mean(run, 10.0, |r| Some(r.holdup[0] + r.holdup[1]));
     let q_tail = tail_mean(run, 10.0, |r| {
         Some(r.outlet_flow_per_s[0] + r.outlet_flow_per_s[1])
     });
-    let mut v = json!({
-        "label": label,
-        "t_end_s": spec.t_end_s,
-        "schedule": spec.schedule.points(),
-        "health": run.health,
-        "compartments": run.n_compartments,
-        "final": {
-            "holdup_particles": last.holdup[0] + last.holdup[1],
-            "holdup_material1_particles": last.holdup[0],
-            "outlet_flow_per_s": last.outlet_flow_per_s[0] + last.outlet_flow_per_s[1],
-            "outlet_fraction": last.outlet_fraction,
-            "outlet_rsd": last.outlet_rsd,
-            "outlet_rsd_sampled": last.outlet_rsd_sampled,
-            "outlet_window_rsd": last.outlet_window_rsd,
-        },
-        "last_10s_mean": {
-            "holdup_particles": h_tail,
-            "outlet_flow_per_s": q_tail,
-            "outlet_fraction": tail_mean(run, 10.0, |r| r.outlet_fraction),
-            "outlet_rsd": tail_mean(run, 10.0, |r| r.outlet_rsd),
-            "outlet_rsd_sampled": tail_mean(run, 10.0, |r| r.outlet_rsd_sampled),
-            "outlet_window_rsd": tail_mean(run, 10.0, |r| r.outlet_window_rsd),
-            "holdup_over_outflow_s": h_tail.zip(q_tail).and_then(|(h, q)| (q > 0.0).then(|| h / q)),
-        },
+    let rtd = run.rtd.as_ref().map(|rtd| RtdReport {
+        pulse_t_s: rtd.t_pulse_s,
+        injected_particles: rtd.injected,
+        recovered_fraction: rtd.recovered,
+        mean_residence_time_s: rtd.mean_s,
+        variance_s2: rtd.variance_s2,
+        sigma2_over_tau2: rtd.sigma2_theta,
+        peclet_open_open: rtd.peclet,
+        blade_passes: rtd.blade_passes,
+        e_integral: derom::compare::trapezoid(&rtd.age_s, &rtd.e_per_s),
     });
-    if let Some(rtd) = &run.rtd {
-        v["rtd"] = json!({
-            "pulse_t_s": rtd.t_pulse_s,
-            "injected_particles": rtd.injected,
-            "recovered_fraction": rtd.recovered,
-            "mean_residence_time_s": rtd.mean_s,
-            "variance_s2": rtd.variance_s2,
-            "sigma2_over_tau2": rtd.sigma2_theta,
-            "peclet_open_open": rtd.peclet,
-            "blade_passes": rtd.blade_passes,
-            "e_integral": trapezoid(&rtd.age_s, &rtd.e_per_s),
-        });
-        if let FeedFraction::WhiteNoise { interval_s, .. } = feed.fraction {
-            let burn_in = rtd.t_pulse_s;
-            v["vrr"] = json!({
-                "interval_s": interval_s,
-                "from_rtd": rtd.variance_reduction(interval_s),
-                "direct": pbm::report::variance_reduction_direct(run, burn_in),
-                "burn_in_s": burn_in,
-            });
-        }
-    }
-    v
-}
-
-/// `∫ y dx` by the trapezoid rule.
-pub fn trapezoid(x: &[f64], y: &[f64]) -> f64 {
-    x.windows(2)
-        .zip(y.windows(2))
-        .map(|(a, b)| 0.5 * (b[0] + b[1]) * (a[1] - a[0]))
-        .sum()
-}
-
-/// RMSE of `pbm(t)` against `dem(t)` over the pairs where both exist, with the DEM mean.
-fn rmse(pairs: &[(f64, f64)]) -> Value {
-    if pairs.is_empty() {
-        return Value::Null;
-    }
-    let n = pairs.len() as f64;
-    let e = (pairs.iter().map(|(p, d)| (p - d).powi(2)).sum::<f64>() / n).sqrt();
-    let m = pairs.iter().map(|p| p.1).sum::<f64>() / n;
-    json!({"rmse": e, "dem_mean": m, "pbm_mean": pairs.iter().map(|p| p.0).sum::<f64>() / n, "n": pairs.len()})
-}
-
-/// The PBM against the stored DEM campaign `c` at the DEM's sample times: hold-up, outlet
-/// flow (21-frame centred mean of the DEM's counts, a few particles per 0.1 s frame),
-/// outlet composition, and the outlet-slice Eq. 8 RSD.
-pub fn compare_with_dem(ds: &Dataset, c: usize, run: &Run, rsd_min: f64) -> Value {
-    let dem = dem_series(ds, c, rsd_min);
-    let at = |t: f64| -> Option<&pbm::Record> {
-        let k = run.records.partition_point(|r| r.t_s < t - 1e-9);
-        run.records.get(k)
+    let vrr = match (&run.rtd, &feed.fraction) {
+        (Some(rtd), FeedFraction::WhiteNoise { interval_s, .. }) => Some(Vrr {
+            interval_s: *interval_s,
+            from_rtd: rtd.variance_reduction(*interval_s),
+            direct: pbm::report::variance_reduction_direct(&run.records, rtd.t_pulse_s),
+            burn_in_s: rtd.t_pulse_s,
+        }),
+        _ => None,
     };
-    let mut h = Vec::new();
-    let mut q = Vec::new();
-    let mut f = Vec::new();
-    let mut r = Vec::new();
-    let mut rs = Vec::new();
-    for s in &dem {
-        let Some(rec) = at(s.t_s) else { continue };
-        h.push((rec.holdup[0] + rec.holdup[1], s.holdup));
-        if let Some(fl) = s.flow_per_s {
-            q.push((rec.outlet_flow_per_s[0] + rec.outlet_flow_per_s[1], fl));
-        }
-        if let (Some(a), Some(b)) = (rec.outlet_fraction, s.outlet_fraction) {
-            f.push((a, b));
-        }
-        if let (Some(a), Some(b)) = (rec.outlet_rsd, s.slice_rsd) {
-            r.push((a, b));
-        }
-        if let (Some(a), Some(b)) = (rec.outlet_rsd_sampled, s.slice_rsd) {
-            rs.push((a, b));
-        }
+    RunReport {
+        label: label.to_string(),
+        t_end_s: spec.t_end_s,
+        schedule: spec.schedule.points().to_vec(),
+        health: run.health.clone(),
+        compartments: run.n_compartments,
+        final_: Outcome {
+            holdup_particles: last.holdup[0] + last.holdup[1],
+            holdup_material1_particles: last.holdup[0],
+            outlet_flow_per_s: last.outlet_flow_per_s[0] + last.outlet_flow_per_s[1],
+            outlet_fraction: last.outlet_fraction,
+            outlet_rsd: last.outlet_rsd,
+            outlet_rsd_sampled: last.outlet_rsd_sampled,
+            outlet_window_rsd: last.outlet_window_rsd,
+        },
+        last_10s_mean: TailMeans {
+            holdup_particles: h_tail,
+            outlet_flow_per_s: q_tail,
+            outlet_fraction: tail_mean(run, 10.0, |r| r.outlet_fraction),
+            outlet_rsd: tail_mean(run, 10.0, |r| r.outlet_rsd),
+            outlet_rsd_sampled: tail_mean(run, 10.0, |r| r.outlet_rsd_sampled),
+            outlet_window_rsd: tail_mean(run, 10.0, |r| r.outlet_window_rsd),
+            holdup_over_outflow_s: h_tail
+                .zip(q_tail)
+                .and_then(|(h, q)| (q > 0.0).then(|| h / q)),
+        },
+        rtd,
+        vrr,
+        compare_dem: None,
+        uncertainty: None,
     }
-    // Per constant-rpm window: the means over its last 10 s, DEM beside PBM, and whether
-    // the DEM settled there (drift over the last 15 s within ±2 %, as `derom dem levels`).
-    let dt = ds.sample_interval_s;
-    let mut windows = Vec::new();
-    for g in ds.segments().iter().filter(|g| g.campaign as usize == c) {
-        let (t0, t1) = (ds.samples[g.start].t_s - dt, ds.samples[g.end - 1].t_s);
-        let span: Vec<&DemPoint> = dem
-            .iter()
-            .filter(|p| p.t_s > t1 - 10.0 - 1e-9 && p.t_s <= t1 + 1e-9)
-            .collect();
-        let seg_h: Vec<f64> = dem
-            .iter()
-            .filter(|p| p.t_s > t0 + 1e-9 && p.t_s <= t1 + 1e-9)
-            .map(|p| p.holdup)
-            .collect();
-        let drift =
-            crate::dem_cmd::levels_cmd::drift(&seg_h, ((15.0 / dt).round() as usize).max(3));
-        let pairs: Vec<(f64, f64)> = span
-            .iter()
-            .filter_map(|p| at(p.t_s).map(|r| (r.holdup[0] + r.holdup[1], p.holdup)))
-            .collect();
-        if pairs.is_empty() {
-            continue;
-        }
-        let rsd_pairs: Vec<(f64, f64, f64)> = span
-            .iter()
-            .filter_map(|p| {
-                let r = at(p.t_s)?;
-                Some((r.outlet_rsd?, r.outlet_rsd_sampled?, p.slice_rsd?))
-            })
-            .collect();
-        let mean3 = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
-            (!rsd_pairs.is_empty())
-                .then(|| rsd_pairs.iter().map(f).sum::<f64>() / rsd_pairs.len() as f64)
-        };
-        let k = pairs.len() as f64;
-        let pbm_h = pairs.iter().map(|p| p.0).sum::<f64>() / k;
-        let dem_h = pairs.iter().map(|p| p.1).sum::<f64>() / k;
-        windows.push(json!({
-            "rpm": g.rpm,
-            "prev_rpm": g.prev_rpm,
-            "t_start_s": t0,
-            "t_end_s": t1,
-            "dem_holdup": dem_h,
-            "pbm_holdup": pbm_h,
-            "rel_error": (pbm_h - dem_h) / dem_h.max(f64::MIN_POSITIVE),
-            "dem_drift_15s": drift,
-            "dem_settled": drift.is_some_and(|d| d.abs() <= 0.02),
-            "pbm_outlet_rsd": mean3(&|p| p.0),
-            "pbm_outlet_rsd_sampled": mean3(&|p| p.1),
-            "dem_outlet_slice_rsd": mean3(&|p| p.2),
-        }));
-    }
-    json!({
-        "campaign": ds.campaigns[c].name,
-        "windows": windows,
-        "holdup_particles": rmse(&h),
-        "outlet_flow_per_s": rmse(&q),
-        "outlet_fraction": rmse(&f),
-        "outlet_slice_rsd": rmse(&r),
-        "outlet_slice_rsd_sampled": rmse(&rs),
-        "note": "DEM hold-up counts the particles inside the binning mesh; DEM outlet flow is a 21-frame centred mean",
-    })
-}
-
-/// One DEM sample of a campaign, reduced to what the PBM reports.
-pub struct DemPoint {
-    /// Time (s).
-    pub t_s: f64,
-    /// Particles in the mesh.
-    pub holdup: f64,
-    /// Outflow (particles/s), smoothed.
-    pub flow_per_s: Option<f64>,
-    /// Material-1 fraction of the outflow over the smoothing window.
-    pub outlet_fraction: Option<f64>,
-    /// Eq. 8 RSD over the outlet slice.
-    pub slice_rsd: Option<f64>,
-}
-
-/// The DEM series of campaign `c`.
-pub fn dem_series(ds: &Dataset, c: usize, rsd_min: f64) -> Vec<DemPoint> {
-    let idx: Vec<usize> = (0..ds.n_samples())
-        .filter(|&s| ds.samples[s].campaign as usize == c)
-        .collect();
-    let last_slice = ds.mesh.nx - 1;
-    let per = ds.mesh.ny * ds.mesh.nz;
-    let half = 10usize;
-    let dt = ds.sample_interval_s;
-    idx.iter()
-        .enumerate()
-        .map(|(j, &s)| {
-            let cells = ds.sample_cells(s);
-            let holdup = cells.iter().map(|c| f64::from(c.total())).sum();
-            let lo = j.saturating_sub(half);
-            let hi = (j + half + 1).min(idx.len());
-            let mut cnt = [0u64; 2];
-            let mut any = false;
-            for &k in &idx[lo..hi] {
-                if let Some(o) = ds.samples[k].outlet {
-                    any = true;
-                    cnt[0] += u64::from(o.count[0]);
-                    cnt[1] += u64::from(o.count[1]);
-                }
-            }
-            let n = (hi - lo) as f64;
-            let tot = (cnt[0] + cnt[1]) as f64;
-            let slice = &cells[last_slice * per..(last_slice + 1) * per];
-            DemPoint {
-                t_s: ds.samples[s].t_s,
-                holdup,
-                flow_per_s: any.then(|| tot / (n * dt)),
-                outlet_fraction: (tot > 0.0).then(|| cnt[0] as f64 / tot),
-                slice_rsd: pbm::report::rsd_eq8(
-                    slice
-                        .iter()
-                        .map(|c| (f64::from(c.count[0]), f64::from(c.count[1]))),
-                    rsd_min,
-                ),
-            }
-        })
-        .collect()
 }
 
 type Bands = Vec<(&'static str, &'static str, [Vec<f64>; 3])>;
@@ -774,7 +656,7 @@ fn ensemble(
     scen: &pbm::Scenario,
     members: usize,
     seed: u64,
-) -> anyhow::Result<(Value, Bands)> {
+) -> anyhow::Result<(Uncertainty, Bands)> {
     let t = Instant::now();
     let mut cache = uncertainty::SigmaCache::default();
     let mut hold = Vec::new();
@@ -817,22 +699,29 @@ fn ensemble(
         ),
     ];
     let last = times.len().saturating_sub(1);
-    let mut summary = serde_json::Map::new();
-    for (k, _, b) in &bands {
-        summary.insert(
-            (*k).into(),
-            json!({"final_p05": b[0].get(last), "final_p50": b[1].get(last), "final_p95": b[2].get(last)}),
-        );
-    }
-    let v = json!({
-        "members": members,
-        "closure": "velocity",
-        "seed": seed,
-        "method": "score draws from the Kriging predictive distribution, one per member, score and schedule segment",
-        "sigma_evaluations": cache.evaluations,
-        "wall_s": t.elapsed().as_secs_f64(),
-        "final": summary,
-    });
+    let final_ = bands
+        .iter()
+        .map(|(k, _, b)| {
+            (
+                *k,
+                Percentiles {
+                    final_p05: b[0].get(last).copied(),
+                    final_p50: b[1].get(last).copied(),
+                    final_p95: b[2].get(last).copied(),
+                },
+            )
+        })
+        .collect();
+    let v = Uncertainty {
+        members,
+        closure: "velocity",
+        seed,
+        method: "score draws from the Kriging predictive distribution, one per member, score \
+                 and schedule segment",
+        sigma_evaluations: cache.evaluations,
+        wall_s: t.elapsed().as_secs_f64(),
+        final_,
+    };
     let mut out = bands;
     out.push(("t", "", [times.clone(), times.clone(), times]));
     Ok((v, out))
@@ -1050,7 +939,7 @@ fn plot_runs(
                     .iter()
                     .map(|&s| {
                         r.peclet
-                            .map_or(f64::NAN, |pe| dispersion_e(s, r.mean_s, pe))
+                            .map_or(f64::NAN, |pe| pbm::rtd::dispersion_e(s, r.mean_s, pe))
                     })
                     .collect()
             })

@@ -59,6 +59,10 @@ fn default_dt() -> f64 {
     0.1
 }
 
+/// Default step budget of one run: 2,000,000 steps (about 14 min at the 0.42 ms a step of
+/// the stored full-blender ROM on one core; `max_steps` raises it).
+pub const DEFAULT_MAX_STEPS: u64 = 2_000_000;
+
 fn default_true() -> bool {
     true
 }
@@ -76,6 +80,9 @@ pub struct ScenarioFile {
     /// Coupling step (s).
     #[serde(default = "default_dt")]
     pub dt_s: f64,
+    /// Most PBM steps one run may take (default [`DEFAULT_MAX_STEPS`]); a scenario needing
+    /// more is refused with the estimate before anything is fitted or written.
+    pub max_steps: Option<u64>,
     /// ROM source.
     pub rom: RomSpec,
     /// PBM settings.
@@ -780,6 +787,30 @@ impl Loaded {
                 "give only one schedule source",
             )),
         }
+    }
+
+    /// Refuse a run of `t_end_s` needing more than the step budget: `steps` is the exact
+    /// count when known ([`pbm::planned_steps`]), else the estimate `t_end_s / dt_s` plus
+    /// one per schedule point.
+    pub fn check_step_budget(&self, t_end_s: f64, steps: Option<u64>) -> Result<(), ScenarioError> {
+        let f = &self.file;
+        let budget = f.max_steps.unwrap_or(DEFAULT_MAX_STEPS);
+        let est = steps.map_or_else(
+            || (t_end_s / f.dt_s).ceil() + f.schedule.len() as f64,
+            |n| n as f64,
+        );
+        if est.is_finite() && est <= budget as f64 {
+            return Ok(());
+        }
+        Err(self.err(
+            "t_end_s / dt_s",
+            format!("{t_end_s} / {}", f.dt_s),
+            &format!(
+                "needs {est:.3e} PBM steps, more than max_steps = {budget} \
+                 (about {:.1e} s at 0.42 ms a step); raise max_steps to run it",
+                est * 4.2e-4
+            ),
+        ))
     }
 
     /// Reports settings that can be checked without the ROM.

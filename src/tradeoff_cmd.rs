@@ -226,28 +226,6 @@ fn pmse_of(r: &CvReport) -> std::collections::BTreeMap<&'static str, Option<Pmse
         .collect()
 }
 
-/// Clear the upper halves of the AVX registers of this thread (`vzeroupper`).
-///
-/// The linear algebra of a fit or cross-validation (faer's AVX-512 kernels) can leave them
-/// dirty on the calling thread; the baseline-x86-64 (SSE) code of a prediction then runs
-/// about ten times slower on this project's Sapphire Rapids machines (measured: 92 µs
-/// against 9 µs of thread CPU per full-field prediction on periodic-case2). The timings
-/// here are of the prediction itself, so the state is cleared before each timed block.
-fn clear_simd_upper_state() {
-    #[cfg(target_arch = "x86_64")]
-    {
-        /// `vzeroupper`.
-        #[target_feature(enable = "avx")]
-        unsafe fn zero_upper() {
-            std::arch::x86_64::_mm256_zeroupper();
-        }
-        if std::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU supports AVX (checked just above).
-            unsafe { zero_upper() }
-        }
-    }
-}
-
 /// Measure one configuration.
 fn measure(
     ds: &Dataset,
@@ -305,7 +283,7 @@ fn measure(
     let cv_time_s = t0.elapsed().as_secs_f64();
     let qs = queries(ds);
     let mut pr = rom.predictor();
-    clear_simd_upper_state();
+    // Timings are taken without clearing the AVX upper state (no `vzeroupper`) beforehand.
     let mut field = vec![0.0; 3 * ds.n_cells()];
     // Warm-up: page in the model and the scratch space.
     for q in qs.iter().take(20) {
@@ -321,7 +299,6 @@ fn measure(
     }
     let predict_field_min_us = 1e6 * times.iter().copied().fold(f64::INFINITY, f64::min);
     let predict_field_median_us = 1e6 * median(times);
-    clear_simd_upper_state();
     let mut times = Vec::with_capacity(N_PREDICT_VAR);
     for k in 0..N_PREDICT_VAR {
         let q = qs[(k * 37) % qs.len()];
@@ -331,7 +308,6 @@ fn measure(
         std::hint::black_box(&sv);
     }
     let predict_with_variance_median_us = 1e6 * median(times);
-    clear_simd_upper_state();
     let t0 = Instant::now();
     for q in &qs {
         pr.predict_into(*q, &mut field)?;

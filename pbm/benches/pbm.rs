@@ -124,5 +124,49 @@ fn scenario(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, step, scenario);
+/// The 90 s scenario on 6³ with the state taken at `frames` evenly spaced stops (a copy of
+/// both materials' counts each): one pass, so the time grows with the frames only by the
+/// copies (what `derom run` does for VTK frames, less the text formatting).
+fn frames(c: &mut Criterion) {
+    let mut g = c.benchmark_group("pbm_scenario_frames");
+    g.sample_size(10).measurement_time(Duration::from_secs(5));
+    let sc = ten_changes_90s();
+    let mut params = PbmParams::default();
+    params.compartments.housing_radius_m = Some(0.05);
+    for n_frames in [1usize, 10, 100, 900] {
+        let every = sc.t_end_s / n_frames as f64;
+        let stops: Vec<f64> = (0..=n_frames).map(|k| k as f64 * every).collect();
+        g.bench_with_input(
+            BenchmarkId::new("90s_dt0.1_frames", n_frames),
+            &stops,
+            |b, stops| {
+                b.iter(|| {
+                    let mut f = field();
+                    let mut taken: Vec<Vec<f64>> = Vec::new();
+                    let mut next = 0usize;
+                    let mut obs =
+                        |s: &pbm::Simulation<'_>| -> Result<(), pbm::simulation::ObserverError> {
+                            if stops
+                                .get(next)
+                                .is_some_and(|&t| (t - s.t_s()).abs() < 1e-9 * t.max(1.0))
+                            {
+                                let mut v = s.counts(0).to_vec();
+                                v.extend_from_slice(s.counts(1));
+                                taken.push(v);
+                                next += 1;
+                            }
+                            Ok(())
+                        };
+                    let sim = pbm::Simulation::with_stops(&mut f, &params, &sc, stops).unwrap();
+                    let run = sim.run(&mut obs).unwrap();
+                    assert_eq!(taken.len(), stops.len());
+                    run.health.holdup
+                })
+            },
+        );
+    }
+    g.finish();
+}
+
+criterion_group!(benches, step, scenario, frames);
 criterion_main!(benches);

@@ -3,12 +3,12 @@
 //!
 //! `cargo run --release -p pbm --example work_precision [t_end_s] [meshes, e.g. 6,24]`
 
-use pbm::integrate::{work_precision, WorkPrecisionRow};
+use pbm::precision::default_cases;
+use pbm::precision::{work_precision, WorkPrecisionRow};
 use pbm::prelude::*;
-use pbm::sim::default_cases;
 
 fn print(rows: &[WorkPrecisionRow]) {
-    print!("{}", pbm::sim::format_work_precision(rows));
+    print!("{}", pbm::precision::format_work_precision(rows));
 }
 
 fn main() -> Result<(), pbm::PbmError> {

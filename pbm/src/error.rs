@@ -97,6 +97,14 @@ pub enum PbmError {
         /// The integrator's message.
         msg: String,
     },
+    /// An observer of the run failed (see [`crate::simulation::Observer`]).
+    #[error("t = {t_s} s: observer failed")]
+    Observer {
+        /// Time of the state it was handed (s).
+        t_s: f64,
+        /// Its error.
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// No compartment can carry material: all are outside the housing or inactive.
     #[error("no active compartment: every cell is outside the housing or inactive in the field")]
     NoCompartments,

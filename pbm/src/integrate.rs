@@ -53,8 +53,6 @@ use serde::{Deserialize, Serialize};
 use crate::error::{PbmError, Result};
 use crate::flux::Generator;
 
-pub use crate::sim::{work_precision, WorkPrecisionRow};
-
 /// Right tail of the Poisson series left out by the uniformization.
 pub const POISSON_TAIL: f64 = 1e-14;
 

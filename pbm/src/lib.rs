@@ -54,19 +54,24 @@ pub mod flux;
 pub mod flux_closure;
 pub mod integrate;
 pub mod mesh;
+pub mod precision;
 pub mod report;
 pub mod rtd;
+pub mod run;
 pub mod schedule;
 pub mod sim;
+pub mod simulation;
 pub mod test_field;
 
 pub use capacity::Capacity;
 pub use error::{PbmError, Result};
 pub use integrate::Integrator;
 pub use mesh::FeedInlets;
-pub use report::{Health, Record, Run};
+pub use report::{Record, ReportRequest, TracerPulse};
 pub use rtd::Rtd;
-pub use sim::{simulate, Closure, PbmParams, ReportRequest, Scenario, TracerPulse};
+pub use run::{Health, Run};
+pub use sim::{Closure, PbmParams, Scenario};
+pub use simulation::{planned_steps, simulate, Observer, Simulation};
 
 /// The names most runs need.
 pub mod prelude {
@@ -74,7 +79,9 @@ pub mod prelude {
     pub use crate::flux::FaceVelocity;
     pub use crate::integrate::Integrator;
     pub use crate::mesh::{CompartmentParams, FeedInlets};
+    pub use crate::report::{ReportRequest, TracerPulse};
     pub use crate::schedule::{Feed, FeedFraction, FeedRate, RpmPoint, RpmSchedule};
-    pub use crate::sim::{simulate, PbmParams, ReportRequest, Scenario, TracerPulse};
+    pub use crate::sim::{PbmParams, Scenario};
+    pub use crate::simulation::{simulate, Observer, Simulation};
     pub use crate::test_field::TestField;
 }

@@ -1,4 +1,5 @@
-//! What a run reports: time series at every step end and the numerical health.
+//! What a run reports: the request ([`ReportRequest`], [`TracerPulse`]) and the time
+//! series at every step end ([`Record`]); the numerical health is in [`crate::run`].
 //!
 //! At every record time `t` (the start and every step end):
 //! * hold-up `H_m = Σ_i N_m,i` of each material `m`;
@@ -17,12 +18,46 @@
 //! ever recorded; steps, internal steps, products, factorisations, field evaluations and
 //! reuses.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::flux::Generator;
 use crate::mesh::Compartments;
-use crate::rtd::Rtd;
-use crate::sim::ReportRequest;
+
+/// A tracer pulse for the RTD: `particles` of a passive species put into the inlet
+/// compartments (equal shares) at `t_s`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TracerPulse {
+    /// Injection time (s), in `[0, t_end)`.
+    pub t_s: f64,
+    /// Tracer amount (particles); the RTD is normalised by it.
+    pub particles: f64,
+}
+
+/// What a run computes besides hold-up, outlet flow and outlet composition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportRequest {
+    /// Eq. 8 RSD over the outlet-slice compartments at every record.
+    pub outlet_rsd: bool,
+    /// Eq. 8 threshold: compartments with more than this many particles enter the RSD
+    /// (default 30, the DEM datasets' default).
+    pub rsd_min_particles: f64,
+    /// RSD of the outlet stream's material-1 fraction over a trailing window (s).
+    pub rsd_window_s: Option<f64>,
+    /// Carry a tracer and compute the RTD.
+    pub tracer: Option<TracerPulse>,
+}
+
+impl Default for ReportRequest {
+    fn default() -> Self {
+        Self {
+            outlet_rsd: false,
+            rsd_min_particles: 30.0,
+            rsd_window_s: None,
+            tracer: None,
+        }
+    }
+}
 
 /// One record of a run.
 #[derive(Debug, Clone, PartialEq, Default, Serialize)]
@@ -54,70 +89,6 @@ pub struct Record {
     pub tracer: Option<[f64; 3]>,
     /// Smallest compartment count of any species at this time.
     pub min_count: f64,
-}
-
-/// Numerical health of a run.
-#[derive(Debug, Clone, PartialEq, Default, Serialize)]
-pub struct Health {
-    /// Initial hold-up (particles, both materials).
-    pub initial: f64,
-    /// Particles fed (both materials).
-    pub fed: f64,
-    /// Particles discharged (both materials).
-    pub discharged: f64,
-    /// Final hold-up (both materials).
-    pub holdup: f64,
-    /// `|initial + fed − discharged − holdup| / (initial + fed)`.
-    pub mass_balance_rel_error: f64,
-    /// Smallest compartment count of any species at any record.
-    pub min_count: f64,
-    /// Coupling steps.
-    pub steps: u64,
-    /// Internal integrator steps.
-    pub substeps: u64,
-    /// Rejected internal steps (Dopri5).
-    pub rejected: u64,
-    /// Sparse products.
-    pub matvecs: u64,
-    /// Sparse LU factorisations.
-    pub factorisations: u64,
-    /// Field evaluations.
-    pub field_evaluations: u64,
-    /// Steps that reused the last field (past the settling horizon).
-    pub field_reuses: u64,
-    /// Whether any evaluation extrapolated in rpm.
-    pub extrapolated: bool,
-    /// Largest Hotelling T² ratio the field reported.
-    pub max_t2_ratio: f64,
-    /// Largest fill ratio `N_q / N_max,q` (both materials) of any compartment at any step
-    /// start under the capacity closure; 0 without it. Above 1 only by the lag of one step
-    /// or in a flooded inlet compartment ([`crate::capacity`]).
-    pub max_fill_ratio: f64,
-    /// Flux closure: largest continuity defect of the predicted fluxes before the
-    /// projection, relative to the nominal feed (0 under the velocity closure).
-    pub flux_defect_before: f64,
-    /// Flux closure: largest defect after it (round-off), same scale.
-    pub flux_defect_after: f64,
-    /// Flux closure: most outlet faces closed in one projection (predicted inflow).
-    pub outlets_closed: u64,
-    /// Wall time (s).
-    pub wall_s: f64,
-}
-
-/// The result of [`crate::simulate`].
-#[derive(Debug, Clone)]
-pub struct Run {
-    /// Records at `t = 0` and every step end.
-    pub records: Vec<Record>,
-    /// Numerical health.
-    pub health: Health,
-    /// Residence-time distribution, when a tracer was carried.
-    pub rtd: Option<Rtd>,
-    /// Final state, species-major: `[s · rows + i]`, rows = compartments, outlet bin,
-    /// moment rows.
-    pub final_state: Vec<f64>,
-    /// Number of compartments.
-    pub n_compartments: usize,
 }
 
 /// Eq. 8 RSD over `(n1, n2)` pairs holding more than `min_particles`; `None` when fewer than
@@ -234,9 +205,8 @@ pub fn fill_window_rsd(records: &mut [Record], window_s: f64) {
 /// Variance reduction ratio from direct simulation: the variance of the feed fraction over
 /// the records after `burn_in_s` divided by that of the outlet fraction over the same
 /// records. `None` with fewer than two usable records or a constant outlet.
-pub fn variance_reduction_direct(run: &Run, burn_in_s: f64) -> Option<f64> {
-    let rs: Vec<&Record> = run
-        .records
+pub fn variance_reduction_direct(records: &[Record], burn_in_s: f64) -> Option<f64> {
+    let rs: Vec<&Record> = records
         .iter()
         .filter(|r| r.t_s > burn_in_s && r.outlet_fraction.is_some())
         .collect();

@@ -27,8 +27,7 @@
 
 use serde::Serialize;
 
-use crate::report::Record;
-use crate::sim::TracerPulse;
+use crate::report::{Record, TracerPulse};
 
 /// A residence-time distribution.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -67,6 +66,19 @@ pub fn peclet_open_open(sigma2_theta: f64) -> Option<f64> {
     }
     let x = (-2.0 + (4.0 + 32.0 * sigma2_theta).sqrt()) / 16.0;
     (x > 0.0).then(|| 1.0 / x)
+}
+
+/// Open–open axial-dispersion E(t) (1/s) at Péclet `pe` and mean `tau` (s) (Levenspiel,
+/// Chemical Reaction Engineering, 3rd ed., eq. 13.14):
+/// `E(t) = (1/τ) √(Pe / (4π θ)) exp(−Pe (1 − θ)² / (4 θ))`, `θ = t/τ`; 0 for `t ≤ 0` or
+/// non-positive parameters. Its moments are `∫E = 1`, mean `τ (1 + 2/Pe)`.
+pub fn dispersion_e(t: f64, tau: f64, pe: f64) -> f64 {
+    if t <= 0.0 || tau <= 0.0 || pe <= 0.0 {
+        return 0.0;
+    }
+    let th = t / tau;
+    (pe / (4.0 * std::f64::consts::PI * th)).sqrt() * (-pe * (1.0 - th).powi(2) / (4.0 * th)).exp()
+        / tau
 }
 
 impl Rtd {

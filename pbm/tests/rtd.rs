@@ -118,11 +118,36 @@ fn variance_reduction_from_rtd_and_direct_simulation_agree() {
         initial_per_compartment: [500.0, 500.0],
     };
     let run = simulate(&mut field, &params, &sc).unwrap();
-    let vrr_sim = variance_reduction_direct(&run, 10.0).unwrap();
+    let vrr_sim = variance_reduction_direct(&run.records, 10.0).unwrap();
     // ~500 independent outlet samples (τ = 1 s in 990 s): ±10 % statistical scatter.
     assert!(
         (vrr_sim / vrr_rtd - 1.0).abs() < 0.3,
         "{vrr_sim} vs {vrr_rtd}"
     );
     assert!(vrr_rtd > 15.0);
+}
+
+#[test]
+fn open_open_dispersion_has_its_moments() {
+    // Levenspiel: open–open vessel, ∫E = 1, mean τ (1 + 2/Pe), σ²/τ² = 2/Pe + 8/Pe².
+    let (tau, pe) = (3.0, 10.0);
+    let h = 1e-4;
+    let (mut m0, mut m1, mut m2) = (0.0, 0.0, 0.0);
+    for k in 1..(40.0 * tau / h) as usize {
+        let t = k as f64 * h;
+        let e = pbm::rtd::dispersion_e(t, tau, pe);
+        m0 += e * h;
+        m1 += t * e * h;
+        m2 += t * t * e * h;
+    }
+    assert!((m0 - 1.0).abs() < 1e-6, "{m0}");
+    assert!((m1 - tau * (1.0 + 2.0 / pe)).abs() < 1e-5, "{m1}");
+    let var = m2 - m1 * m1;
+    let s2 = 2.0 / pe + 8.0 / (pe * pe);
+    assert!(
+        (var / (tau * tau) - s2).abs() < 1e-5,
+        "{}",
+        var / (tau * tau)
+    );
+    assert_eq!(pbm::rtd::dispersion_e(0.0, tau, pe), 0.0);
 }

@@ -270,7 +270,7 @@ fn work_precision_table_orders_the_integrators() {
             atol: 1e-8,
         },
     ];
-    let rows = pbm::integrate::work_precision(&mut field, &params, &sc, &cases).unwrap();
+    let rows = pbm::precision::work_precision(&mut field, &params, &sc, &cases).unwrap();
     assert_eq!(rows.len(), 4);
     assert!(rows[0].failed.is_none() && rows[0].holdup_rel_error == 0.0);
     // Backward Euler is first order: ten times smaller steps, about ten times smaller error.

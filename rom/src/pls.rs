@@ -173,23 +173,11 @@ impl PlsParams {
         }
         // Rotations R = W (P'W)⁻¹; coefficients in scaled units B = R Q'.
         let ptw = pl.transpose() * &w;
-        let mut inv = Mat::<f64>::identity(a_max, a_max);
-        let mut m: Vec<f64> = (0..a_max * a_max)
-            .map(|k| ptw[(k / a_max, k % a_max)])
-            .collect();
-        for c in 0..a_max {
-            let mut e: Vec<f64> = (0..a_max).map(|r| if r == c { 1.0 } else { 0.0 }).collect();
-            let mut mm = m.clone();
-            let s =
-                crate::savgol::solve_dense(&mut mm, &mut e, a_max).ok_or(RomError::Singular {
-                    what: "PLS P'W",
-                    msg: "not invertible".into(),
-                })?;
-            for r in 0..a_max {
-                inv[(r, c)] = s[r];
-            }
-        }
-        m.clear();
+        let inv = crate::savgol::solve_dense(
+            ptw.as_ref(),
+            Mat::<f64>::identity(a_max, a_max).as_ref(),
+            "PLS P'W",
+        )?;
         let rot = &w * &inv;
         let b = &rot * ql.transpose();
         let coef = Mat::from_fn(p, q, |j, k| b[(j, k)] * y_std[k] / x_std[j]);
@@ -343,13 +331,11 @@ mod tests {
         let yc = Mat::from_fn(20, 3, |i, j| y[(i, j)] - ym[j]);
         let xtx = xc.transpose() * &xc;
         let xty = xc.transpose() * &yc;
+        let beta = crate::savgol::solve_dense(xtx.as_ref(), xty.as_ref(), "OLS").unwrap();
         for k in 0..3 {
-            let mut a: Vec<f64> = (0..9).map(|i| xtx[(i / 3, i % 3)]).collect();
-            let mut b: Vec<f64> = (0..3).map(|j| xty[(j, k)]).collect();
-            let beta = crate::savgol::solve_dense(&mut a, &mut b, 3).unwrap();
             for j in 0..3 {
                 assert!(
-                    (beta[j] - pls.coef[(j, k)]).abs() < 1e-8 * (1.0 + beta[j].abs()),
+                    (beta[(j, k)] - pls.coef[(j, k)]).abs() < 1e-8 * (1.0 + beta[(j, k)].abs()),
                     "B[{j},{k}]"
                 );
             }

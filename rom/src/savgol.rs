@@ -25,6 +25,9 @@
 //! assert!(w.iter().zip(expect).all(|(a, b)| (a - b).abs() < 1e-12));
 //! ```
 
+use faer::linalg::solvers::Solve;
+use faer::{Mat, MatRef};
+
 use crate::error::{Result, RomError};
 
 /// Smoothing settings: odd window length and polynomial order (`order < window`).
@@ -123,8 +126,7 @@ pub fn coefficients(window: usize, order: usize) -> Result<Vec<f64>> {
 /// Weights `e_0' (A'A)^{-1} A'` of the least-squares polynomial of degree `order` through
 /// samples at `t`, evaluated at `t0`. Times are centred on `t0` and scaled by the window's
 /// half-width so that `A'A` stays well conditioned; its `(order+1)²` normal equations are
-/// solved by Gaussian elimination with partial pivoting (at most a few unknowns, so no
-/// library call pays for itself here).
+/// solved by [`solve_dense`].
 fn local_fit_weights(t: &[f64], t0: f64, order: usize) -> Result<Vec<f64>> {
     let m = t.len();
     let p = order + 1;
@@ -134,31 +136,36 @@ fn local_fit_weights(t: &[f64], t0: f64, order: usize) -> Result<Vec<f64>> {
         .fold(0.0_f64, f64::max)
         .max(f64::MIN_POSITIVE);
     let x: Vec<f64> = t.iter().map(|v| (v - t0) / scale).collect();
-    // Normal matrix G = A'A and solve G g = e_0; the weights are A g.
-    let mut g = vec![0.0; p * p];
+    // Normal matrix G = A'A (a Hankel matrix of power sums) and solve G g = e_0; the
+    // weights are A g.
+    let mut g = Mat::<f64>::zeros(p, p);
+    let mut pw = vec![1.0; 2 * p];
     for xi in &x {
-        let mut pw = vec![1.0; 2 * p];
         for q in 1..2 * p {
             pw[q] = pw[q - 1] * xi;
         }
-        for r in 0..p {
-            for c in 0..p {
-                g[r * p + c] += pw[r + c];
+        for c in 0..p {
+            for r in 0..p {
+                g[(r, c)] += pw[r + c];
             }
         }
     }
-    let mut rhs = vec![0.0; p];
-    rhs[0] = 1.0;
-    let sol = solve_dense(&mut g, &mut rhs, p).ok_or(RomError::Singular {
-        what: "Savitzky-Golay normal equations",
-        msg: format!("{m} samples cannot carry order {order} (repeated times?)"),
-    })?;
+    let e0 = Mat::from_fn(p, 1, |r, _| if r == 0 { 1.0 } else { 0.0 });
+    let sol = solve_dense(g.as_ref(), e0.as_ref(), "Savitzky-Golay normal equations").map_err(
+        |e| match e {
+            RomError::Singular { what, msg } => RomError::Singular {
+                what,
+                msg: format!("{m} samples cannot carry order {order} (repeated times?); {msg}"),
+            },
+            e => e,
+        },
+    )?;
     Ok(x.iter()
         .map(|xi| {
             let mut v = 0.0;
             let mut pw = 1.0;
-            for s in &sol {
-                v += s * pw;
+            for r in 0..p {
+                v += sol[(r, 0)] * pw;
                 pw *= xi;
             }
             v
@@ -166,34 +173,45 @@ fn local_fit_weights(t: &[f64], t0: f64, order: usize) -> Result<Vec<f64>> {
         .collect())
 }
 
-/// Gaussian elimination with partial pivoting on a small dense system (row-major `a`).
-pub(crate) fn solve_dense(a: &mut [f64], b: &mut [f64], n: usize) -> Option<Vec<f64>> {
-    let norm = a.iter().map(|v| v.abs()).fold(0.0, f64::max);
-    for k in 0..n {
-        let piv = (k..n).max_by(|&i, &j| a[i * n + k].abs().total_cmp(&a[j * n + k].abs()))?;
-        if a[piv * n + k].abs() <= 1e-13 * norm {
-            return None;
-        }
-        if piv != k {
-            for c in 0..n {
-                a.swap(k * n + c, piv * n + c);
-            }
-            b.swap(k, piv);
-        }
-        for i in k + 1..n {
-            let f = a[i * n + k] / a[k * n + k];
-            for c in k..n {
-                a[i * n + c] -= f * a[k * n + c];
-            }
-            b[i] -= f * b[k];
-        }
+/// Solve the square system `A X = B` by faer's LU factorisation with partial pivoting.
+///
+/// **Singular systems.** A pivot of `U` that is not finite or is at most `1e-13` times the
+/// largest entry of `A` in magnitude (or an `A` without any nonzero entry) makes the
+/// system singular, reported as [`RomError::Singular`] naming `what` and the pivot. With
+/// partial pivoting these are the pivots of Gaussian elimination, so the test is the one
+/// of the hand-written elimination this replaces.
+pub(crate) fn solve_dense(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    what: &'static str,
+) -> Result<Mat<f64>> {
+    let n = a.nrows();
+    if a.ncols() != n || b.nrows() != n {
+        return Err(RomError::DimensionMismatch {
+            what: "dense system",
+            expected: n,
+            found: if a.ncols() != n { a.ncols() } else { b.nrows() },
+        });
     }
-    let mut x = vec![0.0; n];
-    for k in (0..n).rev() {
-        let s: f64 = (k + 1..n).map(|c| a[k * n + c] * x[c]).sum();
-        x[k] = (b[k] - s) / a[k * n + k];
+    if n == 0 {
+        return Ok(Mat::zeros(0, b.ncols()));
     }
-    Some(x)
+    let norm = (0..n)
+        .flat_map(|j| (0..n).map(move |i| a[(i, j)].abs()))
+        .fold(0.0, f64::max);
+    let lu = a.partial_piv_lu();
+    let u = lu.U();
+    let singular = |p: f64| !(p.abs() > 1e-13 * norm && p.is_finite());
+    if let Some(k) = (0..n).find(|&k| singular(u[(k, k)])) {
+        return Err(RomError::Singular {
+            what,
+            msg: format!(
+                "pivot {:e} in column {k}, against a largest entry of {norm:e}",
+                u[(k, k)]
+            ),
+        });
+    }
+    Ok(lu.solve(b))
 }
 
 #[cfg(test)]
@@ -280,6 +298,49 @@ mod tests {
         }
         .validate()
         .is_err());
+    }
+
+    #[test]
+    fn repeated_times_are_a_typed_singular_error() {
+        // Three samples at two distinct times cannot carry a quadratic.
+        let e = SavGol {
+            window: 3,
+            order: 2,
+        }
+        .smooth(&[0.0, 0.0, 1.0], &[1.0, 2.0, 3.0])
+        .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                RomError::Singular {
+                    what: "Savitzky-Golay normal equations",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("repeated times"), "{e}");
+    }
+
+    #[test]
+    fn dense_solve_matches_a_known_solution_and_refuses_singular_matrices() {
+        let a = Mat::from_fn(3, 3, |i, j| {
+            [[4.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 4.5]][i][j]
+        });
+        let x = Mat::from_fn(3, 2, |i, j| {
+            (i as f64 + 1.0) * if j == 0 { 1.0 } else { -0.5 }
+        });
+        let b = &a * &x;
+        let s = solve_dense(a.as_ref(), b.as_ref(), "test").unwrap();
+        for i in 0..3 {
+            for j in 0..2 {
+                assert!((s[(i, j)] - x[(i, j)]).abs() < 1e-12 * (1.0 + x[(i, j)].abs()));
+            }
+        }
+        // Rank 2.
+        let singular = Mat::from_fn(3, 3, |i, j| (i + j) as f64);
+        let e = solve_dense(singular.as_ref(), b.as_ref(), "test").unwrap_err();
+        assert!(matches!(e, RomError::Singular { what: "test", .. }), "{e}");
     }
 
     #[test]

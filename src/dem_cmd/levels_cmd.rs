@@ -46,20 +46,7 @@ pub struct Level {
     pub outlet_cells_above_threshold: (usize, usize),
 }
 
-/// Drift of the series `h` (one value per sample) over its last `w` samples: the mean of
-/// the last `w/3` samples against the mean of the first `w/3` of the window, relative to
-/// the latter: `(mean_end − mean_start) / mean_start`. At a settled level it is zero up to
-/// the sampling noise; a level still filling or draining shows its trend.
-pub fn drift(h: &[f64], w: usize) -> Option<f64> {
-    let third = w / 3;
-    if third == 0 || h.len() < w {
-        return None;
-    }
-    let win = h.get(h.len() - w..)?;
-    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
-    let (a, b) = (mean(win.get(..third)?), mean(win.get(w - third..)?));
-    (a > 0.0).then(|| (b - a) / a)
-}
+pub use derom::compare::drift;
 
 /// Statistics of every segment of `ds`.
 pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
@@ -150,19 +137,4 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
         settled.join(", ")
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::drift;
-
-    #[test]
-    fn drift_of_a_constant_is_zero_and_of_a_ramp_its_slope() {
-        assert_eq!(drift(&[5.0; 30], 15), Some(0.0));
-        // 1, 2, ..., 30, window 15 (16..=30): first third mean 18, last third mean 28.
-        let ramp: Vec<f64> = (1..=30).map(f64::from).collect();
-        let d = drift(&ramp, 15).unwrap();
-        assert!((d - 10.0 / 18.0).abs() < 1e-12, "{d}");
-        assert_eq!(drift(&ramp[..10], 15), None);
-    }
 }

@@ -1,0 +1,647 @@
+//! The coupled simulation as a stepper: follow the rpm schedule, evaluate the field once per
+//! step, assemble the generator, integrate, record.
+//!
+//! The time axis `[0, t_end]` is cut at every breakpoint (rpm schedule points, feed
+//! discontinuities, the tracer pulse, and any stop an observer asks for); each piece is split
+//! into equal steps of at most `dt_s`. A step `[t₀, t₀ + h]` evaluates the field once, for the
+//! schedule's query at the midpoint `t₀ + h/2` ([`crate::schedule::RpmSchedule::query_at`]),
+//! holds the feed at its midpoint value, and integrates `dN/dt = A N + b` with `A`, `b`
+//! constant. At constant rpm past the field's settling horizon the last field is reused
+//! instead of re-evaluated (the field is held there anyway), and with it the assembled
+//! generator and its caches.
+//!
+//! [`Simulation::new`] checks every input before anything is evaluated;
+//! [`Simulation::step`] advances one step; [`Simulation::run`] steps to the end, handing the
+//! state to an [`Observer`] at every step end, and returns the [`Run`]. [`simulate`] is
+//! `Simulation::new(..)?.run(&mut ())`. Stops ([`Simulation::with_stops`]) become
+//! breakpoints, so an observer sees the state exactly at the times it asked for; a stop that
+//! falls on a step end of the plain run (to 1e-9 relative) changes nothing.
+
+use std::time::Instant;
+
+use field::{Query, VelocityField};
+
+use crate::capacity;
+use crate::error::{PbmError, Result};
+use crate::flux::Generator;
+use crate::flux_closure::{count_weighted_shares, FluxClosure};
+use crate::integrate::{Source, StepStats, Stepper};
+use crate::mesh::Compartments;
+use crate::report::{self, Record};
+use crate::rtd::Rtd;
+use crate::run::{Health, Run};
+use crate::sim::{Closure, PbmParams, Scenario, TRANSIENT_DT_S};
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0)
+}
+
+fn positive(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(PbmError::InvalidParameter {
+            name,
+            msg: format!("{v}: must be finite and > 0"),
+        })
+    }
+}
+
+/// Run `scenario` on `field` with `params`.
+///
+/// ```
+/// use pbm::prelude::*;
+/// let mut field = TestField::line(4, 0.4).with_axial(1e-3); // 100 rpm: 0.1 m/s, 1 s per tank
+/// let scenario = Scenario {
+///     schedule: RpmSchedule::constant(100.0)?,
+///     feed: Feed::constant(100.0, 0.5),
+///     t_end_s: 20.0,
+///     initial_per_compartment: [0.0; 2],
+/// };
+/// let run = simulate(&mut field, &PbmParams::default(), &scenario)?;
+/// assert!(run.health.mass_balance_rel_error < 1e-12);
+/// assert!(run.health.min_count >= 0.0);
+/// # Ok::<(), pbm::PbmError>(())
+/// ```
+pub fn simulate(
+    field: &mut dyn VelocityField,
+    params: &PbmParams,
+    scenario: &Scenario,
+) -> Result<Run> {
+    Simulation::new(field, params, scenario)?.run(&mut ())
+}
+
+/// What an observer may fail with (writing a file, say): any error, chained into
+/// [`PbmError::Observer`].
+pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;
+
+/// What a [`Simulation`] hands its observer after every step.
+pub trait Observer {
+    /// Called once at `t = 0` before the first step and after every step, with the
+    /// simulation; read its time, state and records. An error stops the run and is returned
+    /// by [`Simulation::run`] as [`PbmError::Observer`].
+    fn observe(&mut self, sim: &Simulation<'_>) -> std::result::Result<(), ObserverError>;
+}
+
+/// No observer.
+impl Observer for () {
+    fn observe(&mut self, _sim: &Simulation<'_>) -> std::result::Result<(), ObserverError> {
+        Ok(())
+    }
+}
+
+/// Any closure over the simulation is an observer.
+impl<F> Observer for F
+where
+    F: FnMut(&Simulation<'_>) -> std::result::Result<(), ObserverError>,
+{
+    fn observe(&mut self, sim: &Simulation<'_>) -> std::result::Result<(), ObserverError> {
+        self(sim)
+    }
+}
+
+/// Total number of steps of `scenario` under `params` (every breakpoint kept), without
+/// building anything: what a run will cost before it starts.
+pub fn planned_steps(params: &PbmParams, scenario: &Scenario) -> Result<u64> {
+    positive("dt_s", params.dt_s)?;
+    positive("t_end_s", scenario.t_end_s)?;
+    let cuts = breakpoints(params, scenario, &[]);
+    Ok(cuts
+        .windows(2)
+        .map(|w| ((w[1] - w[0]) / params.dt_s - 1e-9).ceil().max(1.0))
+        .sum::<f64>() as u64)
+}
+
+fn breakpoints(params: &PbmParams, scenario: &Scenario, stops: &[f64]) -> Vec<f64> {
+    let t_end = scenario.t_end_s;
+    let mut cuts = vec![0.0];
+    cuts.extend(scenario.schedule.breakpoints(0.0, t_end));
+    cuts.extend(scenario.feed.breakpoints(0.0, t_end));
+    if let Some(p) = params.reports.tracer {
+        if p.t_s > 0.0 {
+            cuts.push(p.t_s);
+        }
+    }
+    cuts.extend(stops.iter().copied().filter(|&t| t > 0.0 && t < t_end));
+    cuts.push(t_end);
+    cuts.sort_by(f64::total_cmp);
+    cuts.dedup_by(|b, a| *b - *a <= 1e-9 * a.abs().max(1.0));
+    if let Some(last) = cuts.last_mut() {
+        *last = t_end;
+    }
+    cuts
+}
+
+/// A coupled PBM run in progress (see the module docs).
+pub struct Simulation<'a> {
+    field: &'a mut dyn VelocityField,
+    params: &'a PbmParams,
+    scenario: &'a Scenario,
+    start: Instant,
+    comp: Compartments,
+    gen: Generator,
+    stepper: Stepper,
+    ns: usize,
+    nr: usize,
+    state: Vec<f64>,
+    n_max: Option<Vec<f64>>,
+    g: Vec<f64>,
+    cuts: Vec<f64>,
+    /// Index of the current piece of `cuts` and of the step inside it.
+    piece: usize,
+    k: usize,
+    horizon: f64,
+    flux_mode: bool,
+    fu: Vec<f64>,
+    cu: Vec<f64>,
+    closure: FluxClosure,
+    tn: Vec<f64>,
+    tj: Vec<f64>,
+    tn2: Vec<f64>,
+    cn: Vec<f64>,
+    cj: Vec<f64>,
+    face_k: Vec<(f64, f64)>,
+    out_k: Vec<f64>,
+    nominal: Vec<f64>,
+    f_nom: f64,
+    base_shares: Vec<f64>,
+    shares: Vec<f64>,
+    gen_id: u64,
+    last_eval: Option<Query>,
+    health: Health,
+    fed: [f64; 3],
+    rates: Vec<f64>,
+    records: Vec<Record>,
+    pulse_done: bool,
+    stats: StepStats,
+    t: f64,
+}
+
+impl<'a> Simulation<'a> {
+    /// Check every input and set the run up at `t = 0`. Nothing is evaluated yet.
+    pub fn new(
+        field: &'a mut dyn VelocityField,
+        params: &'a PbmParams,
+        scenario: &'a Scenario,
+    ) -> Result<Self> {
+        Self::with_stops(field, params, scenario, &[])
+    }
+
+    /// As [`Simulation::new`], with `stops` (s) added to the breakpoints so that a step ends
+    /// at each of them (those outside `(0, t_end)` are ignored).
+    pub fn with_stops(
+        field: &'a mut dyn VelocityField,
+        params: &'a PbmParams,
+        scenario: &'a Scenario,
+        stops: &[f64],
+    ) -> Result<Self> {
+        let start = Instant::now();
+        positive("dt_s", params.dt_s)?;
+        positive("t_end_s", scenario.t_end_s)?;
+        params.integrator.validate()?;
+        if let Some(c) = &params.capacity {
+            c.validate()?;
+        }
+        scenario.feed.validate()?;
+        for v in scenario.initial_per_compartment {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(PbmError::InvalidRate {
+                    what: "initial particles per compartment",
+                    value: v,
+                    msg: "must be finite and >= 0",
+                });
+            }
+        }
+        let rq = &params.reports;
+        if !(rq.rsd_min_particles.is_finite() && rq.rsd_min_particles >= 0.0) {
+            return Err(PbmError::InvalidParameter {
+                name: "rsd_min_particles",
+                msg: format!("{}: must be finite and >= 0", rq.rsd_min_particles),
+            });
+        }
+        if let Some(w) = rq.rsd_window_s {
+            positive("rsd_window_s", w)?;
+        }
+        let t_end = scenario.t_end_s;
+        if let Some(p) = rq.tracer {
+            if !(p.particles.is_finite() && p.particles > 0.0) {
+                return Err(PbmError::InvalidRate {
+                    what: "tracer particles",
+                    value: p.particles,
+                    msg: "must be finite and > 0",
+                });
+            }
+            if !(p.t_s.is_finite() && p.t_s >= 0.0 && p.t_s < t_end) {
+                return Err(PbmError::InvalidParameter {
+                    name: "tracer t_s",
+                    msg: format!("{}: must lie in [0, t_end = {t_end})", p.t_s),
+                });
+            }
+        }
+        if let Some(&t) = stops.iter().find(|t| !t.is_finite()) {
+            return Err(PbmError::InvalidParameter {
+                name: "stops",
+                msg: format!("{t}: must be finite"),
+            });
+        }
+        if !params.allow_extrapolation {
+            scenario.schedule.check_range(field.rpm_range(), t_end)?;
+        }
+        let horizon = field.settling_horizon_s();
+
+        let flux_mode = params.closure == Closure::Flux;
+        if flux_mode && !field.has_transport() {
+            return Err(PbmError::InvalidParameter {
+                name: "closure",
+                msg: "the flux closure needs a field source with transport fields \
+                      (a ROM fitted with them)"
+                    .into(),
+            });
+        }
+        if !(params.flux.exchange_m2_s.is_finite() && params.flux.exchange_m2_s >= 0.0) {
+            return Err(PbmError::InvalidParameter {
+                name: "flux.exchange_m2_s",
+                msg: format!("{}: must be finite and >= 0", params.flux.exchange_m2_s),
+            });
+        }
+        let comp = Compartments::new(&params.compartment_params(), field)?;
+        let n = comp.len();
+        let traced = rq.tracer.is_some();
+        let ns = if traced { 3 } else { 2 };
+        let gen = Generator::new(&comp, traced);
+        let nr = gen.n_rows();
+        let mut state = vec![0.0; ns * nr];
+        for s in 0..2 {
+            state[s * nr..s * nr + n].fill(scenario.initial_per_compartment[s]);
+        }
+        let initial_total =
+            (scenario.initial_per_compartment[0] + scenario.initial_per_compartment[1]) * n as f64;
+        let stepper = Stepper::new(params.integrator);
+        let shares = comp.feed_shares(&params.feed_inlets, ns)?;
+        // Capacity closure: N_max per compartment and the factors of the last gating.
+        let n_max = match &params.capacity {
+            Some(c) => Some(c.max_particles(&comp)?),
+            None => None,
+        };
+        let g = vec![1.0; if n_max.is_some() { n } else { 0 }];
+        let cuts = breakpoints(params, scenario, stops);
+
+        let nf = comp.field_n_cells();
+        // Flux closure: buffers and the nominal feed of the projection (the rate the transport
+        // fields were measured under, the two materials' inlet shares averaged).
+        let closure = FluxClosure::new(&comp);
+        let (tn, tj, tn2) = if flux_mode {
+            (vec![0.0; nf], vec![0.0; 3 * nf], vec![0.0; nf])
+        } else {
+            (Vec::new(), Vec::new(), Vec::new())
+        };
+        let f_nom = field.transport_feed_rate();
+        let n_faces = comp.faces().len();
+        let n_out = comp.outlet().len();
+        Ok(Self {
+            field,
+            params,
+            scenario,
+            start,
+            gen,
+            stepper,
+            ns,
+            nr,
+            state,
+            n_max,
+            g,
+            cuts,
+            piece: 0,
+            k: 0,
+            horizon,
+            flux_mode,
+            fu: vec![0.0; 3 * nf],
+            cu: vec![0.0; 3 * n],
+            closure,
+            tn,
+            tj,
+            tn2,
+            cn: vec![0.0; n],
+            cj: vec![0.0; 3 * n],
+            face_k: vec![(0.0, 0.0); n_faces],
+            out_k: vec![0.0; n_out],
+            nominal: vec![0.0; n],
+            f_nom,
+            base_shares: shares.clone(),
+            shares,
+            gen_id: 0,
+            last_eval: None,
+            health: Health {
+                initial: initial_total,
+                ..Health::default()
+            },
+            fed: [0.0; 3],
+            rates: vec![0.0; ns],
+            records: Vec::new(),
+            pulse_done: false,
+            stats: StepStats::default(),
+            t: 0.0,
+            comp,
+        })
+    }
+
+    /// Current time (s).
+    pub fn t_s(&self) -> f64 {
+        self.t
+    }
+
+    /// Whether the run has reached `t_end`.
+    pub fn is_done(&self) -> bool {
+        self.piece + 1 >= self.cuts.len()
+    }
+
+    /// The compartments.
+    pub fn compartments(&self) -> &Compartments {
+        &self.comp
+    }
+
+    /// Number of species carried (2, or 3 with a tracer).
+    pub fn n_species(&self) -> usize {
+        self.ns
+    }
+
+    /// The counts of species `s` (0, 1: the materials; 2: the tracer) in every compartment
+    /// (particles).
+    pub fn counts(&self, s: usize) -> &[f64] {
+        let n = self.comp.len();
+        &self.state[s * self.nr..s * self.nr + n]
+    }
+
+    /// The records so far (`t = 0` and every step end).
+    pub fn records(&self) -> &[Record] {
+        &self.records
+    }
+
+    /// Steps taken so far.
+    pub fn steps_taken(&self) -> u64 {
+        self.health.steps
+    }
+
+    /// Steps of the whole run (every breakpoint and stop kept).
+    pub fn steps_planned(&self) -> u64 {
+        self.cuts
+            .windows(2)
+            .map(|w| ((w[1] - w[0]) / self.params.dt_s - 1e-9).ceil().max(1.0))
+            .sum::<f64>() as u64
+    }
+
+    /// Evaluate the field for `q` at the step midpoint `tm` and rebuild the generator.
+    fn evaluate(&mut self, q: Query, in_ramp: bool, tm: f64) -> Result<()> {
+        let n = self.comp.len();
+        let nf = self.comp.field_n_cells();
+        let status = if self.flux_mode {
+            let status = self
+                .field
+                .transport_into(q, &mut self.tn, &mut self.tj)
+                .map_err(|source| PbmError::Field { t_s: tm, source })?;
+            for i in 0..n {
+                let c = self.comp.cell(i);
+                self.cn[i] = self.tn[c];
+                for a in 0..3 {
+                    self.cj[a * n + i] = self.tj[a * nf + c];
+                }
+            }
+            if let Some(k) = self.cn.iter().chain(&self.cj).position(|v| !v.is_finite()) {
+                return Err(PbmError::NonFiniteVelocity {
+                    t_s: tm,
+                    cell: self.comp.cell(k % n),
+                });
+            }
+            // The feed lands where the predicted bed is; the projection's nominal feed
+            // uses the same shares, so the predicted counts are the steady state.
+            count_weighted_shares(
+                &self.base_shares,
+                self.comp.inlet(),
+                &self.cn,
+                &mut self.shares,
+            );
+            let m = self.comp.inlet().len();
+            self.nominal.fill(0.0);
+            for (k, &i) in self.comp.inlet().iter().enumerate() {
+                self.nominal[i as usize] = self.f_nom * 0.5 * (self.shares[k] + self.shares[m + k]);
+            }
+            // Transient continuity: the predicted dN/dt by a forward difference of
+            // the field in the time since the change (zero past the horizon).
+            let dtq = TRANSIENT_DT_S;
+            if q.t_since_change_s + dtq <= self.horizon && !in_ramp {
+                let q2 = Query {
+                    t_since_change_s: q.t_since_change_s + dtq,
+                    ..q
+                };
+                // `tj` was copied into `cj` above and is free to reuse.
+                self.field
+                    .transport_into(q2, &mut self.tn2, &mut self.tj)
+                    .map_err(|source| PbmError::Field { t_s: tm, source })?;
+                for (i, s) in self.nominal.iter_mut().enumerate() {
+                    let c = self.comp.cell(i);
+                    let dn = (self.tn2[c].max(0.0) - self.tn[c].max(0.0)) / dtq;
+                    if dn.is_finite() {
+                        *s -= dn;
+                    }
+                }
+            }
+            self.closure.project(&self.cn, &self.cj, &self.nominal)?;
+            self.closure
+                .rates(&self.params.flux, &mut self.face_k, &mut self.out_k);
+            self.gen.fill_rates(&self.comp, &self.face_k, &self.out_k);
+            let st = self.closure.stats;
+            let h = &mut self.health;
+            h.flux_defect_before = h.flux_defect_before.max(st.defect_before);
+            h.flux_defect_after = h.flux_defect_after.max(st.defect_after);
+            h.outlets_closed = h.outlets_closed.max(st.outlets_closed);
+            status
+        } else {
+            let status = self
+                .field
+                .velocity_into(q, &mut self.fu)
+                .map_err(|source| PbmError::Field { t_s: tm, source })?;
+            if let Some(cell) = self.fu.iter().position(|v| !v.is_finite()) {
+                return Err(PbmError::NonFiniteVelocity {
+                    t_s: tm,
+                    cell: cell % nf,
+                });
+            }
+            self.comp.velocity_from_field(&self.fu, &mut self.cu);
+            self.gen
+                .fill(&self.comp, &self.cu, self.params.face_velocity);
+            status
+        };
+        self.health.field_evaluations += 1;
+        self.health.extrapolated |= status.extrapolated;
+        self.health.max_t2_ratio = self.health.max_t2_ratio.max(status.t2_ratio);
+        self.gen_id += 1;
+        self.last_eval = Some(q);
+        Ok(())
+    }
+
+    fn record(&self, t_s: f64, rpm: f64, fraction: f64) -> Record {
+        report::record(
+            t_s,
+            rpm,
+            fraction,
+            &self.state,
+            &self.gen,
+            &self.comp,
+            self.ns,
+            &self.params.reports,
+        )
+    }
+
+    /// Advance one step; `Ok(false)` once the run has reached `t_end` (nothing is done).
+    pub fn step(&mut self) -> Result<bool> {
+        if self.is_done() {
+            return Ok(false);
+        }
+        let (a, b) = (self.cuts[self.piece], self.cuts[self.piece + 1]);
+        let m = ((b - a) / self.params.dt_s - 1e-9).ceil().max(1.0) as usize;
+        let h = (b - a) / m as f64;
+        let k = self.k;
+        let t0 = a + k as f64 * h;
+        let tm = t0 + 0.5 * h;
+        let sc = self.scenario;
+        let (q, in_ramp) = sc.schedule.query_at(tm);
+        let horizon = self.horizon;
+        let reuse = !in_ramp
+            && q.t_since_change_s - 0.5 * h >= horizon
+            && self.last_eval.is_some_and(|l| {
+                close(l.rpm, q.rpm)
+                    && close(l.prev_rpm, q.prev_rpm)
+                    && l.t_since_change_s >= horizon
+            });
+        let mut refilled = false;
+        if reuse {
+            self.health.field_reuses += 1;
+        } else {
+            self.evaluate(q, in_ramp, tm)?;
+            refilled = true;
+        }
+        let nr = self.nr;
+        if let Some(nm) = &self.n_max {
+            let (changed, fill) = capacity::inflow_factors(nm, &self.state, nr, &mut self.g)?;
+            self.health.max_fill_ratio = self.health.max_fill_ratio.max(fill);
+            if changed || refilled {
+                self.gen.set_inflow_factors(&self.g)?;
+                if !refilled {
+                    self.gen_id += 1;
+                }
+            }
+        }
+        if self.records.is_empty() {
+            let r = self.record(0.0, sc.schedule.rpm_at(0.0), sc.feed.fraction_at(0.0));
+            self.records.push(r);
+        }
+        if let Some(p) = self.params.reports.tracer {
+            if !self.pulse_done && t0 >= p.t_s - 1e-9 * p.t_s.max(1.0) {
+                // The tracer enters where the feed does: the two materials' shares
+                // mixed at the feed's fraction (Little's law then holds for its RTD).
+                let m = self.comp.inlet().len();
+                let f = sc.feed.fraction_at(t0);
+                for (k, &i) in self.comp.inlet().iter().enumerate() {
+                    let share = f * self.shares[k] + (1.0 - f) * self.shares[m + k];
+                    self.state[2 * nr + i as usize] += p.particles * share;
+                }
+                self.fed[2] += p.particles;
+                self.pulse_done = true;
+                // The record at the pulse time shows the state just after it.
+                if let Some(last) = self.records.last() {
+                    let r = self.record(last.t_s, last.rpm, last.feed_fraction);
+                    if let Some(slot) = self.records.last_mut() {
+                        *slot = r;
+                    }
+                }
+            }
+        }
+        let rate = sc.feed.rate_at(tm);
+        let frac = sc.feed.fraction_at(tm);
+        self.rates[0] = rate * frac;
+        self.rates[1] = rate * (1.0 - frac);
+        let src = Source {
+            inlet: self.comp.inlet(),
+            rates: &self.rates,
+            shares: &self.shares,
+        };
+        self.stats += self
+            .stepper
+            .advance(&self.gen, self.gen_id, src, &mut self.state, h, t0)?;
+        for s in 0..2 {
+            self.fed[s] += self.rates[s] * h;
+        }
+        self.health.steps += 1;
+        let t1 = t0 + h;
+        let r = self.record(t1, q.rpm, frac);
+        self.records.push(r);
+        self.k += 1;
+        if self.k == m {
+            self.k = 0;
+            self.piece += 1;
+            self.t = b;
+        } else {
+            self.t = t1;
+        }
+        Ok(true)
+    }
+
+    /// Step to the end, calling `observer` at `t = 0` and after every step, and return the
+    /// run.
+    pub fn run(mut self, observer: &mut dyn Observer) -> Result<Run> {
+        let wrap = |t_s: f64| move |source| PbmError::Observer { t_s, source };
+        observer.observe(&self).map_err(wrap(self.t))?;
+        while self.step()? {
+            observer.observe(&self).map_err(wrap(self.t))?;
+        }
+        Ok(self.finish())
+    }
+
+    /// The run as it stands (normally after the last step): health, records, RTD.
+    pub fn finish(self) -> Run {
+        let Self {
+            params,
+            scenario,
+            start,
+            comp,
+            state,
+            nr,
+            fed,
+            stats,
+            mut health,
+            mut records,
+            ..
+        } = self;
+        let n = comp.len();
+        let rq = &params.reports;
+        health.substeps = stats.substeps;
+        health.rejected = stats.rejected;
+        health.matvecs = stats.matvecs;
+        health.factorisations = stats.factorisations;
+        health.fed = fed[0] + fed[1];
+        health.discharged = state[n] + state[nr + n];
+        health.holdup = state[..n].iter().sum::<f64>() + state[nr..nr + n].iter().sum::<f64>();
+        let defect = health.initial + health.fed - health.discharged - health.holdup;
+        health.mass_balance_rel_error =
+            defect.abs() / (health.initial + health.fed).max(f64::MIN_POSITIVE);
+        health.min_count = records
+            .iter()
+            .map(|r| r.min_count)
+            .fold(f64::INFINITY, f64::min);
+        if let Some(w) = rq.rsd_window_s {
+            report::fill_window_rsd(&mut records, w);
+        }
+        let rtd = rq.tracer.map(|p| {
+            let tr = &state[2 * nr..3 * nr];
+            Rtd::from_run(p, scenario.t_end_s, [tr[n], tr[n + 1], tr[n + 2]], &records)
+        });
+        health.wall_s = start.elapsed().as_secs_f64();
+        Run {
+            records,
+            health,
+            rtd,
+            final_state: state,
+            n_compartments: n,
+        }
+    }
+}

@@ -1,0 +1,414 @@
+//! The fit of an [`OrdinaryKriging`] model: input scaling, the variogram (pooled over the
+//! groups fitted together), the choice of the nugget ratio ([`NuggetRule`]), and the
+//! factorised system; also the rebuild of a model from its saved [`KrigingParts`].
+
+use faer::linalg::solvers::{Llt, Solve};
+use faer::{Mat, Side};
+use rayon::prelude::*;
+
+use super::loo::{LooShifts, Spectrum};
+use super::variogram::{self, Fitted, Model};
+use super::{
+    loo_subset, Axis, InputScaler, KrigingParams, KrigingParts, NuggetRule, OrdinaryKriging,
+    MAX_JITTER_RATIO, MIN_NUGGET_RATIO,
+};
+use crate::error::{Result, RomError};
+
+impl OrdinaryKriging {
+    /// Fit to raw inputs `x` (`n × d`, row-major) and outputs `ys` (each of length `n`): fit
+    /// the input scaling, the pooled variogram (outputs divided by their standard
+    /// deviations), choose the nugget ratio ([`NuggetRule`]), then factor `K`. The outputs
+    /// are taken as unsmoothed (plain leave-one-out residuals).
+    pub fn fit(x: &[f64], d: usize, ys: &[Vec<f64>], p: &KrigingParams) -> Result<OrdinaryKriging> {
+        let mut v = Self::fit_groups(x, d, &[(ys, None)], p)?;
+        v.pop().ok_or(RomError::InvalidParameter {
+            name: "kriging outputs",
+            msg: "no group fitted".into(),
+        })
+    }
+
+    /// One model per group of outputs over the same inputs `x` (each group: its outputs and
+    /// their leave-one-out shifts, if smoothed).
+    ///
+    /// With [`NuggetRule::Variogram`] every group gets its own least-squares variogram fit,
+    /// as [`fit`](Self::fit). With [`NuggetRule::LeaveOneOut`] the groups share one
+    /// correlation model, family and ranges fitted by least squares to the semivariogram
+    /// pooled over the (variance-normalised) outputs of all groups, and each group gets
+    /// its own nugget ratio, the minimiser of its leave-one-out error
+    /// ([`loo`](super::loo)). One eigendecomposition of the shared correlation matrix then
+    /// serves every group: the velocity components' correlation ranges fitted apart differ
+    /// by a few per cent (full blender subsample: rpm ranges 0.100–0.107), while a
+    /// decomposition per group would triple the cost of the fit.
+    pub fn fit_groups(
+        x: &[f64],
+        d: usize,
+        groups: &[(&[Vec<f64>], Option<&LooShifts>)],
+        p: &KrigingParams,
+    ) -> Result<Vec<OrdinaryKriging>> {
+        if d == 0 || x.len() % d != 0 {
+            return Err(RomError::InvalidParameter {
+                name: "kriging inputs",
+                msg: format!("{} values do not split into rows of {d}", x.len()),
+            });
+        }
+        let n = x.len() / d;
+        if n < 2 {
+            return Err(RomError::TooFewSamples {
+                what: "Kriging",
+                needed: 2,
+                found: n,
+            });
+        }
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(RomError::NonFinite {
+                what: "Kriging inputs",
+                index: i,
+            });
+        }
+        for y in groups.iter().flat_map(|g| g.0.iter()) {
+            if y.len() != n {
+                return Err(RomError::DimensionMismatch {
+                    what: "Kriging outputs",
+                    expected: n,
+                    found: y.len(),
+                });
+            }
+            if let Some(i) = y.iter().position(|v| !v.is_finite()) {
+                return Err(RomError::NonFinite {
+                    what: "Kriging outputs",
+                    index: i,
+                });
+            }
+        }
+        let scaler = InputScaler::fit(x, d);
+        let mut xs = x.to_vec();
+        for row in xs.chunks_exact_mut(d) {
+            scaler.apply(row);
+        }
+        let normalised: Vec<Vec<Vec<f64>>> = groups
+            .iter()
+            .map(|(ys, _)| {
+                ys.iter()
+                    .filter_map(|y| {
+                        let m = y.iter().sum::<f64>() / n as f64;
+                        let v = y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n as f64;
+                        (v > 1e-300).then(|| y.iter().map(|yi| (yi - m) / v.sqrt()).collect())
+                    })
+                    .collect()
+            })
+            .collect();
+        let least_squares = |outputs: &[Vec<f64>]| -> Option<Fitted> {
+            let emp = variogram::empirical(&xs, d, outputs, &p.empirical);
+            variogram::fit(&emp, &p.models)
+        };
+        // Flat variogram (constant outputs, or no distinct inputs): a documented fallback
+        // correlation; the outputs' ML sills come out zero or the nugget dominates.
+        let flat = |constant: bool| Fitted {
+            model: Model::Gaussian,
+            ranges: vec![0.2; d],
+            nugget: if constant { 0.0 } else { 1.0 },
+            sill: 1.0,
+            wsse: 0.0,
+        };
+        let build = |ys: &[Vec<f64>], mut vg: Fitted, rho: Option<&Mat<f64>>, sills| {
+            if p.zero_nugget {
+                vg.nugget = 0.0;
+            }
+            Self::assemble_with(
+                KrigingParts {
+                    dims: d,
+                    scaler: scaler.clone(),
+                    x: xs.clone(),
+                    y: ys.to_vec(),
+                    nugget_ratio: vg.nugget_ratio().max(p.min_nugget_ratio),
+                    variogram: vg,
+                    solution: None,
+                },
+                rho,
+                sills,
+            )
+        };
+        let shared = match p.nugget {
+            NuggetRule::LeaveOneOut if !p.zero_nugget => {
+                let pooled: Vec<Vec<f64>> = normalised.iter().flatten().cloned().collect();
+                least_squares(&pooled).filter(|f| f.sill > 0.0)
+            }
+            _ => None,
+        };
+        let Some(shared) = shared else {
+            // Every group on its own least-squares fit.
+            return groups
+                .par_iter()
+                .zip(normalised.par_iter())
+                .map(|((ys, _), nz)| {
+                    let vg = match (nz.is_empty(), least_squares(nz)) {
+                        (false, Some(f)) if f.sill > 0.0 => f,
+                        _ => flat(nz.is_empty()),
+                    };
+                    build(ys, vg, None, None)
+                })
+                .collect();
+        };
+        let axes = axes_of(&xs, d);
+        let rho = correlation_matrix(&axes, &shared, n, 0.0);
+        let subset = loo_subset(n, p.loo_max_samples);
+        let spectrum = match &subset {
+            None => Spectrum::new(&rho)?,
+            Some(rows) => Spectrum::new(&Mat::from_fn(rows.len(), rows.len(), |a, b| {
+                rho[(rows[a], rows[b])]
+            }))?,
+        };
+        groups
+            .par_iter()
+            .zip(normalised.par_iter())
+            .map(|((ys, shifts), nz)| {
+                if nz.is_empty() {
+                    return build(ys, flat(true), None, None);
+                }
+                let mut vg = shared.clone();
+                let choose = |ys: &[Vec<f64>], shifts: Option<&LooShifts>| -> Result<_> {
+                    let crit = spectrum.criterion(ys, shifts)?;
+                    let (eta, cv) = crit.best();
+                    Ok(if cv.is_finite() {
+                        crit.calibrated_sills(eta).map(|sills| (eta, sills))
+                    } else {
+                        None
+                    })
+                };
+                let chosen = match &subset {
+                    None => choose(ys, *shifts)?,
+                    Some(rows) => {
+                        let sub: Vec<Vec<f64>> = ys
+                            .iter()
+                            .map(|y| rows.iter().map(|&r| y[r]).collect())
+                            .collect();
+                        let sh = shifts.map(|s| s.restrict(rows, n));
+                        choose(&sub, sh.as_ref())?
+                    }
+                };
+                let mut sills = None;
+                if let Some((eta, calibrated)) = chosen {
+                    vg.nugget = eta * vg.sill;
+                    sills = Some(calibrated);
+                }
+                build(ys, vg, Some(&rho), sills)
+            })
+            .collect()
+    }
+
+    /// Rebuild from saved parts: with a saved solution, without factorising `K`.
+    pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
+        Self::assemble_with(parts, None, None)
+    }
+
+    /// [`assemble`](Self::assemble), given the correlation matrix of the parts' variogram
+    /// at their inputs when it is at hand (the lower triangle is read), and the outputs'
+    /// sills when they were calibrated by leave-one-out
+    /// ([`loo::LooCriterion::calibrated_sills`]; otherwise the maximum-likelihood sills).
+    fn assemble_with(
+        parts: KrigingParts,
+        rho: Option<&Mat<f64>>,
+        calibrated: Option<Vec<f64>>,
+    ) -> Result<OrdinaryKriging> {
+        let KrigingParts {
+            dims,
+            scaler,
+            x,
+            y,
+            variogram,
+            nugget_ratio,
+            solution,
+        } = parts;
+        let n = x.len() / dims.max(1);
+        let axes = axes_of(&x, dims);
+        if let Some(sol) = solution {
+            let n_out = y.len();
+            if sol.k1.len() != n
+                || sol.alpha.len() != n * n_out
+                || sol.mean.len() != n_out
+                || sol.sill.len() != n_out
+            {
+                return Err(RomError::DimensionMismatch {
+                    what: "saved Kriging solution",
+                    expected: n * n_out,
+                    found: sol.alpha.len(),
+                });
+            }
+            return Ok(OrdinaryKriging {
+                dims,
+                scaler,
+                x,
+                y,
+                variogram,
+                nugget_ratio,
+                llt: std::sync::OnceLock::new(),
+                k1: sol.k1,
+                one_k_one: sol.one_k_one,
+                alpha: sol.alpha,
+                mean: sol.mean,
+                sill: sol.sill,
+                axes,
+            });
+        }
+        let (llt, eta) = match rho {
+            Some(r) => factor_matrix(r, nugget_ratio)?,
+            None => factor(&axes, &variogram, n, nugget_ratio)?,
+        };
+        let ones = Mat::from_fn(n, 1, |_, _| 1.0);
+        let k1m = llt.solve(&ones);
+        let k1: Vec<f64> = (0..n).map(|i| k1m[(i, 0)]).collect();
+        let one_k_one: f64 = k1.iter().sum();
+        if !(one_k_one.is_finite() && one_k_one > 0.0) {
+            return Err(RomError::Singular {
+                what: "Kriging covariance",
+                msg: format!("1'K⁻¹1 = {one_k_one}"),
+            });
+        }
+        let n_out = y.len();
+        let fmat = Mat::from_fn(n, n_out, |i, s| y[s][i]);
+        let kf = llt.solve(&fmat);
+        let mut alpha = vec![0.0; n * n_out];
+        // α is stored output-major (`alpha[s·N + i]`) so that a prediction is one dot
+        // product per output.
+        let mut mean = vec![0.0; n_out];
+        let mut sill = vec![0.0; n_out];
+        for s in 0..n_out {
+            let mu = (0..n).map(|i| kf[(i, s)]).sum::<f64>() / one_k_one;
+            mean[s] = mu;
+            let mut quad = 0.0;
+            for i in 0..n {
+                let a = kf[(i, s)] - mu * k1[i];
+                alpha[s * n + i] = a;
+                quad += (y[s][i] - mu) * a;
+            }
+            sill[s] = match calibrated.as_deref().map(|c| c.get(s)) {
+                Some(Some(&c)) => c.max(0.0),
+                _ => (quad / n as f64).max(0.0),
+            };
+            if !(mu.is_finite() && quad.is_finite()) {
+                return Err(RomError::Singular {
+                    what: "Kriging weights",
+                    msg: "non-finite solution".into(),
+                });
+            }
+        }
+        Ok(OrdinaryKriging {
+            dims,
+            scaler,
+            x,
+            y,
+            variogram,
+            nugget_ratio: eta,
+            llt: llt_once(llt),
+            k1,
+            one_k_one,
+            alpha,
+            mean,
+            sill,
+            axes,
+        })
+    }
+}
+
+/// The distinct values of every input dimension of the scaled inputs `x` (`n × dims`).
+fn axes_of(x: &[f64], dims: usize) -> Vec<Axis> {
+    let n = x.len() / dims.max(1);
+    (0..dims)
+        .map(|k| {
+            let mut values: Vec<f64> = (0..n).map(|i| x[i * dims + k]).collect();
+            values.sort_by(f64::total_cmp);
+            values.dedup_by(|a, b| (*a - *b).abs() <= 0.0);
+            let index = (0..n)
+                .map(|i| values.partition_point(|v| *v < x[i * dims + k]) as u32)
+                .collect();
+            Axis { values, index }
+        })
+        .collect()
+}
+
+/// The lower triangle of `ρ(x_i − x_j) + η δ_ij` for the `n` training points (zeros
+/// above), from per-axis tables of `ρ_m` between distinct values: `Σ_d n_d² / 2` kernel
+/// evaluations instead of `N² d`.
+fn correlation_matrix(axes: &[Axis], variogram: &Fitted, n: usize, eta: f64) -> Mat<f64> {
+    let tables: Vec<Vec<f64>> = axes
+        .iter()
+        .enumerate()
+        .map(|(k, ax)| {
+            let m = ax.values.len();
+            let a = variogram.ranges[k];
+            let mut t = vec![0.0; m * m];
+            for p in 0..m {
+                t[p * m + p] = variogram.model.rho(0.0);
+                for q in 0..p {
+                    let v = variogram.model.rho((ax.values[p] - ax.values[q]).abs() / a);
+                    t[p * m + q] = v;
+                    t[q * m + p] = v;
+                }
+            }
+            t
+        })
+        .collect();
+    // The lower triangle only (what the Cholesky and eigen solvers read).
+    let mut out = Mat::<f64>::zeros(n, n);
+    for j in 0..n {
+        for i in j..n {
+            let mut r = 1.0;
+            for (ax, tab) in axes.iter().zip(&tables) {
+                let m = ax.values.len();
+                r *= tab[ax.index[i] as usize * m + ax.index[j] as usize];
+            }
+            out[(i, j)] = if i == j { r + eta } else { r };
+        }
+    }
+    out
+}
+
+/// Assemble `K` (plus the nugget ratio on the diagonal) from the per-axis correlation
+/// tables and factor it, raising the ratio tenfold from `nugget_ratio` (floored at
+/// [`MIN_NUGGET_RATIO`]) up to [`MAX_JITTER_RATIO`] until the Cholesky factor is finite and
+/// positive. Returns the factor and the ratio used.
+pub(super) fn factor(
+    axes: &[Axis],
+    variogram: &Fitted,
+    n: usize,
+    nugget_ratio: f64,
+) -> Result<(Llt<f64>, f64)> {
+    factor_matrix(&correlation_matrix(axes, variogram, n, 0.0), nugget_ratio)
+}
+
+/// [`factor`] from the correlation matrix `rho` (lower triangle).
+fn factor_matrix(rho: &Mat<f64>, nugget_ratio: f64) -> Result<(Llt<f64>, f64)> {
+    let n = rho.nrows();
+    let mut eta = nugget_ratio.max(0.0);
+    let llt = loop {
+        let mut kmat = rho.clone();
+        for i in 0..n {
+            kmat[(i, i)] += eta;
+        }
+        match kmat.llt(Side::Lower) {
+            Ok(l)
+                if l.L()
+                    .diagonal()
+                    .column_vector()
+                    .iter()
+                    .all(|v| *v > 0.0 && v.is_finite()) =>
+            {
+                break l
+            }
+            _ if eta < MAX_JITTER_RATIO => eta = (eta * 10.0).max(MIN_NUGGET_RATIO),
+            _ => {
+                return Err(RomError::Singular {
+                    what: "Kriging covariance",
+                    msg: format!("Cholesky failed with nugget ratio {eta:e} (duplicate inputs?)"),
+                })
+            }
+        }
+    };
+    Ok((llt, eta))
+}
+
+fn llt_once(l: Llt<f64>) -> std::sync::OnceLock<Llt<f64>> {
+    let c = std::sync::OnceLock::new();
+    let _ = c.set(l);
+    c
+}

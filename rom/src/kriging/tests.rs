@@ -1,0 +1,227 @@
+use rand::{Rng, SeedableRng};
+
+use super::variogram::Model;
+use super::*;
+
+fn design(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let x: Vec<f64> = (0..2 * n).map(|_| rng.gen_range(0.0..1.0)).collect();
+    let y = x
+        .chunks(2)
+        .map(|p| (3.0 * p[0]).sin() + p[1] * p[1])
+        .collect();
+    (x, y)
+}
+
+#[test]
+fn a_model_rebuilt_from_its_saved_solution_predicts_the_same_without_refactoring() {
+    let (x, y) = design(60, 3);
+    let ok = OrdinaryKriging::fit(&x, 2, &[y.clone(), y], &KrigingParams::default()).unwrap();
+    let saved = ok.parts();
+    let loaded = OrdinaryKriging::assemble(saved.clone()).unwrap();
+    assert!(loaded.llt.get().is_none(), "no factorisation on load");
+    let refactored = OrdinaryKriging::assemble(KrigingParts {
+        solution: None,
+        ..saved
+    })
+    .unwrap();
+    let mut ws = Workspace::default();
+    for q in [[0.3, 0.7], [1.5, -0.2], [0.05, 0.95]] {
+        let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
+        ok.predict_into(&q, &mut ws, &mut a);
+        loaded.predict_into(&q, &mut ws, &mut b);
+        // Bit-identical: the saved solution is the fitted one.
+        assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
+        let (fa, va) = ok.predict_with_variance(&q);
+        let (fb, vb) = loaded.predict_with_variance(&q);
+        let (fc, vc) = refactored.predict_with_variance(&q);
+        assert!(fa.iter().zip(&fb).all(|(x, y)| x.to_bits() == y.to_bits()));
+        for k in 0..2 {
+            assert!((va[k] - vb[k]).abs() <= 1e-12 * va[k].abs().max(1e-300));
+            assert!((fa[k] - fc[k]).abs() <= 1e-10 * fa[k].abs().max(1.0));
+            // Refactored from the parts alone, the sills are the likelihood's rather than
+            // the leave-one-out calibrated ones: the variances agree per unit sill.
+            let (ua, uc) = (va[k] / ok.sills()[k], vc[k] / refactored.sills()[k]);
+            assert!((ua - uc).abs() <= 1e-10 * ua.abs().max(1e-12));
+        }
+    }
+    assert!(
+        loaded.llt.get().is_some(),
+        "factored on the first variance query"
+    );
+}
+
+#[test]
+fn weights_sum_to_one_and_satisfy_the_bordered_system() {
+    let (x, y) = design(40, 1);
+    let ok = OrdinaryKriging::fit(&x, 2, &[y], &KrigingParams::default()).unwrap();
+    for q in [[0.3, 0.7], [1.5, -0.2], [0.0, 0.0]] {
+        let (w, lambda) = ok.weights(&q);
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-10);
+        assert!(lambda.is_finite());
+    }
+}
+
+#[test]
+fn zero_nugget_interpolates_data_with_zero_variance_growing_away() {
+    let (x, y) = design(30, 2);
+    // Exponential model: well conditioned, so the 1e-8 jitter floor leaves the data
+    // reproduced to ~1e-8 (a Gaussian model with long ranges has eigenvalues below the
+    // floor, which then smooths).
+    let p = KrigingParams {
+        zero_nugget: true,
+        models: vec![Model::Exponential],
+        ..Default::default()
+    };
+    let ok = OrdinaryKriging::fit(&x, 2, std::slice::from_ref(&y), &p).unwrap();
+    let scale = y.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    for (i, yi) in y.iter().enumerate() {
+        let (f, v) = ok.predict_with_variance(&x[2 * i..2 * i + 2]);
+        assert!(
+            (f[0] - yi).abs() < 1e-5 * scale,
+            "point {i}: {} vs {yi}",
+            f[0]
+        );
+        assert!(v[0] < 1e-6 * ok.sills()[0], "variance at data {}", v[0]);
+    }
+    // Variance grows moving away from a data point.
+    let p0 = [x[0], x[1]];
+    let mut last = -1.0;
+    for step in [0.0, 0.02, 0.05, 0.1, 0.3, 1.0, 3.0] {
+        let (_, v) = ok.predict_with_variance(&[p0[0] + step, p0[1]]);
+        assert!(v[0] >= last - 1e-12, "variance must not fall moving away");
+        last = v[0];
+    }
+    assert!(last > 0.5 * ok.sills()[0]);
+}
+
+#[test]
+fn params_without_a_nugget_rule_read_as_the_variogram_rule() {
+    // Model files written before the rule existed carry no `nugget` field.
+    let mut v = serde_json::to_value(KrigingParams::default()).unwrap();
+    v.as_object_mut().unwrap().remove("nugget");
+    let p: KrigingParams = serde_json::from_value(v).unwrap();
+    assert_eq!(p.nugget, NuggetRule::Variogram);
+    assert_eq!(KrigingParams::default().nugget, NuggetRule::LeaveOneOut);
+}
+
+#[test]
+fn leave_one_out_nugget_is_small_for_smooth_data_and_large_for_noise() {
+    // A smooth function is best interpolated (η → 0); independent noise is best
+    // predicted by its mean (η → ∞, the top of the search).
+    let (smooth, noise) = nugget_ratios(80, 9, &KrigingParams::default());
+    assert!(smooth < 1e-2, "smooth: η = {smooth}");
+    assert!(noise > 1.0, "noise: η = {noise}");
+}
+
+/// The fitted nugget ratios of the smooth [`design`] of `n` samples and of independent
+/// uniform noise (seed `noise_seed`) on the same inputs; checks that every sample is
+/// kept in the fit.
+fn nugget_ratios(n: usize, noise_seed: u64, p: &KrigingParams) -> (f64, f64) {
+    let (x, y) = design(n, 5);
+    let smooth = OrdinaryKriging::fit(&x, 2, &[y], p).unwrap();
+    assert_eq!(smooth.n_samples(), n);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed);
+    let noise: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let noisy = OrdinaryKriging::fit(&x, 2, &[noise], p).unwrap();
+    (smooth.nugget_ratio(), noisy.nugget_ratio())
+}
+
+#[test]
+fn loo_subset_strides_evenly_and_only_past_the_limit() {
+    assert_eq!(loo_subset(10, 10), None);
+    assert_eq!(loo_subset(10, 4), Some(vec![0, 3, 6, 9]));
+    assert_eq!(loo_subset(9, 4), Some(vec![0, 3, 6]));
+    // The floor of three rows.
+    assert_eq!(loo_subset(5, 0), Some(vec![0, 2, 4]));
+}
+
+#[test]
+fn subsampled_leave_one_out_still_separates_smooth_data_from_noise() {
+    let p = KrigingParams {
+        loo_max_samples: 60,
+        ..KrigingParams::default()
+    };
+    let (smooth, noise) = nugget_ratios(240, 19, &p);
+    assert!(smooth < 1e-2, "smooth: η = {smooth}");
+    // Noise: the nugget at least equals the sill (here the least-squares fit is a pure
+    // nugget, and the flat fallback's ratio is 1).
+    assert!(noise >= 1.0, "noise: η = {noise}");
+}
+
+#[test]
+fn groups_share_the_correlation_and_get_their_own_nugget() {
+    let (x, y) = design(60, 6);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+    let noisy: Vec<f64> = y.iter().map(|v| v + rng.gen_range(-0.5..0.5)).collect();
+    let a = [y];
+    let b = [noisy];
+    let fits = OrdinaryKriging::fit_groups(
+        &x,
+        2,
+        &[(&a[..], None), (&b[..], None)],
+        &KrigingParams::default(),
+    )
+    .unwrap();
+    assert_eq!(fits[0].variogram().ranges, fits[1].variogram().ranges);
+    assert_eq!(fits[0].variogram().model, fits[1].variogram().model);
+    assert!(fits[0].nugget_ratio() < fits[1].nugget_ratio());
+}
+
+#[test]
+fn constant_output_predicts_its_mean_with_zero_variance() {
+    let (x, _) = design(20, 3);
+    let ok = OrdinaryKriging::fit(&x, 2, &[vec![4.2; 20]], &KrigingParams::default()).unwrap();
+    let (f, v) = ok.predict_with_variance(&[0.4, 0.4]);
+    assert!((f[0] - 4.2).abs() < 1e-9 && v[0].abs() < 1e-12);
+}
+
+#[test]
+fn duplicate_inputs_with_conflicting_outputs_are_absorbed_by_the_nugget() {
+    // Two identical points with different values: K singular without a nugget.
+    let mut x = vec![0.1, 0.1, 0.1, 0.1];
+    let mut y = vec![1.0, 2.0];
+    for i in 0..10 {
+        x.extend([0.1 * i as f64, 0.05 * i as f64]);
+        y.push(i as f64 * 0.1);
+    }
+    let ok = OrdinaryKriging::fit(
+        &x,
+        2,
+        &[y],
+        &KrigingParams {
+            zero_nugget: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let (f, v) = ok.predict_with_variance(&[0.1, 0.1]);
+    assert!(f[0].is_finite() && v[0].is_finite());
+}
+
+#[test]
+fn refuses_non_finite_and_too_few() {
+    assert!(OrdinaryKriging::fit(
+        &[0.0, f64::NAN],
+        1,
+        &[vec![1.0, 2.0]],
+        &KrigingParams::default()
+    )
+    .is_err());
+    assert!(OrdinaryKriging::fit(&[0.0], 1, &[vec![1.0]], &KrigingParams::default()).is_err());
+    assert!(OrdinaryKriging::fit(&[0.0, 1.0], 1, &[vec![1.0]], &KrigingParams::default()).is_err());
+}
+
+#[test]
+fn predict_into_matches_direct_weighted_sum() {
+    // Eq. 1: f̂ = Σ w_i f_i, computed through the weights, equals the dual form.
+    let (x, y) = design(25, 4);
+    let ok =
+        OrdinaryKriging::fit(&x, 2, std::slice::from_ref(&y), &KrigingParams::default()).unwrap();
+    let q = [0.37, 0.61];
+    let (w, _) = ok.weights(&q);
+    let direct: f64 = w.iter().zip(&y).map(|(a, b)| a * b).sum();
+    let mut out = [0.0];
+    ok.predict_into(&q, &mut Workspace::default(), &mut out);
+    assert!((direct - out[0]).abs() < 1e-9 * (1.0 + direct.abs()));
+}

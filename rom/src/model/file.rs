@@ -1,0 +1,265 @@
+//! The `.drom` model file: a magic, a format version, then the model as gzip-compressed
+//! JSON; [`Rom::save`] writes it atomically and [`Rom::read_from`] checks the version, the
+//! size and the consistency of every part before a model is handed out.
+
+use std::io::Read;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Rom, RomParams, ScoreGroup};
+use crate::error::{Result, RomError};
+use crate::kriging::{KrigingParts, OrdinaryKriging};
+use crate::pca::Pca;
+use crate::pls::Pls;
+use crate::transport::{TransportParts, TransportRom};
+use field::Mesh;
+
+/// Serde for faer matrices as `{ nrows, ncols, data }` (column-major).
+pub mod mat_serde {
+    use faer::Mat;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    struct Raw {
+        nrows: usize,
+        ncols: usize,
+        data: Vec<f64>,
+    }
+
+    /// Serialize.
+    pub fn serialize<S: Serializer>(m: &Mat<f64>, s: S) -> Result<S::Ok, S::Error> {
+        let data = (0..m.ncols())
+            .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)]))
+            .collect();
+        Raw {
+            nrows: m.nrows(),
+            ncols: m.ncols(),
+            data,
+        }
+        .serialize(s)
+    }
+
+    /// Deserialize.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Mat<f64>, D::Error> {
+        let r = Raw::deserialize(d)?;
+        if r.nrows.checked_mul(r.ncols) != Some(r.data.len()) {
+            return Err(serde::de::Error::custom(
+                "matrix data length differs from nrows x ncols",
+            ));
+        }
+        Ok(Mat::from_fn(r.nrows, r.ncols, |i, j| {
+            r.data[j * r.nrows + i]
+        }))
+    }
+}
+
+/// File magic of a fitted model.
+pub const MODEL_MAGIC: &[u8; 8] = b"DEROMMD\n";
+/// Fitted-model format version.
+pub const MODEL_VERSION: u32 = 1;
+
+/// Most decompressed JSON bytes a model file may hold (1 GiB). The cached full-blender
+/// model is about 5 MB compressed.
+pub const MAX_MODEL_JSON_BYTES: u64 = 1 << 30;
+
+/// The JSON of a model file.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RomFile {
+    format: String,
+    params: RomParams,
+    mesh: Mesh,
+    active: Vec<usize>,
+    pca: Vec<Pca>,
+    groups: Vec<(usize, usize, KrigingParts)>,
+    rsd: Option<KrigingParts>,
+    pls: Option<(Pls, Vec<(usize, usize)>)>,
+    /// [`Rom::pls_skipped`]: absent in older files, and left out when the PLS was fitted
+    /// (so such a file still reads in a derom from before the record).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pls_skipped: Option<String>,
+    t2_limit: Vec<f64>,
+    input_lo: Vec<f64>,
+    input_hi: Vec<f64>,
+    n_train: usize,
+    dataset: String,
+    #[serde(default)]
+    transport: Option<TransportParts>,
+}
+
+impl Rom {
+    /// Save atomically (gzip-compressed JSON after a magic and version).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let file = RomFile {
+            format: "derom-model".into(),
+            params: self.params.clone(),
+            mesh: self.mesh.clone(),
+            active: self.active.clone(),
+            pca: self.pca.clone(),
+            groups: self
+                .groups
+                .iter()
+                .map(|g| (g.comp, g.first, g.kriging.parts()))
+                .collect(),
+            rsd: self.rsd.as_ref().map(OrdinaryKriging::parts),
+            pls: self.pls.clone(),
+            pls_skipped: self.pls_skipped.clone(),
+            t2_limit: self.t2_limit.clone(),
+            input_lo: self.input_lo.clone(),
+            input_hi: self.input_hi.clone(),
+            n_train: self.n_train,
+            dataset: self.dataset.clone(),
+            transport: self.transport.as_ref().map(TransportRom::parts),
+        };
+        dem::io::write_atomic(path, |w| {
+            w.write_all(MODEL_MAGIC)?;
+            w.write_all(&MODEL_VERSION.to_le_bytes())?;
+            let mut gz = flate2::write::GzEncoder::new(w, flate2::Compression::new(6));
+            serde_json::to_writer(&mut gz, &file).map_err(std::io::Error::other)?;
+            gz.finish()?;
+            Ok(())
+        })?;
+        Ok(())
+    }
+
+    /// Load a model saved by [`Rom::save`].
+    pub fn load(path: &Path) -> Result<Rom> {
+        let f = std::fs::File::open(path).map_err(|e| RomError::io(path, e))?;
+        Self::read_from(std::io::BufReader::new(f), path)
+    }
+
+    /// [`Rom::load`] from any reader; `path` names it in errors. At most
+    /// [`MAX_MODEL_JSON_BYTES`] of decompressed JSON are read, so a corrupt or hostile file
+    /// (a gzip bomb) cannot make the reader allocate more than that bound plus the model it
+    /// describes.
+    #[cfg_attr(
+        not(test),
+        deny(
+            clippy::unwrap_used,
+            clippy::expect_used,
+            clippy::indexing_slicing,
+            clippy::panic
+        )
+    )]
+    pub fn read_from(mut r: impl Read, path: &Path) -> Result<Rom> {
+        let mut head = [0u8; 12];
+        r.read_exact(&mut head)
+            .map_err(|e| RomError::format(path, "magic", e.to_string()))?;
+        if head.get(..8) != Some(MODEL_MAGIC.as_slice()) {
+            return Err(RomError::format(
+                path,
+                "magic",
+                "not a derom model (bad magic)",
+            ));
+        }
+        let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
+        if version != MODEL_VERSION {
+            return Err(RomError::Version {
+                path: path.into(),
+                found: version,
+                expected: MODEL_VERSION,
+            });
+        }
+        let mut json = Vec::new();
+        flate2::read::GzDecoder::new(r)
+            .take(MAX_MODEL_JSON_BYTES + 1)
+            .read_to_end(&mut json)
+            .map_err(|e| RomError::format(path, "model", e.to_string()))?;
+        if json.len() as u64 > MAX_MODEL_JSON_BYTES {
+            return Err(RomError::format(
+                path,
+                "model",
+                format!("more than {MAX_MODEL_JSON_BYTES} bytes of JSON once decompressed"),
+            ));
+        }
+        let file: RomFile = serde_json::from_slice(&json)
+            .map_err(|e| RomError::format(path, "model", e.to_string()))?;
+        let bad = |f: &str, m: &str| RomError::format(path, f, m);
+        if file.format != "derom-model" {
+            return Err(bad("format", "expected \"derom-model\""));
+        }
+        file.mesh
+            .check()
+            .map_err(|e| RomError::format(path, "mesh", e.to_string()))?;
+        let n = file.mesh.n_cells();
+        if file.pca.len() != 3
+            || file.active.iter().any(|&c| c >= n)
+            || file.pca.iter().any(|p| p.n_vars() != file.active.len())
+        {
+            return Err(bad("pca/active", "inconsistent with the mesh"));
+        }
+        // Reconstruction reads `mean` and `scale` per variable, T² `score_var` per score.
+        for (c, p) in file.pca.iter().enumerate() {
+            p.check()
+                .map_err(|m| RomError::format(path, format!("pca[{c}]"), m))?;
+        }
+        let d = file.params.inputs.dims();
+        if file.input_lo.len() != d || file.input_hi.len() != d || file.t2_limit.len() != 3 {
+            return Err(bad("inputs", "input ranges do not match the input set"));
+        }
+        let mut groups = Vec::with_capacity(file.groups.len());
+        for (c, first, parts) in file.groups {
+            let n_components = file.pca.get(c).map(Pca::n_components);
+            let end = first.checked_add(parts.y.len());
+            let inside = matches!((end, n_components), (Some(e), Some(nc)) if e <= nc);
+            if c >= 3 || parts.dims != d || !inside {
+                return Err(bad("groups", "score group outside its component"));
+            }
+            groups.push(ScoreGroup {
+                comp: c,
+                first,
+                kriging: OrdinaryKriging::assemble(parts)?,
+            });
+        }
+        if file
+            .rsd
+            .as_ref()
+            .is_some_and(|r| r.dims != d || r.y.len() != 1)
+        {
+            return Err(bad(
+                "rsd",
+                "the RSD model needs the input set and one output",
+            ));
+        }
+        let rsd = file.rsd.map(OrdinaryKriging::assemble).transpose()?;
+        if let Some((pls, cols)) = &file.pls {
+            // `rsd_from_scores` reads score `a` of component `c` for every column, then
+            // `predict_row` the PLS means and coefficients of those columns.
+            let in_scores = cols
+                .iter()
+                .all(|&(c, a)| file.pca.get(c).is_some_and(|p| a < p.n_components()));
+            let shaped = pls.x_mean.len() == cols.len()
+                && pls.coef.nrows() == cols.len()
+                && pls.coef.ncols() == pls.y_mean.len()
+                && !pls.y_mean.is_empty();
+            if !(in_scores && shaped) {
+                return Err(bad("pls", "columns or shapes inconsistent with the scores"));
+            }
+        }
+        if file.pls.is_some() && file.pls_skipped.is_some() {
+            return Err(bad("pls_skipped", "a reason to skip a PLS that is present"));
+        }
+        let transport = file
+            .transport
+            .map(|t| TransportRom::assemble(t, n, 3))
+            .transpose()
+            .map_err(|e| RomError::format(path, "transport", e.to_string()))?;
+        Ok(Rom {
+            transport,
+            params: file.params,
+            mesh: file.mesh,
+            active: file.active,
+            pca: file.pca,
+            groups,
+            rsd,
+            pls: file.pls,
+            pls_skipped: file.pls_skipped,
+            t2_limit: file.t2_limit,
+            input_lo: file.input_lo,
+            input_hi: file.input_hi,
+            n_train: file.n_train,
+            dataset: file.dataset,
+        })
+    }
+}

@@ -1,0 +1,252 @@
+use std::io::Read;
+use std::path::Path;
+
+use super::*;
+use crate::error::RomError;
+use dem::dataset::Dataset;
+use dem::synthetic::{dataset, SyntheticSpec};
+use field::VelocityField;
+
+fn fitted() -> (Dataset, Rom) {
+    let ds = dataset(&SyntheticSpec {
+        mesh: (2, 4, 4),
+        samples_per_level: 20,
+        ..Default::default()
+    });
+    let rom = RomParams::default().fit(&ds, None).unwrap();
+    (ds, rom)
+}
+
+#[test]
+fn save_load_round_trip_predicts_identically() {
+    let (ds, rom) = fitted();
+    let dir = std::env::temp_dir().join(format!("derom-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("m.drom");
+    rom.save(&p).unwrap();
+    let back = Rom::load(&p).unwrap();
+    let q = Query {
+        prev_rpm: 60.0,
+        rpm: 130.0,
+        t_since_change_s: 0.75,
+    };
+    let n = 3 * ds.n_cells();
+    let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+    rom.predictor().predict_into(q, &mut a).unwrap();
+    back.predictor().predict_into(q, &mut b).unwrap();
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() <= 1e-12 * (1.0 + x.abs()));
+    }
+    std::fs::write(dir.join("bad"), b"DEROMMD\n\x07\0\0\0").unwrap();
+    let e = Rom::load(&dir.join("bad")).unwrap_err().to_string();
+    assert!(
+        e.contains("format version 7") && e.contains("reads version 1"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The bytes of `rom` saved, with its JSON changed by `edit`.
+fn edited_model(rom: &Rom, edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+    use std::io::Write;
+    // A directory of its own: tests run in parallel.
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.drom");
+    rom.save(&p).unwrap();
+    let saved = std::fs::read(&p).unwrap();
+    let mut json = Vec::new();
+    flate2::read::GzDecoder::new(&saved[12..])
+        .read_to_end(&mut json)
+        .unwrap();
+    let mut v: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    edit(&mut v);
+    let mut gz = flate2::write::GzEncoder::new(saved[..12].to_vec(), flate2::Compression::fast());
+    gz.write_all(&serde_json::to_vec(&v).unwrap()).unwrap();
+    gz.finish().unwrap()
+}
+
+#[test]
+fn inconsistent_model_files_are_refused() {
+    let (_, rom) = fitted();
+    assert!(rom.pls.is_some() && rom.rsd.is_some() && !rom.groups.is_empty());
+    let load = |b: Vec<u8>| Rom::read_from(&b[..], Path::new("m.drom"));
+    assert!(load(edited_model(&rom, |_| {})).is_ok());
+    let err = |b: Vec<u8>| load(b).err().map(|e| e.to_string()).unwrap_or_default();
+    // 2^22 cells per axis: the cell count overflowed (a panic in debug builds).
+    let e = err(edited_model(&rom, |v| {
+        for k in ["nx", "ny", "nz"] {
+            v["mesh"][k] = (1u64 << 22).into();
+        }
+    }));
+    assert!(e.contains("mesh") && e.contains("2^24"), "{e}");
+    // A score group starting at usize::MAX: `first + len` overflowed.
+    let e = err(edited_model(&rom, |v| v["groups"][0][1] = u64::MAX.into()));
+    assert!(e.contains("groups"), "{e}");
+    // A PLS column naming a score that does not exist: the model loaded, then
+    // `rsd_from_scores` indexed past the scores.
+    let e = err(edited_model(&rom, |v| {
+        v["pls"][1][0] = serde_json::json!([0, 999]);
+    }));
+    assert!(e.contains("pls"), "{e}");
+    let e = err(edited_model(&rom, |v| {
+        v["pls"][1][0] = serde_json::json!([7, 0]);
+    }));
+    assert!(e.contains("pls"), "{e}");
+    // PCA means shorter than the loadings: reconstruction indexed past them.
+    let e = err(edited_model(&rom, |v| {
+        v["pca"][1]["mean"].as_array_mut().unwrap().pop();
+    }));
+    assert!(e.contains("pca"), "{e}");
+    // An RSD model with two outputs and no saved solution (so it is refitted on load):
+    // it loaded, then `Predictor::rsd` wrote two outputs into a buffer of one.
+    let e = err(edited_model(&rom, |v| {
+        v["rsd"]["solution"] = serde_json::Value::Null;
+        let y0 = v["rsd"]["y"][0].clone();
+        v["rsd"]["y"].as_array_mut().unwrap().push(y0);
+    }));
+    assert!(e.contains("rsd"), "{e}");
+}
+
+#[test]
+fn out_of_range_rpm_is_refused_and_late_times_hold_the_settled_field() {
+    let (ds, rom) = fitted();
+    let mut pr = rom.predictor();
+    let mut out = vec![0.0; 3 * ds.n_cells()];
+    let e = pr
+        .predict_into(
+            Query {
+                prev_rpm: 100.0,
+                rpm: 300.0,
+                t_since_change_s: 1.0,
+            },
+            &mut out,
+        )
+        .unwrap_err();
+    assert!(matches!(e, RomError::OutOfRange { name: "rpm", .. }), "{e}");
+    let late = pr
+        .predict_into(
+            Query {
+                prev_rpm: 100.0,
+                rpm: 120.0,
+                t_since_change_s: 1e3,
+            },
+            &mut out,
+        )
+        .unwrap();
+    assert!(late.settled_hold);
+    let held = out.clone();
+    let t_max = pr.settling_horizon_s();
+    pr.predict_into(
+        Query {
+            prev_rpm: 100.0,
+            rpm: 120.0,
+            t_since_change_s: t_max,
+        },
+        &mut out,
+    )
+    .unwrap();
+    assert_eq!(held, out);
+    assert!(pr
+        .predict_into(
+            Query {
+                prev_rpm: 100.0,
+                rpm: f64::NAN,
+                t_since_change_s: 1.0
+            },
+            &mut out
+        )
+        .is_err());
+}
+
+#[test]
+fn reconstruction_of_predicted_scores_is_the_field() {
+    // Eq. 7: Z = T P' + z̄ for the predicted scores T.
+    let (ds, rom) = fitted();
+    let q = Query {
+        prev_rpm: 44.0,
+        rpm: 200.0,
+        t_since_change_s: 0.3,
+    };
+    let mut pr = rom.predictor();
+    let mut out = vec![0.0; 3 * ds.n_cells()];
+    pr.predict_into(q, &mut out).unwrap();
+    let (t, _) = rom.predict_scores_with_variance(q).unwrap();
+    let n = ds.n_cells();
+    for c in 0..3 {
+        let mut z = vec![0.0; rom.active.len()];
+        rom.pca[c].reconstruct_into(&t[c], &mut z);
+        for (j, &cell) in rom.active.iter().enumerate() {
+            assert!((z[j] - out[c * n + cell]).abs() < 1e-12);
+        }
+    }
+}
+
+/// The JSON a saved `rom` holds.
+fn saved_json(rom: &Rom) -> serde_json::Value {
+    let mut out = serde_json::Value::Null;
+    edited_model(rom, |v| out = v.clone());
+    out
+}
+
+#[test]
+fn a_pls_that_cannot_be_fitted_is_skipped_with_the_reason_kept() {
+    let (ds, rom) = fitted();
+    assert!(rom.pls.is_some() && rom.pls_skipped.is_none());
+    // A fitted PLS writes no record: the file still reads in a derom from before it.
+    assert!(saved_json(&rom).get("pls_skipped").is_none());
+    let q = Query {
+        prev_rpm: 60.0,
+        rpm: 130.0,
+        t_since_change_s: 0.75,
+    };
+    let skipped = |p: RomParams| {
+        let rom = p.fit(&ds, None).unwrap();
+        assert!(rom.pls.is_none());
+        let (t, _) = rom.predict_scores_with_variance(q).unwrap();
+        assert_eq!(rom.rsd_from_scores(&t), None);
+        rom
+    };
+    let rom = skipped(RomParams {
+        pls_scores_per_component: 0,
+        ..RomParams::default()
+    });
+    let why = rom.pls_skipped.clone().unwrap_or_default();
+    assert!(why.contains("pls_scores_per_component"), "{why}");
+    // The reason survives a round trip.
+    let back = Rom::read_from(&edited_model(&rom, |_| {})[..], Path::new("m.drom")).unwrap();
+    assert_eq!(back.pls_skipped, rom.pls_skipped);
+    // No sample has an RSD: neither the RSD surface nor the PLS.
+    let rom = skipped(RomParams {
+        rsd_min_particles: Some(u32::MAX),
+        ..RomParams::default()
+    });
+    let why = rom.pls_skipped.clone().unwrap_or_default();
+    assert!(
+        rom.rsd.is_none() && why.contains("0 training samples"),
+        "{why}"
+    );
+}
+
+#[test]
+fn model_files_without_the_pls_record_load_and_contradictory_ones_are_refused() {
+    let (_, rom) = fitted();
+    let load = |b: Vec<u8>| Rom::read_from(&b[..], Path::new("m.drom"));
+    let without = RomParams {
+        pls_scores_per_component: 0,
+        ..RomParams::default()
+    };
+    let (ds, _) = fitted();
+    let skipped = without.fit(&ds, None).unwrap();
+    // A file from before the record: no PLS and no reason.
+    let old = load(edited_model(&skipped, |v| {
+        v.as_object_mut().unwrap().remove("pls_skipped");
+    }))
+    .unwrap();
+    assert!(old.pls.is_none() && old.pls_skipped.is_none());
+    // A PLS and a reason it was skipped.
+    let e = load(edited_model(&rom, |v| v["pls_skipped"] = "why".into()))
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("pls_skipped"), "{e}");
+}
