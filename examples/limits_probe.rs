@@ -1,6 +1,6 @@
 //! The sizes and the kernel breakdown behind the README's "Limits" section: the synthetic
 //! ROM bench case (active cells, scores, surfaces, distinct input values), prediction timed on
-//! the fitting thread, after clearing the upper SIMD state and on a fresh thread, a breakdown
+//! the fitting thread and on a fresh thread, a breakdown
 //! of one prediction with replicas of the private kernels, and the PBM meshes of the benches
 //! (compartments, faces, Poisson terms) with one sparse product in CSR and in a fixed-width
 //! 6-neighbour layout. Run: `cargo run --release --example limits_probe`.
@@ -97,12 +97,6 @@ fn main() {
             );
         };
         time("same thread after fit", &mut out);
-        #[target_feature(enable = "avx")]
-        unsafe fn zu() {
-            std::arch::x86_64::_mm256_zeroupper();
-        }
-        unsafe { zu() };
-        time("after vzeroupper", &mut out);
         std::thread::scope(|s| {
             s.spawn(|| {
                 let mut o = vec![0.0; 3 * ds.n_cells()];

@@ -303,7 +303,9 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         let p = pbm::PbmParams {
             compartments: pbm::mesh::CompartmentParams {
                 mesh: None,
-                housing_radius_m: Some(0.05),
+                housing_radius_m: dem::geometry::BlenderGeometry::pbm_housing_radius_m(
+                    &ds.mesh.geometry,
+                ),
                 ..Default::default()
             },
             face_velocity: pbm::flux::FaceVelocity::Upwind,
@@ -322,7 +324,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         };
         let mut f = rom.predictor();
         let run = pbm::simulate(&mut f, &p, &scen)?;
-        let dem = derom::compare::dem_series(&ds, c, 30.0);
+        let dem = derom::compare::dem_series(&ds, c, p.reports.rsd_min_particles);
         let t_dem: Vec<f64> = dem.iter().map(|d| d.t_s).collect();
         let h_dem: Vec<f64> = dem.iter().map(|d| d.holdup).collect();
         let t_pbm: Vec<f64> = run.records.iter().map(|r| r.t_s).collect();
@@ -358,7 +360,12 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
                 log_x: false,
             },
         )?;
-        Some(derom::compare::compare_with_dem(&ds, c, &run, 30.0))
+        Some(derom::compare::compare_with_dem(
+            &ds,
+            c,
+            &run,
+            p.reports.rsd_min_particles,
+        ))
     } else {
         None
     };

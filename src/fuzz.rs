@@ -120,7 +120,6 @@ pub fn scenario(data: &[u8]) {
     let _ = sc.check_schedule_sources();
     let _ = sc.dt_s();
     let _ = sc.integrator();
-    let _ = sc.face_velocity();
     let _ = sc.inlets();
     let _ = sc.capacity(Some(0.004));
     let t_end = sc.file.t_end_s.filter(|t| t.is_finite() && *t > 0.0);

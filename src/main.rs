@@ -17,7 +17,6 @@ mod rom_cmd;
 mod rom_source;
 mod run_cmd;
 mod tradeoff_cmd;
-mod uncertainty;
 mod validation;
 mod vtk;
 

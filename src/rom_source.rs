@@ -38,11 +38,7 @@ pub struct RomSource {
 /// The ROM settings of a scenario.
 pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
     let r = &sc.file.rom;
-    let inputs = match r.inputs.as_deref() {
-        None | Some("history") => InputSet::History,
-        Some("paper") => InputSet::Paper,
-        Some(o) => return Err(sc.err("rom.inputs", format!("{o:?}"), "expected paper or history")),
-    };
+    let inputs = r.inputs.unwrap_or(InputSet::History);
     let mut p = RomParams {
         inputs,
         ..RomParams::default()

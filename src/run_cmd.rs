@@ -23,7 +23,7 @@ use crate::output::Staged;
 use crate::plot::{self, Band, LinePlot, Series};
 use crate::rom_source::{self, RomSource};
 use crate::scenario::{self, Loaded};
-use crate::uncertainty;
+use rom::uncertainty;
 
 /// Arguments of `derom run`.
 #[derive(Args)]
@@ -281,7 +281,7 @@ pub struct Prepared {
 pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
     let dt = sc.dt_s()?;
     let integrator = sc.integrator()?;
-    let face = sc.face_velocity()?;
+    let face = sc.file.pbm.face_velocity;
 
     let pb = spinner("reading the dataset and fitting the ROM (cached after the first run)");
     let src = rom_source::load(sc)?;
@@ -436,7 +436,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
             return Err(sc.err("pbm.housing_radius_m", r, "must be > 0").into())
         }
         Some(r) => Some(r),
-        None => (mesh.geometry == "full-blender").then_some(0.05),
+        None => dem::geometry::BlenderGeometry::pbm_housing_radius_m(&mesh.geometry),
     };
     let own_mesh = pbm_mesh.is_none();
     let params = PbmParams {
@@ -451,7 +451,9 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         allow_extrapolation: sc.file.rom.allow_extrapolation,
         reports: ReportRequest {
             outlet_rsd: rq.outlet_rsd,
-            rsd_min_particles: rq.rsd_min_particles.unwrap_or(30.0),
+            rsd_min_particles: rq
+                .rsd_min_particles
+                .unwrap_or(f64::from(field::DEFAULT_RSD_MIN_PARTICLES)),
             rsd_window_s: rq.rsd_window_s,
             tracer: rq.rtd.as_ref().map(|r| TracerPulse {
                 t_s: r.pulse_t_s,
@@ -469,7 +471,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
                     .transport
                     .as_ref()
                     .is_some_and(|t| t.feed_rate_per_s > 0.0),
-        )?,
+        ),
         flux: sc.flux_params()?,
     };
     Ok(Prepared {
@@ -658,33 +660,44 @@ fn ensemble(
     seed: u64,
 ) -> anyhow::Result<(Uncertainty, Bands)> {
     let t = Instant::now();
-    let mut cache = uncertainty::SigmaCache::default();
-    let mut hold = Vec::new();
-    let mut frac = Vec::new();
-    let mut rsd = Vec::new();
-    let mut times = Vec::new();
+    let cache = uncertainty::SigmaCache::default();
     // The members draw the velocity scores only, so they run the velocity closure (the
     // report says so); draws of the transport scores are not implemented.
     let params = &PbmParams {
         closure: pbm::Closure::Velocity,
         ..params.clone()
     };
-    for m in 0..members {
-        let mut f = uncertainty::Member::new(&src.rom, &mut cache, seed, m as u64);
-        let run = pbm::simulate(&mut f, params, scen)
-            .with_context(|| format!("uncertainty member {m}"))?;
-        if times.is_empty() {
-            times = run.records.iter().map(|r| r.t_s).collect();
-        }
-        hold.push(
+    // Members in parallel: each draw is a pure function of (seed, member, segment, score),
+    // so the bands do not depend on the threads.
+    use rayon::prelude::*;
+    let runs: Vec<Run> = (0..members)
+        .into_par_iter()
+        .map(|m| {
+            let mut f = uncertainty::Member::new(&src.rom, &cache, seed, m as u64);
+            pbm::simulate(&mut f, params, scen).with_context(|| format!("uncertainty member {m}"))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let times: Vec<f64> = runs
+        .first()
+        .map(|r| r.records.iter().map(|r| r.t_s).collect())
+        .unwrap_or_default();
+    let hold: Vec<Vec<Option<f64>>> = runs
+        .iter()
+        .map(|run| {
             run.records
                 .iter()
                 .map(|r| Some(r.holdup[0] + r.holdup[1]))
-                .collect::<Vec<_>>(),
-        );
-        frac.push(run.records.iter().map(|r| r.outlet_fraction).collect());
-        rsd.push(run.records.iter().map(|r| r.outlet_rsd).collect());
-    }
+                .collect()
+        })
+        .collect();
+    let frac: Vec<Vec<Option<f64>>> = runs
+        .iter()
+        .map(|run| run.records.iter().map(|r| r.outlet_fraction).collect())
+        .collect();
+    let rsd: Vec<Vec<Option<f64>>> = runs
+        .iter()
+        .map(|run| run.records.iter().map(|r| r.outlet_rsd).collect())
+        .collect();
     let bands: Bands = vec![
         ("holdup", "hold-up (particles)", uncertainty::bands(&hold)),
         (
@@ -718,7 +731,7 @@ fn ensemble(
         seed,
         method: "score draws from the Kriging predictive distribution, one per member, score \
                  and schedule segment",
-        sigma_evaluations: cache.evaluations,
+        sigma_evaluations: cache.evaluations(),
         wall_s: t.elapsed().as_secs_f64(),
         final_,
     };

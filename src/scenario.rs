@@ -50,10 +50,41 @@ use pbm::integrate::Integrator;
 use pbm::schedule::{Feed, FeedFraction, FeedRate, RpmPoint, RpmSchedule};
 use serde::Deserialize;
 
-/// A problem with a scenario file, already formatted as one line.
+/// A problem with a scenario file; each variant displays as one line naming the file.
 #[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct ScenarioError(pub String);
+#[non_exhaustive]
+pub enum ScenarioError {
+    /// The file could not be read (missing, too large, not UTF-8).
+    #[error("{}: cannot read: {msg}", path.display())]
+    Read {
+        /// The scenario file.
+        path: PathBuf,
+        /// Why.
+        msg: String,
+    },
+    /// The TOML does not parse into a scenario (syntax, unknown key, wrong type or name).
+    #[error("{}:{line}: {msg}", path.display())]
+    Syntax {
+        /// The scenario file.
+        path: PathBuf,
+        /// Line of the problem (1-based).
+        line: usize,
+        /// The parser's message.
+        msg: String,
+    },
+    /// A value outside what it may be, or a missing or contradictory setting.
+    #[error("{}: {key} = {value}: {why}", path.display())]
+    Value {
+        /// The scenario file.
+        path: PathBuf,
+        /// The key (`pbm.dt_s`, `feed.fraction`, ...).
+        key: String,
+        /// The value as written (or `(missing)`).
+        value: String,
+        /// Why it was refused.
+        why: String,
+    },
+}
 
 fn default_dt() -> f64 {
     0.1
@@ -113,7 +144,7 @@ pub struct RomSpec {
     /// A fitted model (`.drom`).
     pub model: Option<PathBuf>,
     /// Kriging inputs: `paper` or `history` (default `history`).
-    pub inputs: Option<String>,
+    pub inputs: Option<rom::model::InputSet>,
     /// Retained variance per velocity component (default 0.95).
     pub variance: Option<f64>,
     /// Savitzky–Golay `[window, order]`; `[]` turns smoothing off (default `[7, 2]`).
@@ -163,11 +194,12 @@ pub struct PbmSpec {
     #[serde(default)]
     pub integrator: IntegratorSpec,
     /// `upwind` (default) or `average`.
-    pub face_velocity: Option<String>,
+    #[serde(default)]
+    pub face_velocity: pbm::flux::FaceVelocity,
     /// `flux` (default where the ROM carries transport fields and the dataset a feed: net
     /// fluxes from the predicted counts and flux densities projected onto continuity) or
     /// `velocity` (`k = max(v, 0)/Δx` from the cell-mean velocities, for comparison).
-    pub closure: Option<String>,
+    pub closure: Option<pbm::Closure>,
     /// Flux closure: symmetric axial exchange coefficient (m²/s, default 0).
     pub exchange_m2_s: Option<f64>,
     /// PBM mesh `[nx, ny, nz]` over the field's box (default: the field's own mesh); a
@@ -208,7 +240,7 @@ impl Default for PbmSpec {
     fn default() -> Self {
         Self {
             integrator: IntegratorSpec::default(),
-            face_velocity: None,
+            face_velocity: pbm::flux::FaceVelocity::Upwind,
             closure: None,
             exchange_m2_s: None,
             mesh: None,
@@ -411,8 +443,10 @@ pub const MAX_SCENARIO_BYTES: u64 = 1 << 20;
 /// Read and parse a scenario file (at most [`MAX_SCENARIO_BYTES`]).
 pub fn load(path: &Path) -> Result<Loaded, ScenarioError> {
     use std::io::Read;
-    let cannot =
-        |e: &dyn std::fmt::Display| ScenarioError(format!("{}: cannot read: {e}", path.display()));
+    let cannot = |e: &dyn std::fmt::Display| ScenarioError::Read {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    };
     let mut bytes = Vec::new();
     std::fs::File::open(path)
         .and_then(|f| f.take(MAX_SCENARIO_BYTES + 1).read_to_end(&mut bytes))
@@ -431,7 +465,11 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded, ScenarioError> {
     let file: ScenarioFile = toml::from_str(text).map_err(|e| {
         let line = e.span().map_or(1, |s| line_of(text, s.start));
         let msg = e.message().replace('\n', " ");
-        ScenarioError(format!("{}:{line}: {}", path.display(), msg.trim()))
+        ScenarioError::Syntax {
+            path: path.to_path_buf(),
+            line,
+            msg: msg.trim().to_string(),
+        }
     })?;
     let dir = path
         .parent()
@@ -452,7 +490,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded, ScenarioError> {
 impl Loaded {
     /// `FILE: key = value: why`.
     pub fn err(&self, key: &str, value: impl std::fmt::Display, why: &str) -> ScenarioError {
-        ScenarioError(format!("{}: {key} = {value}: {why}", self.path.display()))
+        ScenarioError::Value {
+            path: self.path.clone(),
+            key: key.to_string(),
+            value: value.to_string(),
+            why: why.to_string(),
+        }
     }
 
     /// A path from the scenario, resolved against its folder; must exist.
@@ -534,12 +577,11 @@ impl Loaded {
 
     /// The rate closure, checked; `flux_available`: the ROM has transport fields measured
     /// under a feed (the default is then `flux`, otherwise `velocity`).
-    pub fn closure(&self, flux_available: bool) -> Result<pbm::Closure, ScenarioError> {
-        match self.file.pbm.closure.as_deref() {
-            None if flux_available => Ok(pbm::Closure::Flux),
-            None | Some("velocity") => Ok(pbm::Closure::Velocity),
-            Some("flux") => Ok(pbm::Closure::Flux),
-            Some(o) => Err(self.err("pbm.closure", format!("{o:?}"), "expected flux or velocity")),
+    pub fn closure(&self, flux_available: bool) -> pbm::Closure {
+        match self.file.pbm.closure {
+            Some(c) => c,
+            None if flux_available => pbm::Closure::Flux,
+            None => pbm::Closure::Velocity,
         }
     }
 
@@ -553,19 +595,6 @@ impl Loaded {
             exchange_m2_s: d,
             max_rate_per_s: None,
         })
-    }
-
-    /// The face-velocity rule, checked (default upwind).
-    pub fn face_velocity(&self) -> Result<pbm::flux::FaceVelocity, ScenarioError> {
-        match self.file.pbm.face_velocity.as_deref() {
-            None | Some("upwind") => Ok(pbm::flux::FaceVelocity::Upwind),
-            Some("average") => Ok(pbm::flux::FaceVelocity::Average),
-            Some(o) => Err(self.err(
-                "pbm.face_velocity",
-                format!("{o:?}"),
-                "expected upwind or average",
-            )),
-        }
     }
 
     /// The feed inlets: explicit, or side by side with the dataset's own feed and mixed

@@ -543,6 +543,13 @@ impl BlenderGeometry {
         }
     }
 
+    /// The radius (m) of the drum the PBM cuts the compartments of a mesh of `geometry`
+    /// with: the full blender's drum; `None` for the periodic section (its box lies inside
+    /// the drum and every cell is kept) and for unknown geometries.
+    pub fn pbm_housing_radius_m(geometry: &str) -> Option<f64> {
+        (geometry == "full-blender").then(|| Self::full_blender().drum_radius_m)
+    }
+
     /// The full blender (0.33 m × 0.1 m): ten rows of two all-forward blades (α = −45°,
     /// conveying toward the outlet at +x), a weir of height 0.6 D at x = 0.327 m, two inlet
     /// faces side by side at the feed end (material 1 at y < 0, material 2 at y > 0) and an

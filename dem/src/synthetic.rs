@@ -131,7 +131,7 @@ pub fn dataset(spec: &SyntheticSpec) -> Dataset {
         name: "synthetic-test".into(),
         mesh,
         sample_interval_s: spec.dt_s,
-        rsd_min_particles: 30,
+        rsd_min_particles: field::DEFAULT_RSD_MIN_PARTICLES,
         mask_min_particles: 10,
         campaigns: vec![Campaign {
             name: "synthetic".into(),

@@ -5,7 +5,8 @@
 //!   blade-speed schedule into the inputs `(previous rpm, rpm, time since the change)` of
 //!   Rogers et al. (2014) for training samples and for queries alike;
 //! * [`VelocityField`]: the interface a field source (the ROM, a test field) offers the PBM;
-//! * [`rsd()`]: Eq. 8, the relative standard deviation of a composition.
+//! * [`rsd()`]: Eq. 8, the relative standard deviation of a composition;
+//! * [`noise::normal`]: a seeded, counter-based standard normal stream.
 //!
 //! It depends on nothing of the DEM readers, the ROM or the PBM.
 #![warn(missing_docs)]
@@ -13,6 +14,7 @@
 
 pub mod error;
 pub mod mesh;
+pub mod noise;
 pub mod rsd;
 pub mod schedule;
 pub mod source;

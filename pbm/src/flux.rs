@@ -43,10 +43,11 @@ static NEXT_PATTERN: AtomicU64 = AtomicU64::new(1);
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FaceVelocity {
-    /// `v = ½ (u_p + u_q)` along the face normal (default).
-    #[default]
+    /// `v = ½ (u_p + u_q)` along the face normal.
     Average,
-    /// Each side's own normal velocity: `k_pq = max(u_p,0)/Δx`, `k_qp = max(−u_q,0)/Δx`.
+    /// Each side's own normal velocity: `k_pq = max(u_p,0)/Δx`, `k_qp = max(−u_q,0)/Δx`
+    /// (default, the scenarios' default too).
+    #[default]
     Upwind,
 }
 

@@ -52,7 +52,7 @@ impl Default for ReportRequest {
     fn default() -> Self {
         Self {
             outlet_rsd: false,
-            rsd_min_particles: 30.0,
+            rsd_min_particles: f64::from(field::DEFAULT_RSD_MIN_PARTICLES),
             rsd_window_s: None,
             tracer: None,
         }

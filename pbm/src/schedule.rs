@@ -13,6 +13,7 @@
 //! discontinuities (rate steps, the fraction step, noise interval boundaries) are
 //! breakpoints, so a step never straddles one.
 
+pub use field::noise::normal;
 pub use field::{RpmPoint, RpmSchedule};
 use serde::{Deserialize, Serialize};
 
@@ -76,22 +77,6 @@ pub struct Feed {
     pub rate: FeedRate,
     /// Material-1 fraction.
     pub fraction: FeedFraction,
-}
-
-fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// Standard normal number `k` of stream `seed` (SplitMix64 + Box–Muller).
-pub fn normal(seed: u64, k: u64) -> f64 {
-    let a = splitmix(seed ^ splitmix(2 * k));
-    let b = splitmix(seed ^ splitmix(2 * k + 1));
-    let u1 = ((a >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-    let u2 = (b >> 11) as f64 / (1u64 << 53) as f64;
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 fn check_fraction(what: &'static str, v: f64) -> Result<()> {

@@ -80,7 +80,7 @@ impl Default for PbmParams {
     fn default() -> Self {
         Self {
             compartments: CompartmentParams::default(),
-            face_velocity: FaceVelocity::Average,
+            face_velocity: FaceVelocity::Upwind,
             integrator: Integrator::Uniformization,
             dt_s: 0.1,
             allow_extrapolation: false,

@@ -228,7 +228,11 @@ fn with_no_way_out_the_trap_stays_full_and_the_inlet_floods_at_the_feed_rate() {
         initial_per_compartment: [0.0; 2],
     };
     // Without the closure the trap grows at the feed rate: N_1 = F t − (F/k)(1 − e^{−kt}).
-    let run = simulate(&mut field(), &PbmParams::default(), &sc).unwrap();
+    let average = PbmParams {
+        face_velocity: FaceVelocity::Average,
+        ..PbmParams::default()
+    };
+    let run = simulate(&mut field(), &average, &sc).unwrap();
     let nr = run.final_state.len() / 2;
     let n1 = run.final_state[1] + run.final_state[nr + 1];
     let k = 0.5;
@@ -242,7 +246,7 @@ fn with_no_way_out_the_trap_stays_full_and_the_inlet_floods_at_the_feed_rate() {
             particle_volume_m3: 1e-3,
             packing_fraction: 0.5,
         }),
-        ..PbmParams::default()
+        ..average.clone()
     };
     let run = simulate(&mut field(), &p, &sc).unwrap();
     let n = |i: usize| run.final_state[i] + run.final_state[nr + i];

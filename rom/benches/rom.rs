@@ -5,9 +5,8 @@
 //! The `machine` group is a roofline reference for this machine (per core): a dot product of
 //! two f64 vectors whose pair fits in L1 (48 KiB per core here), L2 (2 MiB per core), L3 or
 //! only DRAM (the VM reports a 480 MiB L3), reported as bytes read per second, and an
-//! add-multiply kernel on registers/L1, reported as flops per second: as built (baseline
-//! x86-64, SSE2 `mulpd` + `addpd`, what the crates' own code compiles to) and, where the
-//! CPU has them, with AVX2 + FMA enabled for that function only.
+//! add-multiply kernel on registers/L1, reported as flops per second, as built (baseline
+//! x86-64, SSE2 `mulpd` + `addpd`, what the crates' own code compiles to).
 
 use std::time::Duration;
 
@@ -92,20 +91,6 @@ fn mul_add_chains<const N: usize>(x: &mut [f64; N], a: f64, b: f64, reps: usize)
     }
 }
 
-/// [`mul_add_chains`] with fused multiply-adds on 256-bit vectors.
-///
-/// # Safety
-/// The CPU must support AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn mul_add_chains_fma<const N: usize>(x: &mut [f64; N], a: f64, b: f64, reps: usize) {
-    for _ in 0..reps {
-        for v in x.iter_mut() {
-            *v = v.mul_add(a, b);
-        }
-    }
-}
-
 fn machine(c: &mut Criterion) {
     let mut g = c.benchmark_group("machine");
     // Size of each of the two vectors (bytes).
@@ -146,17 +131,6 @@ fn machine(c: &mut Criterion) {
         let mut x = [1.0; 32];
         bch.iter(|| mul_add_chains(black_box(&mut x), black_box(0.999_999), 1e-6, REPS))
     });
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-        g.throughput(flops(48));
-        g.bench_function("fma_avx2_48chains", |bch| {
-            let mut x = [1.0; 48];
-            // SAFETY: AVX2 and FMA were detected just above.
-            bch.iter(|| unsafe {
-                mul_add_chains_fma(black_box(&mut x), black_box(0.999_999), 1e-6, REPS)
-            })
-        });
-    }
     g.finish();
 }
 

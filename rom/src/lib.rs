@@ -10,7 +10,8 @@
 //! 4. PLS of the RSD on the leading scores (Eq. 9) ([`pls`]);
 //! 5. reconstruction `Z_new = T_pred P'` (Eq. 7) ([`model`]);
 //! 6. k-fold and leave-one-segment-out cross-validation ([`cv`]);
-//! 7. the transport fields the PBM moves particles with ([`transport`]).
+//! 7. the transport fields the PBM moves particles with ([`transport`]);
+//! 8. the Kriging uncertainty as an ensemble of score draws ([`uncertainty`]).
 //!
 //! The datasets come from the `dem` crate; the [`model::Predictor`] serves them to the PBM
 //! through [`field::VelocityField`].
@@ -25,5 +26,6 @@ pub mod pca;
 pub mod pls;
 pub mod savgol;
 pub mod transport;
+pub mod uncertainty;
 
 pub use error::{Result, RomError};

@@ -13,61 +13,75 @@
 //! draw every step would average out in the PBM's integration and understate the band.
 //! Draws of different scores are independent (the Kriging models are). σ is evaluated on a
 //! grid of time since change (0.5 s, up to the settling horizon) and shared by all members,
-//! because the variance costs about 10 ms per query against 20 µs for the mean.
+//! because the variance costs far more per query than the mean (a solve per training sample
+//! against a dot product). The cache is shared by members running on several threads; draws
+//! are a pure function of (seed, member, segment, score), so the ensemble does not depend on
+//! the order members run in.
 
 use std::collections::HashMap;
+use std::sync::Mutex;
 
-use field::Mesh;
-use field::{FieldStatus, Query, VelocityField};
-use rom::model::{Predictor, Rom};
+use field::noise::normal;
+use field::{FieldStatus, Mesh, Query, VelocityField};
+
+use crate::model::{Predictor, Rom};
 
 /// Grid of the time since change on which σ is evaluated (s).
 pub const SIGMA_GRID_S: f64 = 0.5;
 
-/// σ of every score, keyed by (prev rpm, rpm, time bucket) bit patterns.
+type SigmaKey = (u64, u64, u64);
+
+/// σ of every score, keyed by (prev rpm, rpm, time bucket) bit patterns; shared by the
+/// members (a lock around the map: one evaluation per key).
 #[derive(Default)]
 pub struct SigmaCache {
-    map: HashMap<(u64, u64, u64), Vec<Vec<f64>>>,
-    /// Variance evaluations done.
-    pub evaluations: usize,
+    map: Mutex<HashMap<SigmaKey, std::sync::Arc<Vec<Vec<f64>>>>>,
 }
 
 impl SigmaCache {
-    fn get(&mut self, rom: &Rom, q: Query) -> rom::Result<&Vec<Vec<f64>>> {
+    /// Variance evaluations done.
+    pub fn evaluations(&self) -> usize {
+        self.map.lock().map_or(0, |m| m.len())
+    }
+
+    fn get(&self, rom: &Rom, q: Query) -> crate::Result<std::sync::Arc<Vec<Vec<f64>>>> {
         let horizon = rom.input_hi[rom.input_hi.len() - 1];
         let bucket = (q.t_since_change_s.min(horizon) / SIGMA_GRID_S).round();
         let key = (q.prev_rpm.to_bits(), q.rpm.to_bits(), bucket.to_bits());
-        if !self.map.contains_key(&key) {
-            let qq = Query {
-                t_since_change_s: bucket * SIGMA_GRID_S,
-                ..q
-            };
-            let (_, var) = rom.predict_scores_with_variance(qq)?;
-            self.evaluations += 1;
-            let sd = var
-                .into_iter()
-                .map(|v| v.into_iter().map(|x| x.max(0.0).sqrt()).collect())
-                .collect();
-            self.map.insert(key, sd);
+        // A poisoned lock only means another member panicked; the map is still consistent.
+        let mut map = self.map.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(sd) = map.get(&key) {
+            return Ok(sd.clone());
         }
-        Ok(&self.map[&key])
+        let qq = Query {
+            t_since_change_s: bucket * SIGMA_GRID_S,
+            ..q
+        };
+        let (_, var) = rom.predict_scores_with_variance(qq)?;
+        let sd: Vec<Vec<f64>> = var
+            .into_iter()
+            .map(|v| v.into_iter().map(|x| x.max(0.0).sqrt()).collect())
+            .collect();
+        let sd = std::sync::Arc::new(sd);
+        map.insert(key, sd.clone());
+        Ok(sd)
     }
 }
 
 /// One ensemble member: a [`VelocityField`] at drawn scores.
-pub struct Member<'a, 'c> {
+pub struct Member<'a> {
     pred: Predictor<'a>,
     rom: &'a Rom,
-    cache: &'c mut SigmaCache,
+    cache: &'a SigmaCache,
     seed: u64,
     member: u64,
     cells: Vec<f64>,
     drawn: Vec<f64>,
 }
 
-impl<'a, 'c> Member<'a, 'c> {
+impl<'a> Member<'a> {
     /// Member `member` of the ensemble seeded with `seed`.
-    pub fn new(rom: &'a Rom, cache: &'c mut SigmaCache, seed: u64, member: u64) -> Self {
+    pub fn new(rom: &'a Rom, cache: &'a SigmaCache, seed: u64, member: u64) -> Self {
         Self {
             pred: rom.predictor(),
             rom,
@@ -88,7 +102,7 @@ impl<'a, 'c> Member<'a, 'c> {
     }
 }
 
-impl VelocityField for Member<'_, '_> {
+impl VelocityField for Member<'_> {
     fn mesh(&self) -> &Mesh {
         self.pred.mesh()
     }
@@ -124,7 +138,7 @@ impl VelocityField for Member<'_, '_> {
             drawn.clear();
             drawn.extend_from_slice(&pred.scores()[c]);
             for (a, s) in sdc.iter().enumerate() {
-                drawn[a] += s * pbm::schedule::normal(stream, (c as u64) << 32 | a as u64);
+                drawn[a] += s * normal(stream, (c as u64) << 32 | a as u64);
             }
             rom.pca[c].reconstruct_into(drawn, cells);
             for (j, &cell) in rom.active.iter().enumerate() {
