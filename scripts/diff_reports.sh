@@ -5,11 +5,13 @@
 #
 # AFTER_BIN defaults to target/release/derom; scenarios default to scenarios/*.toml. Each
 # binary writes to its own folder under ${DIFF_OUT:-out/diff_reports}/{before,after}/NAME
-# (plots off). Numbers are compared leaf by leaf (the same JSON path in both reports);
-# timings (keys ending in wall_s, _s_wall, seconds, or named wall/elapsed/fit_s) are skipped.
-# Prints, per scenario, the number of numeric leaves, the largest relative difference and
-# its path, and the leaves present in only one report; exits 1 if any difference exceeds
-# ${TOL:-1e-9} relative.
+# (plots off); COMPARE_ONLY=1 compares the reports already there. Numbers are compared leaf
+# by leaf (the same JSON path in both reports); timings (`timing_s`, `*wall_s`, `load_s`,
+# `fit_s`: `skip` below) are skipped; round-off measures (mass-balance and continuity
+# defects, `absolute` below) and values below 1e-12 in magnitude are compared absolutely. Prints, per scenario,
+# the number of numeric leaves, the largest relative difference and its path, and the
+# leaves present in only one report; exits 1 if any difference exceeds ${TOL:-1e-7} (a refit
+# whose small dense solves changed at 1e-13 moves tail moments of the RTD by ~1e-8).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 BEFORE=${1:?usage: scripts/diff_reports.sh BEFORE_BIN [AFTER_BIN] [SCENARIO...]}
@@ -20,6 +22,7 @@ SCEN=("$@")
 OUT=${DIFF_OUT:-out/diff_reports}
 mkdir -p "$OUT/before" "$OUT/after"
 for s in "${SCEN[@]}"; do
+    [ "${COMPARE_ONLY:-0}" = 1 ] && break
     name=$(basename "$s" .toml)
     for side in before after; do
         bin=$BEFORE
@@ -30,10 +33,11 @@ for s in "${SCEN[@]}"; do
         echo "$side $name rc=$? wall=$(echo "$(date +%s.%N) - $t0" | bc) s" >&2
     done
 done
-python3 - "$OUT" "${TOL:-1e-9}" "${SCEN[@]}" <<'PY'
+python3 - "$OUT" "${TOL:-1e-7}" "${SCEN[@]}" <<'PY'
 import json, math, os, re, sys
 out, tol, scen = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
-skip = re.compile(r'(wall_s|_s_wall|seconds|wall|elapsed|fit_s|cache|path|dir)$')
+skip = re.compile(r'(timing_s\.|wall_s$|load_s$|fit_s$|elapsed|seconds$|cached$)')
+absolute = re.compile(r'(mass_balance_rel_error|flux_defect_before|flux_defect_after)$')
 def leaves(v, p=''):
     if isinstance(v, dict):
         for k, x in v.items():
@@ -42,7 +46,7 @@ def leaves(v, p=''):
         for i, x in enumerate(v):
             yield from leaves(x, f'{p}[{i}]')
     elif isinstance(v, (int, float)) and not isinstance(v, bool):
-        if not skip.search(p.split('.')[-1]):
+        if not skip.search(p):
             yield p, float(v)
 bad = 0
 for s in scen:
@@ -59,7 +63,9 @@ for s in scen:
         x, y = a[k], b[k]
         if math.isnan(x) and math.isnan(y):
             continue
-        d = abs(x - y) / max(abs(x), abs(y), 1e-300) if x != y else 0.0
+        scale = max(abs(x), abs(y))
+        rel = scale >= 1e-12 and not absolute.search(k)
+        d = 0.0 if x == y else abs(x - y) / scale if rel else abs(x - y)
         if d > worst:
             worst, where = d, k
     only = sorted(a.keys() ^ b.keys())

@@ -347,3 +347,50 @@ fn vtk_frames_have_the_declared_structure() {
     let h1: f64 = last[4].parse().unwrap();
     assert!((n - h1).abs() <= 1e-9 * h1.max(1.0), "{n} vs {h1}");
 }
+
+#[test]
+fn a_run_beyond_the_step_budget_is_refused_with_the_estimate_before_any_fit() {
+    let dir = tempfile::tempdir().unwrap();
+    // 1e21 steps: refused at once, before the ROM is fitted (an empty cache would take
+    // seconds) and before anything is written.
+    let sc = write_scenario(
+        dir.path(),
+        "huge",
+        "t_end_s = 1e12\ndt_s = 1e-9\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n",
+    );
+    let out = dir.path().join("out");
+    let cache = dir.path().join("cache");
+    let o = derom()
+        .current_dir(dir.path())
+        .env("DEROM_CACHE", &cache)
+        .args(["run", "--no-plots"])
+        .arg(&sc)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("max_steps = 2000000") && err.contains("1.000e21"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(!out.exists() && !cache.exists());
+    // The bound is the scenario's when given: 1,000 steps of 0.1 s (and one schedule point)
+    // against max_steps = 999.
+    let sc = write_scenario(
+        dir.path(),
+        "bounded",
+        "t_end_s = 100.0\nmax_steps = 999\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n",
+    );
+    let o = derom()
+        .current_dir(dir.path())
+        .env("DEROM_CACHE", &cache)
+        .args(["run", "--no-plots"])
+        .arg(&sc)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("max_steps = 999"), "{err}");
+}
