@@ -5,8 +5,9 @@
 #
 #   nohup scenarios/dem/campaigns_v2.sh > /work/dem_runs/campaigns_v2.log 2>&1 &
 #
-# ONLY=NAME runs just that campaign (two queues, one per core, e.g. ONLY=full-v2-descending
-# beside SKIP=full-v2-descending for the others; LIGGGHTS runs best as one-rank jobs side by side).
+# ONLY=NAME runs just that campaign, SKIP=NAME all but that one: two queues, one per core
+# (LIGGGHTS runs best as one-rank jobs side by side), e.g. ONLY=full-v2-descending beside
+# ONLY=full-v2-low once the periodic campaigns are done.
 #
 # Frames every 0.02 s (the decks' dump_dt), restarts every 2 s simulated. Raw dumps stay in
 # /work/dem_runs/NAME/dump until ingested (`derom dem ingest`, which averages the five
@@ -41,3 +42,5 @@ run periodic-case2-v2 scenarios/dem/periodic.in scenarios/dem/schedules/periodic
     -var blade_width 0.0257 -var shaft_angle -19.34
 run full-v2-descending scenarios/dem/full_blender.in scenarios/dem/schedules/full-v2-descending.toml \
     -var geom scenarios/dem/geometry/full-blender-weir08 -var weir_h 0.08 -var seed 104729
+run full-v2-low scenarios/dem/full_blender.in scenarios/dem/schedules/full-v2-low.toml \
+    -var geom scenarios/dem/geometry/full-blender-weir08 -var weir_h 0.08 -var seed 104723
