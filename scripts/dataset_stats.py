@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Statistics of a stored derom dataset (.drds v1) quoted in README.md and data/dem/README.md.
+"""Statistics of a stored derom dataset (.drds v1 or v2) quoted in docs/ and data/dem/README.md.
 
     python3 scripts/dataset_stats.py data/dem/periodic-case1.drds
 
@@ -7,7 +7,8 @@ Prints particles per cell, the fraction of cells below 10 particles (all cells, 
 whose centre lies inside the drum of radius 0.04 m for the periodic section), and, over the
 active cells (>= 10 particles in >= 50 % of the samples), the share of each velocity
 component's variance that lies within constant-rpm segments; for the full blender, the
-hold-up and outlet cells with > 30 particles per segment. Needs numpy.
+hold-up and outlet cells with > 30 particles per segment. A v2 dataset (frames averaged per
+sample) is read with its mean counts; its frames per sample are printed. Needs numpy.
 """
 import gzip
 import json
@@ -19,18 +20,21 @@ import numpy as np
 
 def read(path):
     b = open(path, "rb").read()
-    if b[:8] != b"DEROMDS\n" or struct.unpack("<I", b[8:12])[0] != 1:
-        sys.exit(f"{path}: not a derom dataset of version 1")
+    version = struct.unpack("<I", b[8:12])[0]
+    if b[:8] != b"DEROMDS\n" or version not in (1, 2):
+        sys.exit(f"{path}: not a derom dataset of version 1 or 2")
     d = gzip.decompress(b[12:])
     n = struct.unpack("<Q", d[:8])[0]
     h = json.loads(d[8 : 8 + n])
     m = h["mesh"]
     nc = m["nx"] * m["ny"] * m["nz"]
     ns = len(h["samples"])
-    rec = np.frombuffer(
-        d[8 + n : 8 + n + ns * nc * 32],
-        dtype=np.dtype([("n1", "<u4"), ("n2", "<u4"), ("u", "<f4", 3), ("v", "<f4", 3)]),
-    ).reshape(ns, nc)
+    fields = [("n1", "<u4"), ("n2", "<u4"), ("u", "<f4", 3), ("v", "<f4", 3)]
+    averaged = "frames_per_sample" in h
+    if averaged:
+        fields += [("m1", "<f4"), ("m2", "<f4")]
+    size = 40 if averaged else 32
+    rec = np.frombuffer(d[8 + n : 8 + n + ns * nc * size], dtype=np.dtype(fields)).reshape(ns, nc)
     return h, rec
 
 
@@ -38,7 +42,12 @@ def main(path):
     h, r = read(path)
     s = h["samples"]
     m = h["mesh"]
-    tot = (r["n1"] + r["n2"]).astype(float)
+    if "m1" in r.dtype.names:
+        tot = (r["m1"] + r["m2"]).astype(float)
+        f = np.array(h["frames_per_sample"])
+        print(f"frames per sample: {f.min()}-{f.max()}, mean {f.mean():.2f}")
+    else:
+        tot = (r["n1"] + r["n2"]).astype(float)
     print(f"{len(s)} samples, {r.shape[1]} cells, mean {tot.mean():.1f} particles per cell")
     print(f"cells below 10 particles: {100 * (tot < 10).mean():.1f} % of all")
     ny, nz = m["ny"], m["nz"]
