@@ -1,4 +1,4 @@
-//! The sizes and the kernel breakdown behind the README's "Limits" section: the synthetic
+//! The sizes and the kernel breakdown behind docs/limits.md: the synthetic
 //! ROM bench case (active cells, scores, surfaces, distinct input values), prediction timed on
 //! the fitting thread and on a fresh thread, a breakdown
 //! of one prediction with replicas of the private kernels, and the PBM meshes of the benches

@@ -4,7 +4,7 @@
 //! crash found once stays fixed.
 //!
 //! `cargo test --test fuzz_replay -- --ignored write_seed_corpora` rewrites the hand-made
-//! seeds (`seed-*` files) the corpora started from; see the README's Fuzzing section.
+//! seeds (`seed-*` files) the corpora started from; see docs/robustness.md.
 
 use std::path::{Path, PathBuf};
 

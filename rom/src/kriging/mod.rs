@@ -33,11 +33,8 @@
 //! taken out of its neighbours' Savitzky–Golay smoothing), the family and ranges coming
 //! from the least-squares variogram fit. The least-squares `c₀/c` ([`NuggetRule::Variogram`],
 //! the rule before, still selectable) extrapolates the binned semivariogram to zero lag and
-//! on the DEM data comes out two to three orders of magnitude above the ratio with the
-//! smallest held-out error (a 600-sample subsample of the full blender: 2.6–4 against
-//! 0.001–0.01), smoothing the surfaces far too much: on the stored nine-campaign dataset's
-//! 600-sample subsample the 10-fold PMSE of u_x/u_y/u_z is 48.0/52.9/76.5 % against
-//! 37.6/45.5/66.2 % with the leave-one-out ratio.
+//! on the DEM data comes out orders of magnitude above the ratio with the smallest held-out
+//! error, smoothing the surfaces far too much (figures in `docs/method.md`).
 //!
 //! **Families.** The default candidates are the spherical and exponential models
 //! ([`DEFAULT_MODELS`]); the Gaussian model stays available in [`KrigingParams::models`].
@@ -46,10 +43,8 @@
 //! the whole scaled time axis, so the surface is flat where the transients are), and its
 //! analytic correlation makes `R` numerically singular for long ranges, where the nugget
 //! then decides everything (M. L. Stein, *Interpolation of Spatial Data*, 1999, §1.7 and
-//! §3.7, on the implausible smoothness of the Gaussian model). With leave-one-out nuggets,
-//! offering it raised the 10-fold PMSE of u_x/u_y/u_z on the full blender's 600-sample
-//! subsample from 37.6/45.5/66.2 % to 44.9/49.5/73.2 % (the least-squares fit picks it); on
-//! periodic-case2 it was slightly better (u_y 23.8 % against 25.3 %).
+//! §3.7, on the implausible smoothness of the Gaussian model). Offering it raised the
+//! cross-validated error on the full blender (figures in `docs/method.md`).
 //!
 //! **Process variance.** Under the leave-one-out nugget rule each output's sill is
 //! calibrated by the same held-out residuals that chose `η`: `c = (1/N) Σ_i e_i² Q_ii`,
@@ -58,9 +53,8 @@
 //! the maximum-likelihood estimate given the correlation, `c = (f − μ1)' K⁻¹ (f − μ1) / N`.
 //! The two differ when `η` is not the likelihood's choice: with the small leave-one-out
 //! ratios on noisy DEM scores the likelihood's `c` is inflated by the noise that
-//! `K⁻¹` amplifies, and a 16-member score-draw ensemble of the `uncertainty` scenario
-//! (see the README) spread its final hold-up over 1,610–20,814 particles (5–95 %) against
-//! a nominal 2,639. A constant output has `α = 0`, `c = 0`, and predicts its mean with
+//! `K⁻¹` amplifies, and a score-draw ensemble built on it spreads far wider than the
+//! held-out errors justify (figures in `docs/method.md`). A constant output has `α = 0`, `c = 0`, and predicts its mean with
 //! zero variance (flat-variogram fallback).
 //!
 //! **Cost.** The correlation is a product over dimensions, so `r` is computed from the
