@@ -3,7 +3,8 @@
 //! A result folder `DIR` is built as the hidden sibling `.DIR.tmp-PID` and renamed into
 //! place when complete: an earlier `DIR` is first renamed to `.DIR.old-PID`, then removed.
 //! A run that fails or is interrupted leaves the earlier result untouched, and at most a
-//! hidden temporary folder, which the next run removes once its process is gone.
+//! hidden temporary folder, which the next run removes once its process is gone
+//! ([`dem::io::pid_alive`]; single files are written by [`dem::io::write_atomic`]).
 
 use std::path::{Path, PathBuf};
 
@@ -16,10 +17,7 @@ pub struct Staged {
     done: bool,
 }
 
-/// Whether process `pid` is running (Linux: `/proc/PID` exists).
-pub(crate) fn pid_alive(pid: u32) -> bool {
-    Path::new(&format!("/proc/{pid}")).exists()
-}
+pub(crate) use dem::io::pid_alive;
 
 fn hidden(final_dir: &Path, tag: &str, pid: u32) -> anyhow::Result<PathBuf> {
     let name = final_dir

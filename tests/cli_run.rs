@@ -371,7 +371,10 @@ fn a_run_beyond_the_step_budget_is_refused_with_the_estimate_before_any_fit() {
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("max_steps = 2000000") && err.contains("1.000e21"), "{err}");
+    assert!(
+        err.contains("max_steps = 2000000") && err.contains("1.000e21"),
+        "{err}"
+    );
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(!out.exists() && !cache.exists());
     // The bound is the scenario's when given: 1,000 steps of 0.1 s (and one schedule point)

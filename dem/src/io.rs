@@ -38,6 +38,12 @@ pub fn temp_sibling(path: &Path) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// Whether process `pid` is running (Linux: `/proc/PID` exists); the liveness rule of every
+/// temporary file or folder left by a writer (here and in the CLI's staged output folders).
+pub fn pid_alive(pid: u32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
+}
+
 /// Remove `path.tmp-PID` files whose process is gone.
 fn remove_dead_siblings(path: &Path) {
     if !Path::new("/proc/self").exists() {
@@ -60,7 +66,7 @@ fn remove_dead_siblings(path: &Path) {
         let n = n.to_string_lossy();
         let pid = n.strip_prefix(&prefix).and_then(|p| p.parse::<u32>().ok());
         if let Some(pid) = pid {
-            if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            if pid != std::process::id() && !pid_alive(pid) {
                 let _ = std::fs::remove_file(e.path());
             }
         }
