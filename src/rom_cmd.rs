@@ -59,9 +59,13 @@ pub struct ValidateArgs {
     /// Number of folds for k-fold cross-validation.
     #[arg(long, default_value_t = 10)]
     pub folds: usize,
-    /// Leave one constant-rpm segment out instead of k-fold.
+    /// Leave one constant-rpm segment out instead of k-fold (the same as `--by segment`).
     #[arg(long)]
     pub by_segment: bool,
+    /// Validation scheme: `kfold` (the default), `segment` (leave one constant-rpm segment
+    /// out) or `campaign` (leave one campaign out; needs two campaigns or more).
+    #[arg(long, value_enum)]
+    pub by: Option<SchemeArg>,
     #[command(flatten)]
     pub rom: RomOptions,
     /// Shuffle seed of the k-fold split.
@@ -70,6 +74,17 @@ pub struct ValidateArgs {
     /// Print one machine-readable JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Cross-validation scheme of `derom validate`.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SchemeArg {
+    /// k folds of a seeded shuffle of the samples.
+    Kfold,
+    /// One fold per constant-rpm segment.
+    Segment,
+    /// One fold per campaign.
+    Campaign,
 }
 
 /// Correlation sharing among PC scores.
@@ -198,14 +213,18 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
 /// Run `derom validate`.
 pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     let ds = read(&a.dataset)?;
-    let folds = if a.by_segment {
-        Folds::BySegment
-    } else {
-        Folds::KFold {
+    let folds = match (a.by, a.by_segment) {
+        (Some(SchemeArg::Campaign), _) => Folds::ByCampaign,
+        (Some(SchemeArg::Segment), _) | (None, true) => Folds::BySegment,
+        (Some(SchemeArg::Kfold), true) => {
+            anyhow::bail!("--by kfold and --by-segment contradict each other")
+        }
+        _ => Folds::KFold {
             k: a.folds,
             seed: a.seed,
-        }
+        },
     };
+    let by_segment = folds == Folds::BySegment;
     let (chosen, loso) = match a.rom.inputs {
         InputsArg::Auto => {
             let (c, r) = choose_inputs(&ds, &a.rom)?;
@@ -220,7 +239,7 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     };
     let mut reports = Vec::new();
     for inputs in input_sets {
-        let r = match (&loso, a.by_segment) {
+        let r = match (&loso, by_segment) {
             (Some(l), true) => l[usize::from(inputs == InputSet::History)].clone(),
             _ => cross_validate(&ds, &a.rom.params(inputs), folds)?,
         };

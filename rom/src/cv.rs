@@ -49,6 +49,9 @@ pub enum Folds {
     },
     /// One fold per constant-rpm segment.
     BySegment,
+    /// One fold per campaign (leave-one-campaign-out): does the model carry to a DEM run
+    /// it has not seen any of?
+    ByCampaign,
 }
 
 impl Folds {
@@ -81,6 +84,22 @@ impl Folds {
                 }
                 Ok(a)
             }
+            Folds::ByCampaign => {
+                let a: Vec<usize> = ds.samples.iter().map(|s| s.campaign as usize).collect();
+                let mut seen = vec![false; ds.campaigns.len()];
+                for &c in &a {
+                    if let Some(x) = seen.get_mut(c) {
+                        *x = true;
+                    }
+                }
+                if seen.iter().filter(|&&x| x).count() < 2 {
+                    return Err(RomError::InvalidParameter {
+                        name: "folds",
+                        msg: "one campaign: nothing to hold out".into(),
+                    });
+                }
+                Ok(a)
+            }
         }
     }
 
@@ -89,6 +108,7 @@ impl Folds {
         match self {
             Folds::KFold { k, .. } => format!("{k}-fold"),
             Folds::BySegment => "leave-one-segment-out".into(),
+            Folds::ByCampaign => "leave-one-campaign-out".into(),
         }
     }
 }
@@ -395,6 +415,29 @@ mod tests {
         }
         let s = Folds::BySegment.assign(&ds).unwrap();
         assert_eq!(s.iter().max().copied(), Some(9));
+    }
+
+    #[test]
+    fn leave_one_campaign_out_holds_out_whole_campaigns() {
+        let mut ds = small();
+        assert!(Folds::ByCampaign.assign(&ds).is_err());
+        // The second half of the samples as a second campaign.
+        let mut c = ds.campaigns[0].clone();
+        c.name = "second".into();
+        ds.campaigns.push(c);
+        let half = ds.n_samples() / 2;
+        for s in &mut ds.samples[half..] {
+            s.campaign = 1;
+        }
+        let a = Folds::ByCampaign.assign(&ds).unwrap();
+        assert!(a[..half].iter().all(|&f| f == 0) && a[half..].iter().all(|&f| f == 1));
+        let r =
+            cross_validate(&ds, &crate::model::RomParams::default(), Folds::ByCampaign).unwrap();
+        assert_eq!(
+            (r.scheme.as_str(), r.n_folds),
+            ("leave-one-campaign-out", 2)
+        );
+        assert!(r.errors.iter().all(|e| e.pmse_mean_pct.is_finite()));
     }
 
     #[test]
