@@ -303,8 +303,16 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
             r.wall_s
         );
         println!(
-            "{:<12} {:>12} {:>12} {:>11} {:>13} {:>13} {:>8}",
-            "quantity", "PMSE-mean %", "PMSE-raw %", "RMSE", "RMSE-unsm.", "paper PMSE %", "n"
+            "{:<12} {:>12} {:>12} {:>11} {:>13} {:>13} {:>12} {:>10} {:>8}",
+            "quantity",
+            "PMSE-mean %",
+            "PMSE-raw %",
+            "RMSE",
+            "RMSE-unsm.",
+            "paper PMSE %",
+            "floor-mean %",
+            "explained",
+            "n"
         );
         for e in &r.errors {
             let p = paper
@@ -315,8 +323,11 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
                         .map(|(_, v)| format!("{v:.2}"))
                 })
                 .unwrap_or_else(|| "-".into());
+            let opt = |v: Option<f64>, digits: usize| {
+                v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
+            };
             println!(
-                "{:<12} {:>12.3} {:>12.3} {:>11.3e} {:>13} {:>13} {:>8}",
+                "{:<12} {:>12.3} {:>12.3} {:>11.3e} {:>13} {:>13} {:>12} {:>10} {:>8}",
                 e.name,
                 e.pmse_mean_pct,
                 e.pmse_raw_pct,
@@ -324,9 +335,15 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
                 e.rmse_unsmoothed
                     .map_or_else(|| "-".into(), |v| format!("{v:.3e}")),
                 p,
+                opt(e.floor_mean_pct, 3),
+                opt(e.explained_share, 3),
                 e.n
             );
         }
+        println!(
+            "(floor: the PMSE the targets' sampling noise alone gives; explained: \
+             1 - (PMSE - floor) / (100 - floor))"
+        );
         if r.extrapolated_queries > 0 {
             println!(
                 "({} held-out queries extrapolated in rpm)",

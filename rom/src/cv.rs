@@ -22,6 +22,11 @@
 //! of squares, which is what a percentage of the signal's magnitude reads as. The seed
 //! paper does not say which it used; both are reported beside its Tables 2–4.
 //!
+//! Beside every PMSE: its **noise floor**, the PMSE the targets' own sampling noise gives
+//! (per-cell velocity variance over the count, through the same smoothing; binomial noise
+//! of the RSD), the excess over it and the explained share of the explainable variance
+//! ([`crate::noise`]).
+//!
 //! In leave-one-segment-out, holding out the segment with the highest or lowest rpm makes
 //! its queries extrapolate; the fold models allow it and the report counts them.
 
@@ -128,11 +133,25 @@ pub struct ErrorStats {
     pub rmse_unsmoothed: Option<f64>,
     /// Scored entries.
     pub n: usize,
+    /// The PMSE the targets' sampling noise alone gives, about the mean (%; [`crate::noise`]).
+    #[serde(default)]
+    pub floor_mean_pct: Option<f64>,
+    /// The same against the raw sum of squares (%).
+    #[serde(default)]
+    pub floor_raw_pct: Option<f64>,
+    /// `PMSE_mean − floor_mean`: the error the model adds to the noise (%).
+    #[serde(default)]
+    pub excess_mean_pct: Option<f64>,
+    /// `1 − (PMSE_mean − floor) / (100 − floor)`: share of the explainable variance explained.
+    #[serde(default)]
+    pub explained_share: Option<f64>,
 }
 
 #[derive(Default, Clone)]
 struct Acc {
     sse: f64,
+    /// Σ of the targets' noise variances over the scored entries.
+    floor: f64,
     sse_raw_target: f64,
     ss_raw: f64,
     n: usize,
@@ -181,7 +200,9 @@ pub fn cross_validate(ds: &Dataset, params: &RomParams, folds: Folds) -> Result<
     for (j, &c) in target.active.iter().enumerate() {
         target_col[c] = j;
     }
+    let target_var = crate::noise::target_noise_variance(ds, &all, &target_params, &target)?;
     let rsd = ds.rsd_series(rsd_min);
+    let rsd_var = crate::noise::rsd_noise_variance(ds, rsd_min, 1);
     let mut fold_params = params.clone();
     fold_params.allow_extrapolation = true;
     struct FoldOut {
@@ -260,6 +281,7 @@ pub fn cross_validate(ds: &Dataset, params: &RomParams, folds: Folds) -> Result<
                         continue;
                     }
                     let z = target.z[c][(*i, target_col[cell])];
+                    acc.floor += target_var[c][(*i, target_col[cell])];
                     let zr = f64::from(cells[cell].mean_u[c]);
                     let e = z - field[c * n_cells + cell];
                     acc.sse += e * e;
@@ -301,8 +323,9 @@ pub fn cross_validate(ds: &Dataset, params: &RomParams, folds: Folds) -> Result<
         let mean = ys.iter().sum::<f64>() / ys.len() as f64;
         let mut acc = Acc::default();
         let mut ss_mean = 0.0;
-        for ((_, p), y) in pairs.iter().zip(&ys) {
+        for ((i, p), y) in pairs.iter().zip(&ys) {
             acc.sse += (y - p).powi(2);
+            acc.floor += rsd_var[*i].unwrap_or(0.0);
             acc.ss_raw += y * y;
             acc.n += 1;
             ss_mean += (y - mean).powi(2);
@@ -330,7 +353,17 @@ pub fn cross_validate(ds: &Dataset, params: &RomParams, folds: Folds) -> Result<
 
 fn stats(name: &str, a: &Acc, ss_mean: f64, velocity: bool) -> ErrorStats {
     let n = a.n.max(1) as f64;
+    let pmse_mean = if ss_mean > 0.0 {
+        100.0 * a.sse / ss_mean
+    } else {
+        f64::NAN
+    };
+    let floor_mean = (ss_mean > 0.0).then(|| 100.0 * a.floor / ss_mean);
     ErrorStats {
+        floor_mean_pct: floor_mean,
+        floor_raw_pct: (a.ss_raw > 0.0).then(|| 100.0 * a.floor / a.ss_raw),
+        excess_mean_pct: floor_mean.map(|f| pmse_mean - f),
+        explained_share: floor_mean.and_then(|f| crate::noise::explained_share(pmse_mean, f)),
         name: name.into(),
         pmse_mean_pct: if ss_mean > 0.0 {
             100.0 * a.sse / ss_mean

@@ -9,7 +9,8 @@
 //! 3. ordinary Kriging from the inputs to every PC score and to the RSD (Eqs. 1–5) ([`kriging`]);
 //! 4. PLS of the RSD on the leading scores (Eq. 9) ([`pls`]);
 //! 5. reconstruction `Z_new = T_pred P'` (Eq. 7) ([`model`]);
-//! 6. k-fold and leave-one-segment-out cross-validation ([`cv`]);
+//! 6. k-fold, leave-one-segment-out and leave-one-campaign-out cross-validation ([`cv`]),
+//!    each error beside the noise floor of its targets ([`noise`]);
 //! 7. the transport fields the PBM moves particles with ([`transport`]);
 //! 8. the Kriging uncertainty as an ensemble of score draws ([`uncertainty`]).
 //!
@@ -22,6 +23,7 @@ pub mod cv;
 pub mod error;
 pub mod kriging;
 pub mod model;
+pub mod noise;
 pub mod pca;
 pub mod pls;
 pub mod savgol;

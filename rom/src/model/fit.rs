@@ -57,7 +57,7 @@ pub fn smooth_within_segments(
 
 /// The runs of consecutive `rows` in one constant-rpm segment: `(start, end, times)` with
 /// `rows[start..end]` in one segment and `times` their sample times (s).
-fn segment_runs(ds: &Dataset, rows: &[usize]) -> Vec<(usize, usize, Vec<f64>)> {
+pub(crate) fn segment_runs(ds: &Dataset, rows: &[usize]) -> Vec<(usize, usize, Vec<f64>)> {
     let seg = ds.segment_of_sample();
     let mut runs = Vec::new();
     let mut start = 0;

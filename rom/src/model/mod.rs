@@ -56,6 +56,7 @@ use field::Mesh;
 use field::Query;
 
 pub use file::{mat_serde, MAX_MODEL_JSON_BYTES, MODEL_MAGIC, MODEL_VERSION};
+pub(crate) use fit::segment_runs;
 pub use fit::{
     active_cells, inputs_of, loo_smoothing_shifts, smooth_within_segments, training_state,
 };
