@@ -388,9 +388,10 @@ pub type PaperTable = (Vec<(&'static str, f64)>, [usize; 3]);
 ///
 /// Rogers, Hashemi & Ierapetritou, AIChE J. 60 (2014): Table 2 (periodic velocities),
 /// Table 3 (periodic RSD, Kriging and PLS), Table 4 (full blender); components kept for
-/// 95 %: periodic 18 / 3 / 3 (u_x / u_y / u_z), full blender 23 / 8 / 8.
+/// 95 %: periodic 18 / 3 / 3 (u_x / u_y / u_z), full blender 23 / 8 / 8. A DEM-v2 dataset of
+/// a case (`periodic-case1-v2`) has the case's reference.
 pub fn paper_reference(case: &str) -> Option<PaperTable> {
-    match case {
+    match case.strip_suffix("-v2").unwrap_or(case) {
         "periodic-case1" => Some((
             vec![
                 ("u_x", 0.13),
