@@ -15,7 +15,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let rows: Vec<usize> = (0..ds.n_samples()).step_by(stride.max(1)).collect();
     let p = RomParams::default();
     let t0 = Instant::now();
-    let t = TransportRom::fit(&ds, &rows, &p)?;
+    let t = TransportRom::fit(
+        &ds,
+        &rows,
+        &p.transport,
+        p.savgol.as_ref(),
+        &p.pca,
+        &p.kriging,
+    )?;
     println!(
         "{} samples, {} cells modelled, fit {:.1} s",
         rows.len(),

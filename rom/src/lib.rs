@@ -22,11 +22,13 @@
 pub mod cv;
 pub mod error;
 pub mod kriging;
+pub mod mat_serde;
 pub mod model;
 pub mod noise;
 pub mod pca;
 pub mod pls;
 pub mod savgol;
+pub mod smoothing;
 pub mod transport;
 pub mod uncertainty;
 

@@ -62,7 +62,7 @@ pub fn target_noise_variance(
         .iter()
         .map(|m| Mat::zeros(m.nrows(), m.ncols()))
         .collect();
-    for (start, _end, times) in crate::model::segment_runs(ds, rows) {
+    for (start, _end, times) in crate::smoothing::segment_runs(ds, rows) {
         let w = sg.weights(&times)?;
         for (v, o) in raw.iter().zip(out.iter_mut()) {
             for j in 0..v.ncols() {

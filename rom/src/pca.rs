@@ -149,7 +149,7 @@ pub struct Pca {
     /// Column scales `s` (1 without unit-variance scaling).
     pub scale: Vec<f64>,
     /// Loadings `P` (k variables × α components), orthonormal columns.
-    #[serde(with = "crate::model::mat_serde")]
+    #[serde(with = "crate::mat_serde")]
     pub loadings: Mat<f64>,
     /// All singular values of the centred (scaled) training matrix.
     pub singular_values: Vec<f64>,

@@ -228,16 +228,16 @@ pub struct Pls {
     /// Y column means (the intercept).
     pub y_mean: Vec<f64>,
     /// X weights `W` (p × A).
-    #[serde(with = "crate::model::mat_serde")]
+    #[serde(with = "crate::mat_serde")]
     pub weights: Mat<f64>,
     /// X loadings `P` (p × A).
-    #[serde(with = "crate::model::mat_serde")]
+    #[serde(with = "crate::mat_serde")]
     pub x_loadings: Mat<f64>,
     /// Y loadings `Q` (q × A).
-    #[serde(with = "crate::model::mat_serde")]
+    #[serde(with = "crate::mat_serde")]
     pub y_loadings: Mat<f64>,
     /// Coefficients in original units (p × q): `ŷ = ȳ + (x − x̄) B`.
-    #[serde(with = "crate::model::mat_serde")]
+    #[serde(with = "crate::mat_serde")]
     pub coef: Mat<f64>,
     /// Variable importance in projection, per X column.
     pub vip: Vec<f64>,

@@ -50,9 +50,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, RomError};
 use crate::kriging::loo::LooShifts;
+use crate::kriging::KrigingParams;
 use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
-use crate::model::{loo_smoothing_shifts, smooth_within_segments, RomParams};
-use crate::pca::Pca;
+use crate::pca::{Pca, PcaParams};
+use crate::savgol::SavGol;
+use crate::smoothing::{loo_smoothing_shifts, smooth_within_segments};
 use dem::dataset::Dataset;
 
 /// Number of transport fields: `N`, `J_x`, `J_y`, `J_z`.
@@ -156,8 +158,14 @@ pub fn modelled_cells(ds: &Dataset, rows: &[usize], min_mean: f64) -> Vec<usize>
 impl TransportRom {
     /// Fit the transport fields on `rows` of `ds` with the ROM's smoothing, PCA and Kriging
     /// settings `p`.
-    pub fn fit(ds: &Dataset, rows: &[usize], p: &RomParams) -> Result<TransportRom> {
-        let tp = &p.transport;
+    pub fn fit(
+        ds: &Dataset,
+        rows: &[usize],
+        tp: &TransportParams,
+        savgol: Option<&SavGol>,
+        pca: &PcaParams,
+        kriging: &KrigingParams,
+    ) -> Result<TransportRom> {
         if !(tp.min_mean_count.is_finite() && tp.min_mean_count >= 0.0) {
             return Err(RomError::InvalidParameter {
                 name: "transport.min_mean_count",
@@ -175,17 +183,17 @@ impl TransportRom {
             });
         }
         let raw = targets(ds, rows, &cells);
-        let loo_smoothing = match (&p.savgol, p.kriging.nugget) {
-            (Some(sg), NuggetRule::LeaveOneOut) if !p.kriging.zero_nugget => Some(sg),
+        let loo_smoothing = match (savgol, kriging.nugget) {
+            (Some(sg), NuggetRule::LeaveOneOut) if !kriging.zero_nugget => Some(sg),
             _ => None,
         };
         let mut z = raw.clone();
-        if let Some(sg) = &p.savgol {
+        if let Some(sg) = savgol {
             smooth_within_segments(ds, rows, &mut z, sg)?;
         }
         let pca: Vec<Pca> = z
             .par_iter()
-            .map(|m| p.pca.fit(m.as_ref()))
+            .map(|m| pca.fit(m.as_ref()))
             .collect::<Result<_>>()?;
         let scores: Vec<Mat<f64>> = pca
             .iter()
@@ -236,7 +244,7 @@ impl TransportRom {
             .zip(&shifts)
             .map(|(y, s)| (y.as_slice(), s.as_ref()))
             .collect();
-        let kriging = OrdinaryKriging::fit_groups(&x, d, &parts, &p.kriging)?;
+        let kriging = OrdinaryKriging::fit_groups(&x, d, &parts, kriging)?;
         let feeds: Vec<f64> = ds
             .campaigns
             .iter()

@@ -24,7 +24,7 @@
 //! of [`Grouping::PerComponent`] share one family and one set of ranges (fitted to the
 //! semivariogram pooled over all their scores) and each component gets its own nugget ratio,
 //! chosen from one eigendecomposition by the smoothing-aware leave-one-out error of its
-//! scores ([`loo_smoothing_shifts`], [`crate::kriging::loo`]).
+//! scores ([`crate::smoothing::loo_smoothing_shifts`], [`crate::kriging::loo`]).
 //!
 //! **PLS.** The PLS of the RSD on the leading scores is optional: when it cannot be fitted
 //! (too few RSD samples, no regressors, or a failed fit) the model is fitted without it and
@@ -55,11 +55,8 @@ use crate::transport::{TransportParams, TransportRom};
 use field::Mesh;
 use field::Query;
 
-pub use file::{mat_serde, MAX_MODEL_JSON_BYTES, MODEL_MAGIC, MODEL_VERSION};
-pub(crate) use fit::segment_runs;
-pub use fit::{
-    active_cells, inputs_of, loo_smoothing_shifts, smooth_within_segments, training_state,
-};
+pub use file::{MAX_MODEL_JSON_BYTES, MODEL_MAGIC, MODEL_VERSION};
+pub use fit::{active_cells, inputs_of, training_state};
 pub use predict::{Predictor, ScoresWithVariance};
 
 /// Which inputs the Kriging surfaces take.
