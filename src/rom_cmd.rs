@@ -34,6 +34,10 @@ pub struct RomOptions {
     /// Retained variance per velocity component (0–1].
     #[arg(long, default_value_t = 0.95)]
     pub variance: f64,
+    /// How masked entries (cells below the mask threshold) are filled: `cell-mean` or
+    /// `low-rank` (PCA with missing values by iterated low-rank imputation).
+    #[arg(long, value_enum, default_value = "cell-mean")]
+    pub imputation: ImputationArg,
 }
 
 /// Arguments of `derom fit`.
@@ -87,6 +91,15 @@ pub enum SchemeArg {
     Campaign,
 }
 
+/// `--imputation` (see `rom::model::Imputation`).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ImputationArg {
+    /// The cell's mean over the samples where it is observed.
+    CellMean,
+    /// Iterated low-rank (PCA) imputation.
+    LowRank,
+}
+
 /// Correlation sharing among PC scores.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum GroupingArg {
@@ -127,6 +140,10 @@ impl RomOptions {
                 GroupingArg::PerScore => rom::model::Grouping::PerScore,
             },
             pca: rom::pca::PcaParams::variance(self.variance),
+            imputation: match self.imputation {
+                ImputationArg::CellMean => rom::model::Imputation::CellMean,
+                ImputationArg::LowRank => rom::model::Imputation::LowRank,
+            },
             ..RomParams::default()
         }
     }

@@ -41,6 +41,7 @@ pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
     let inputs = r.inputs.unwrap_or(InputSet::History);
     let mut p = RomParams {
         inputs,
+        imputation: r.imputation,
         ..RomParams::default()
     };
     if let Some(v) = r.variance {

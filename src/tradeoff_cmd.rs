@@ -239,6 +239,7 @@ fn measure(
         savgol: a.savgol,
         grouping,
         variance,
+        imputation: crate::rom_cmd::ImputationArg::CellMean,
     };
     let t0 = Instant::now();
     let inputs = match a.inputs {

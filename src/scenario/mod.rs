@@ -144,6 +144,9 @@ pub struct RomSpec {
     pub model: Option<PathBuf>,
     /// Kriging inputs: `paper` or `history` (default `history`).
     pub inputs: Option<rom::model::InputSet>,
+    /// Filling of masked velocity entries: `cell_mean` (default) or `low_rank`.
+    #[serde(default)]
+    pub imputation: rom::model::Imputation,
     /// Retained variance per velocity component (default 0.95).
     pub variance: Option<f64>,
     /// Savitzky–Golay `[window, order]`; `[]` turns smoothing off (default `[7, 2]`).

@@ -5,7 +5,7 @@
 use faer::Mat;
 use rayon::prelude::*;
 
-use super::{Grouping, InputSet, Rom, RomParams, ScoreGroup, TrainingState};
+use super::{Grouping, Imputation, InputSet, Rom, RomParams, ScoreGroup, TrainingState};
 use crate::error::{Result, RomError};
 use crate::kriging::loo::LooShifts;
 use crate::kriging::{NuggetRule, OrdinaryKriging};
@@ -50,6 +50,7 @@ pub fn active_cells(ds: &Dataset, rows: &[usize], mask_min: u32, fraction: f64) 
 /// Build the (imputed, smoothed) training state of `rows` (sorted ascending).
 pub fn training_state(ds: &Dataset, rows: &[usize], p: &RomParams) -> Result<TrainingState> {
     let mut state = unsmoothed_training_state(ds, rows, p)?;
+    impute(ds, rows, p, &mut state)?;
     if let Some(sg) = &p.savgol {
         smooth_within_segments(ds, rows, &mut state.z, sg)?;
     }
@@ -96,6 +97,63 @@ fn unsmoothed_training_state(ds: &Dataset, rows: &[usize], p: &RomParams) -> Res
         z.push(m);
     }
     Ok(TrainingState { active, z })
+}
+
+/// Fill the masked entries of the unsmoothed `state` (cell means already there) by the rule
+/// of [`RomParams::imputation`] ([`Imputation::LowRank`]: iterated low-rank imputation).
+fn impute(ds: &Dataset, rows: &[usize], p: &RomParams, state: &mut TrainingState) -> Result<()> {
+    if p.imputation != Imputation::LowRank {
+        return Ok(());
+    }
+    let mask_min = p.mask_min_particles.unwrap_or(ds.mask_min_particles);
+    let missing: Vec<(usize, usize)> = (0..rows.len())
+        .flat_map(|i| (0..state.active.len()).map(move |j| (i, j)))
+        .filter(|&(i, j)| ds.sample_cells(rows[i])[state.active[j]].total() < mask_min)
+        .collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    for z in &mut state.z {
+        let sd = {
+            let n = (z.nrows() * z.ncols()) as f64;
+            let mean = (0..z.ncols())
+                .flat_map(|j| (0..z.nrows()).map(move |i| (i, j)))
+                .map(|(i, j)| z[(i, j)])
+                .sum::<f64>()
+                / n;
+            let var = (0..z.ncols())
+                .flat_map(|j| (0..z.nrows()).map(move |i| (i, j)))
+                .map(|(i, j)| (z[(i, j)] - mean).powi(2))
+                .sum::<f64>()
+                / n;
+            var.sqrt().max(f64::MIN_POSITIVE)
+        };
+        for _ in 0..50 {
+            let mut s = [z.clone()];
+            if let Some(sg) = &p.savgol {
+                smooth_within_segments(ds, rows, &mut s, sg)?;
+            }
+            let [s] = s;
+            let pca = p.pca.fit(s.as_ref())?;
+            let t = pca.transform(s.as_ref())?;
+            let mut row = vec![0.0; z.ncols()];
+            let mut moved = 0.0f64;
+            let mut last_i = usize::MAX;
+            for &(i, j) in &missing {
+                if i != last_i {
+                    let ti: Vec<f64> = (0..t.ncols()).map(|a| t[(i, a)]).collect();
+                    pca.reconstruct_into(&ti, &mut row);
+                    last_i = i;
+                }
+                moved = moved.max((row[j] - z[(i, j)]).abs());
+                z[(i, j)] = row[j];
+            }
+            if moved < 1e-6 * sd {
+                break;
+            }
+        }
+    }
+    Ok(())
 }
 
 fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
@@ -154,6 +212,7 @@ impl RomParams {
         self.check_fit(rows.len())?;
         let loo_smoothing = self.loo_smoothing();
         let mut state = unsmoothed_training_state(ds, rows, self)?;
+        impute(ds, rows, self, &mut state)?;
         let raw_z = loo_smoothing.map(|_| state.z.clone());
         if let Some(sg) = &self.savgol {
             smooth_within_segments(ds, rows, &mut state.z, sg)?;

@@ -141,6 +141,28 @@ pub struct RomParams {
     /// ([`crate::transport`]).
     #[serde(default)]
     pub transport: TransportParams,
+    /// How masked entries of the velocity state are filled before smoothing and PCA.
+    #[serde(default)]
+    pub imputation: Imputation,
+}
+
+/// How masked entries (cells holding fewer than `mask_min_particles` in a sample) of the
+/// velocity state are filled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Imputation {
+    /// The cell's mean over the training samples where it is observed.
+    #[default]
+    CellMean,
+    /// PCA with missing values by iterated low-rank imputation (Troyanskaya et al. 2001,
+    /// "SVDimpute", Bioinformatics 17, 520; Ilin & Raiko 2010, JMLR 11, 1957, §3, the
+    /// imputation algorithm): starting from the cell means, the masked entries are set to
+    /// the reconstruction `Z̄ + T P'` of the smoothed state by its PCA (the model's own
+    /// retained variance), and the smoothing and PCA are redone, until the imputed entries
+    /// move less than 1e-6 of the component's standard deviation or after 50 rounds. The
+    /// PCA is then that of the observed entries: masked entries follow the low-rank
+    /// structure instead of pulling the scores toward the cell's mean.
+    LowRank,
 }
 
 impl Default for RomParams {
@@ -158,6 +180,7 @@ impl Default for RomParams {
             pls_components: 2,
             allow_extrapolation: false,
             transport: TransportParams::default(),
+            imputation: Imputation::CellMean,
         }
     }
 }

@@ -250,3 +250,50 @@ fn model_files_without_the_pls_record_load_and_contradictory_ones_are_refused() 
         .unwrap_or_default();
     assert!(e.contains("pls_skipped"), "{e}");
 }
+
+#[test]
+fn low_rank_imputation_recovers_masked_entries_that_the_cell_mean_misses() {
+    // The synthetic field is low-rank in (sample, cell): rank 2 per component plus noise.
+    // Mask every third entry of half the cells (counts below the threshold), keep the true
+    // velocities there to score the fill.
+    let mut ds = dataset(&SyntheticSpec {
+        mesh: (2, 4, 4),
+        samples_per_level: 30,
+        noise: 0.0005,
+        ..Default::default()
+    });
+    let n_cells = ds.n_cells();
+    let truth = ds.cells.clone();
+    let mut masked = Vec::new();
+    for s in 0..ds.n_samples() {
+        for c in (0..n_cells).step_by(2) {
+            if (s + c) % 3 == 0 {
+                ds.cells[s * n_cells + c].count = [2, 2];
+                masked.push((s, c));
+            }
+        }
+    }
+    let rows: Vec<usize> = (0..ds.n_samples()).collect();
+    let err = |imputation| {
+        let p = RomParams {
+            imputation,
+            savgol: None,
+            active_fraction: 0.5,
+            ..RomParams::default()
+        };
+        let st = crate::model::training_state(&ds, &rows, &p).unwrap();
+        let col = |c: usize| st.active.iter().position(|&a| a == c);
+        let mut sse = 0.0;
+        for &(s, c) in &masked {
+            if let Some(j) = col(c) {
+                for k in 0..3 {
+                    let t = f64::from(truth[s * n_cells + c].mean_u[k]);
+                    sse += (st.z[k][(s, j)] - t).powi(2);
+                }
+            }
+        }
+        sse
+    };
+    let (mean_fill, low_rank) = (err(Imputation::CellMean), err(Imputation::LowRank));
+    assert!(low_rank < 0.05 * mean_fill, "{low_rank} vs {mean_fill}");
+}
