@@ -205,6 +205,8 @@ pub fn cross_validate(ds: &Dataset, params: &RomParams, folds: Folds) -> Result<
     let rsd_var = crate::noise::rsd_noise_variance(ds, rsd_min, 1);
     let mut fold_params = params.clone();
     fold_params.allow_extrapolation = true;
+    // The folds score velocities and RSD only: no transport fields.
+    fold_params.transport.enabled = false;
     struct FoldOut {
         pred: Vec<(usize, Vec<f64>)>,
         rsd_k: Vec<(usize, f64)>,
