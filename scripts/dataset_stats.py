@@ -34,7 +34,19 @@ def read(path):
     if averaged:
         fields += [("m1", "<f4"), ("m2", "<f4")]
     size = 40 if averaged else 32
-    rec = np.frombuffer(d[8 + n : 8 + n + ns * nc * size], dtype=np.dtype(fields)).reshape(ns, nc)
+    off = 8 + n + ns * nc * size
+    rec = np.frombuffer(d[8 + n : off], dtype=np.dtype(fields)).reshape(ns, nc)
+    h["_moves"] = None
+    if h.get("transport"):
+        off += 24 * sum(c.get("n_exits", 0) for c in h["campaigns"])
+        moves = []
+        for _ in range(ns):
+            _dur, _iv, nm = struct.unpack("<dII", d[off : off + 16])
+            off += 16 + 16 * nc
+            mv = np.frombuffer(d[off : off + 12 * nm], dtype="<u4").reshape(nm, 3)
+            off += 12 * nm
+            moves.append(mv)
+        h["_moves"] = moves
     return h, rec
 
 
@@ -65,6 +77,27 @@ def main(path):
         total = u.var(0).mean()
         within = np.mean([u[seg == k].var(0).mean() for k in np.unique(seg)])
         print(f"{name}: within-segment share of the variance over {act.sum()} active cells: {100 * within / total:.0f} %")
+    if h["_moves"] is not None:
+        nx, ny, nz = m["nx"], m["ny"], m["nz"]
+        def coords(c):
+            return c // (ny * nz), (c // nz) % ny, c % nz
+        def neighbours(a, b):
+            (x1, y1, z1), (x2, y2, z2) = coords(a), coords(b)
+            dx = abs(x1 - x2)
+            if m["periodic_x"] and nx > 1:
+                dx = min(dx, nx - dx)
+            return dx + abs(y1 - y2) + abs(z1 - z2) == 1
+        by_rpm = {}
+        for k in np.unique(seg):
+            tot_m = skip = 0
+            for i in np.flatnonzero(seg == k):
+                for a, b, cnt in h["_moves"][i]:
+                    tot_m += int(cnt)
+                    skip += 0 if neighbours(int(a), int(b)) else int(cnt)
+            r = rpm[np.flatnonzero(seg == k)[0]]
+            by_rpm[r] = (tot_m, skip)
+        print("moves between cells not sharing a face, per segment (rpm: share of moves):")
+        print("  " + ", ".join(f"{r:g}: {100 * sk / max(t, 1):.1f} %" for r, (t, sk) in sorted(by_rpm.items())))
     if m["geometry"] == "full-blender":
         per = m["ny"] * m["nz"]
         out = tot[:, (m["nx"] - 1) * per :]
