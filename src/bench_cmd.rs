@@ -25,6 +25,22 @@ pub struct BenchArgs {
 enum BenchWhat {
     /// Work-precision table of the PBM integrators (error against wall time).
     Integrators(IntegratorsArgs),
+    /// The real model's costs: model load, one field and one transport prediction, one PBM
+    /// step, the scenario end to end, and the ratio to the DEM wall time of the same
+    /// schedule (a `dem_schedule` scenario).
+    Pipeline(PipelineArgs),
+}
+
+#[derive(Args)]
+struct PipelineArgs {
+    /// Scenario file (its first run is used), e.g. `scenarios/compare-dem-a.toml`.
+    scenario: PathBuf,
+    /// Repetitions of each timed part (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    reps: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -48,7 +64,10 @@ fn print(rows: &[WorkPrecisionRow]) {
 
 /// Run `derom bench`.
 pub fn run(a: BenchArgs) -> anyhow::Result<()> {
-    let BenchWhat::Integrators(a) = a.what;
+    let a = match a.what {
+        BenchWhat::Integrators(a) => a,
+        BenchWhat::Pipeline(p) => return pipeline(p),
+    };
     let sc = crate::scenario::load(&a.scenario)?;
     sc.check_schedule_sources()?;
     if sc.file.validation.is_some() {
@@ -117,6 +136,161 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
         println!(
             "{}",
             serde_json::json!({"scenario": sc.name, "t_end_s": t_end_s, "tables": out})
+        );
+    }
+    Ok(())
+}
+
+/// Median of `reps` timings (s) of `f`.
+fn median_s(reps: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64> {
+    let mut t = Vec::with_capacity(reps);
+    for _ in 0..reps.max(1) {
+        let t0 = std::time::Instant::now();
+        f()?;
+        t.push(t0.elapsed().as_secs_f64());
+    }
+    t.sort_by(f64::total_cmp);
+    Ok(t[t.len() / 2])
+}
+
+/// `derom bench pipeline`.
+fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
+    use field::VelocityField;
+    if a.reps == 0 || a.reps > 1000 {
+        anyhow::bail!("--reps {}: must lie in 1..=1000", a.reps);
+    }
+    let sc = crate::scenario::load(&a.scenario)?;
+    sc.check_schedule_sources()?;
+    if sc.file.validation.is_some() {
+        anyhow::bail!(
+            "{}: a validation scenario has no PBM run",
+            sc.path.display()
+        );
+    }
+    // The first call fits or loads the model (and fills the cache); the timings below are
+    // of a cached model, as every later run sees it.
+    let Prepared {
+        src,
+        params,
+        runs,
+        feed,
+        campaign,
+    } = prepare(&sc)?;
+    let load_s = median_s(a.reps, || prepare(&sc).map(|_| ()))?;
+    let r = &runs[0];
+    let scen = pbm::Scenario {
+        schedule: r.schedule.clone(),
+        feed,
+        t_end_s: r.t_end_s,
+        initial_per_compartment: sc.file.pbm.initial_per_compartment,
+    };
+    // Field and transport predictions at the queries the run makes (step midpoints).
+    let n_q = 1000usize;
+    let queries: Vec<field::Query> = (0..n_q)
+        .map(|k| {
+            scen.schedule
+                .query_at((k as f64 + 0.5) / n_q as f64 * scen.t_end_s)
+                .0
+        })
+        .collect();
+    let mut pred = src.rom.predictor();
+    let nc = src.rom.mesh.n_cells();
+    let mut u = vec![0.0; 3 * nc];
+    let field_s = median_s(a.reps, || {
+        for q in &queries {
+            pred.velocity_into(*q, &mut u)?;
+        }
+        Ok(())
+    })? / n_q as f64;
+    let (mut tn, mut tj) = (vec![0.0; nc], vec![0.0; 3 * nc]);
+    let transport_s = if pred.has_transport() {
+        Some(
+            median_s(a.reps, || {
+                for q in &queries {
+                    pred.transport_into(*q, &mut tn, &mut tj)?;
+                }
+                Ok(())
+            })? / n_q as f64,
+        )
+    } else {
+        None
+    };
+    // The PBM run alone, and per step.
+    let mut steps = 0u64;
+    let mut evals = 0u64;
+    let pbm_s = median_s(a.reps, || {
+        let mut f = src.rom.predictor();
+        let run = pbm::simulate(&mut f, &params, &scen)?;
+        steps = run.health.steps;
+        evals = run.health.field_evaluations;
+        Ok(())
+    })?;
+    let end_to_end_s = median_s(a.reps, || {
+        let p = prepare(&sc)?;
+        let mut f = p.src.rom.predictor();
+        pbm::simulate(&mut f, &p.params, &scen)?;
+        Ok(())
+    })?;
+    let dem = campaign.and_then(|c| {
+        let ds = src.dataset.as_ref()?;
+        let camp = ds.campaigns.get(c)?;
+        Some((camp.name.clone(), camp.provenance.wall_time_s))
+    });
+    let v = serde_json::json!({
+        "scenario": sc.name,
+        "t_end_s": scen.t_end_s,
+        "reps": a.reps,
+        "training_samples": src.rom.n_train,
+        "closure": params.closure,
+        "model_load_s": load_s,
+        "field_prediction_s": field_s,
+        "transport_prediction_s": transport_s,
+        "pbm_run_s": pbm_s,
+        "pbm_steps": steps,
+        "pbm_field_evaluations": evals,
+        "pbm_step_s": pbm_s / steps.max(1) as f64,
+        "end_to_end_s": end_to_end_s,
+        "dem_campaign": dem.as_ref().map(|d| &d.0),
+        "dem_wall_s": dem.as_ref().map(|d| d.1),
+        "speedup_end_to_end": dem.as_ref().map(|d| d.1 / end_to_end_s),
+        "speedup_pbm": dem.as_ref().map(|d| d.1 / pbm_s),
+    });
+    if a.json {
+        println!("{v}");
+        return Ok(());
+    }
+    println!(
+        "scenario {} ({} s simulated), model on {} samples, {:?} closure, median of {}:",
+        sc.name, scen.t_end_s, src.rom.n_train, params.closure, a.reps
+    );
+    println!(
+        "  model load (dataset read, cached model)  {:>10.3} ms",
+        load_s * 1e3
+    );
+    println!(
+        "  one field prediction                     {:>10.1} us",
+        field_s * 1e6
+    );
+    if let Some(t) = transport_s {
+        println!(
+            "  one transport prediction                 {:>10.1} us",
+            t * 1e6
+        );
+    }
+    println!(
+        "  PBM run: {steps} steps, {evals} field evaluations  {:>10.3} ms ({:.3} ms a step)",
+        pbm_s * 1e3,
+        pbm_s * 1e3 / steps.max(1) as f64
+    );
+    println!(
+        "  end to end (load + PBM)                  {:>10.3} ms",
+        end_to_end_s * 1e3
+    );
+    if let Some((name, wall)) = &dem {
+        println!(
+            "  DEM {name}: {wall:.1} s wall: {:.0}x end to end, {:.0}x the PBM alone",
+            wall / end_to_end_s,
+            wall / pbm_s
         );
     }
     Ok(())

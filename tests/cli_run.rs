@@ -397,3 +397,46 @@ fn a_run_beyond_the_step_budget_is_refused_with_the_estimate_before_any_fit() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("max_steps = 999"), "{err}");
 }
+
+#[test]
+fn bench_pipeline_reports_the_costs_and_the_ratio_to_the_recorded_dem_wall_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let sc = write_scenario(dir.path(), "bench", "dem_schedule = \"full-w08-c\"\n");
+    let o = derom()
+        .current_dir(dir.path())
+        .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
+        .args(["bench", "pipeline", "--reps", "1", "--json"])
+        .arg(&sc)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for k in [
+        "model_load_s",
+        "field_prediction_s",
+        "transport_prediction_s",
+        "pbm_run_s",
+        "pbm_step_s",
+        "end_to_end_s",
+    ] {
+        let x = v[k].as_f64().unwrap_or(f64::NAN);
+        assert!(x.is_finite() && x > 0.0, "{k}: {x}");
+    }
+    // The DEM side is the campaign's recorded wall time, and the ratio is formed from it.
+    let ds = dem::Dataset::read(Path::new(&full_blender())).unwrap();
+    let c = ds
+        .campaigns
+        .iter()
+        .find(|c| c.name == "full-w08-c")
+        .unwrap();
+    let wall = v["dem_wall_s"].as_f64().unwrap();
+    assert!((wall - c.provenance.wall_time_s).abs() < 1e-9);
+    let ratio = v["speedup_end_to_end"].as_f64().unwrap();
+    assert!((ratio * v["end_to_end_s"].as_f64().unwrap() - wall).abs() < 1e-6 * wall);
+    // Steps of at most dt = 0.1 s over the campaign's span.
+    let steps = v["pbm_steps"].as_u64().unwrap() as f64;
+    assert!(
+        steps >= v["t_end_s"].as_f64().unwrap() / 0.1 - 1e-6,
+        "{steps}"
+    );
+}
