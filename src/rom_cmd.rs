@@ -67,7 +67,8 @@ pub struct ValidateArgs {
     #[arg(long)]
     pub by_segment: bool,
     /// Validation scheme: `kfold` (the default), `segment` (leave one constant-rpm segment
-    /// out) or `campaign` (leave one campaign out; needs two campaigns or more).
+    /// out), `campaign` (leave one campaign out; needs two campaigns or more) or `all` (each
+    /// of them that applies, one report each).
     #[arg(long, value_enum)]
     pub by: Option<SchemeArg>,
     #[command(flatten)]
@@ -89,6 +90,8 @@ pub enum SchemeArg {
     Segment,
     /// One fold per campaign.
     Campaign,
+    /// Every scheme that applies.
+    All,
 }
 
 /// `--imputation` (see `rom::model::Imputation`).
@@ -230,18 +233,25 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
 /// Run `derom validate`.
 pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
     let ds = read(&a.dataset)?;
-    let folds = match (a.by, a.by_segment) {
-        (Some(SchemeArg::Campaign), _) => Folds::ByCampaign,
-        (Some(SchemeArg::Segment), _) | (None, true) => Folds::BySegment,
+    let kfold = Folds::KFold {
+        k: a.folds,
+        seed: a.seed,
+    };
+    let schemes: Vec<Folds> = match (a.by, a.by_segment) {
+        (Some(SchemeArg::Campaign), _) => vec![Folds::ByCampaign],
+        (Some(SchemeArg::Segment), _) | (None, true) => vec![Folds::BySegment],
         (Some(SchemeArg::Kfold), true) => {
             anyhow::bail!("--by kfold and --by-segment contradict each other")
         }
-        _ => Folds::KFold {
-            k: a.folds,
-            seed: a.seed,
-        },
+        (Some(SchemeArg::All), _) => {
+            let mut v = vec![kfold, Folds::BySegment];
+            if ds.campaigns.len() > 1 {
+                v.push(Folds::ByCampaign);
+            }
+            v
+        }
+        _ => vec![kfold],
     };
-    let by_segment = folds == Folds::BySegment;
     let (chosen, loso) = match a.rom.inputs {
         InputsArg::Auto => {
             let (c, r) = choose_inputs(&ds, &a.rom)?;
@@ -255,12 +265,14 @@ pub fn run_validate(a: ValidateArgs) -> anyhow::Result<()> {
         _ => vec![chosen],
     };
     let mut reports = Vec::new();
-    for inputs in input_sets {
-        let r = match (&loso, by_segment) {
-            (Some(l), true) => l[usize::from(inputs == InputSet::History)].clone(),
-            _ => cross_validate(&ds, &a.rom.params(inputs), folds)?,
-        };
-        reports.push(r);
+    for &folds in &schemes {
+        for &inputs in &input_sets {
+            let r = match (&loso, folds == Folds::BySegment) {
+                (Some(l), true) => l[usize::from(inputs == InputSet::History)].clone(),
+                _ => cross_validate(&ds, &a.rom.params(inputs), folds)?,
+            };
+            reports.push(r);
+        }
     }
     let case = ds.name.clone();
     let paper = paper_reference(&case);

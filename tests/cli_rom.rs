@@ -208,3 +208,51 @@ fn files_of_another_format_version_name_both_versions() {
         );
     }
 }
+
+#[test]
+fn validate_by_all_reports_every_scheme_with_its_noise_floor() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = common::synthetic(dir.path(), (2, 4, 4), 15).1;
+    let out = derom()
+        .args([
+            "validate", "--json", "--folds", "5", "--inputs", "history", "--by", "all",
+        ])
+        .arg(&ds)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let schemes: Vec<&str> = v["reports"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["scheme"].as_str().unwrap())
+        .collect();
+    // One campaign: no leave-one-campaign-out.
+    assert_eq!(schemes, ["5-fold", "leave-one-segment-out"]);
+    for r in v["reports"].as_array().unwrap() {
+        for e in r["errors"].as_array().unwrap() {
+            let (p, f) = (
+                e["pmse_mean_pct"].as_f64().unwrap(),
+                e["floor_mean_pct"].as_f64(),
+            );
+            let f = f.unwrap_or_else(|| panic!("no floor for {}", e["name"]));
+            assert!(f >= 0.0 && f.is_finite());
+            let x = e["explained_share"].as_f64().unwrap();
+            assert!((x - (1.0 - (p - f) / (100.0 - f))).abs() < 1e-9);
+        }
+    }
+    // Leave-one-campaign-out of a one-campaign dataset is refused, one line, exit 2.
+    let out = derom()
+        .args(["validate", "--by", "campaign"])
+        .arg(&ds)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("one campaign"), "{err}");
+}
