@@ -4,8 +4,10 @@
 #
 #   scripts/vtk_frames_bench.sh [BIN...]        (default: target/release/derom)
 #
-# The scenario is scenarios/default.toml (300 s) with `fields = { every_s = E }` for
-# E = 300, 30, 10, 3 (2, 11, 31, 101 frames), plots off, model cached (a first run fits).
+# The scenario is scenarios/default.toml (300 s) without its tracer pulse (a build that
+# re-ran the PBM up to each frame refused frames before the pulse) and with
+# `fields = { every_s = E }` for E = 300, 30, 10, 3 (2, 11, 31, 101 frames), plots off,
+# model cached (a first run fits).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BINS=("$@")
@@ -17,7 +19,8 @@ for b in "${BINS[@]}"; do
 done
 printf "%-34s %8s %8s\n" binary frames wall_s
 for e in 300 30 10 3; do
-    sed "s|^\[reports\]|[reports]\nfields = { every_s = $e.0 }|" scenarios/default.toml > "$TMP/f$e.toml"
+    sed "s|^\[reports\]|[reports]\nfields = { every_s = $e.0 }|; /^rtd *=/d" scenarios/default.toml \
+        > "$TMP/f$e.toml"
     sed -i "s|^dataset = \"\.\./|dataset = \"$PWD/|; s|^dataset = \"data/|dataset = \"$PWD/data/|" "$TMP/f$e.toml"
     for b in "${BINS[@]}"; do
         t0=$(date +%s.%N)

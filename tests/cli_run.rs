@@ -440,3 +440,39 @@ fn bench_pipeline_reports_the_costs_and_the_ratio_to_the_recorded_dem_wall_time(
         "{steps}"
     );
 }
+
+#[test]
+fn vtk_frames_before_a_tracer_pulse_hold_the_run_s_own_state() {
+    // Frames at 0, 1, 2, 3 s of a run whose tracer enters at 2.5 s: every frame comes from
+    // the run itself, and the particle counts of the last frame are the run's final
+    // hold-up.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("res");
+    let sc = write_scenario(
+        dir.path(),
+        "vtk-rtd",
+        "t_end_s = 3.0\n[[schedule]]\nt_s = 0.0\nrpm = 200.0\n[reports]\nrtd = { pulse_t_s = 2.5 }\nfields = { every_s = 1.0 }\n",
+    );
+    let o = run_in(dir.path(), &sc, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(listing(&out.join("fields")).len(), 5);
+    let f = std::fs::read_to_string(out.join("fields/frame_0003.vtk")).unwrap();
+    let sum_of = |name: &str| -> f64 {
+        let start = f
+            .find(&format!("SCALARS {name} double 1\nLOOKUP_TABLE default\n"))
+            .unwrap();
+        f[start..]
+            .lines()
+            .skip(2)
+            .take(216)
+            .map(|l| l.parse::<f64>().unwrap())
+            .sum()
+    };
+    let frame_holdup = sum_of("material1_particles") + sum_of("material2_particles");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let h = v["runs"][0]["final"]["holdup_particles"].as_f64().unwrap();
+    assert!(
+        (frame_holdup - h).abs() <= 1e-9 * h.max(1.0),
+        "{frame_holdup} vs {h}"
+    );
+}
