@@ -40,6 +40,9 @@ pub struct Health {
     pub field_evaluations: u64,
     /// Steps that reused the last field (past the settling horizon).
     pub field_reuses: u64,
+    /// Flux closure: transport evaluations served from the last ones (the forward
+    /// difference's later point is a later step's own query).
+    pub transport_cache_hits: u64,
     /// Whether any evaluation extrapolated in rpm.
     pub extrapolated: bool,
     /// Largest Hotelling T² ratio the field reported.

@@ -19,7 +19,7 @@
 
 use std::time::Instant;
 
-use field::{Query, VelocityField};
+use field::{FieldStatus, Query, VelocityField};
 
 use crate::capacity;
 use crate::error::{PbmError, Result};
@@ -69,6 +69,57 @@ pub fn simulate(
     scenario: &Scenario,
 ) -> Result<Run> {
     Simulation::new(field, params, scenario)?.run(&mut ())
+}
+
+/// The last few transport evaluations, keyed by their query: the forward difference of a
+/// transient step evaluates the field `TRANSIENT_DT_S` later, which is the query of a
+/// step to come at the same change (5 steps later at dt = 0.1 s), so each is evaluated once.
+/// Queries match when the rpm values are equal and the times since the change agree to
+/// 1e-9 s (the steps' midpoints accumulate round-off).
+#[derive(Default)]
+struct TransportCache {
+    entries: std::collections::VecDeque<(Query, FieldStatus, Vec<f64>, Vec<f64>)>,
+    hits: u64,
+}
+
+/// Entries kept: the evaluations of the last `TRANSIENT_DT_S / dt` steps and some spare.
+const TRANSPORT_CACHE_LEN: usize = 16;
+
+impl TransportCache {
+    /// The counts and flux densities at `q` into `n`, `j`: from the cache, or evaluated.
+    fn fetch(
+        &mut self,
+        field: &mut dyn VelocityField,
+        q: Query,
+        n: &mut [f64],
+        j: &mut [f64],
+    ) -> field::Result<FieldStatus> {
+        let same = |e: &Query| {
+            e.rpm.to_bits() == q.rpm.to_bits()
+                && e.prev_rpm.to_bits() == q.prev_rpm.to_bits()
+                && (e.t_since_change_s - q.t_since_change_s).abs() <= 1e-9
+        };
+        if let Some((_, st, en, ej)) = self.entries.iter().find(|(e, ..)| same(e)) {
+            n.copy_from_slice(en);
+            j.copy_from_slice(ej);
+            self.hits += 1;
+            return Ok(*st);
+        }
+        let st = field.transport_into(q, n, j)?;
+        let (mut en, mut ej) = if self.entries.len() >= TRANSPORT_CACHE_LEN {
+            self.entries
+                .pop_front()
+                .map_or_else(|| (Vec::new(), Vec::new()), |(_, _, a, b)| (a, b))
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        en.clear();
+        en.extend_from_slice(n);
+        ej.clear();
+        ej.extend_from_slice(j);
+        self.entries.push_back((q, st, en, ej));
+        Ok(st)
+    }
 }
 
 /// What an observer may fail with (writing a file, say): any error, chained into
@@ -175,6 +226,7 @@ pub struct Simulation<'a> {
     pulse_done: bool,
     stats: StepStats,
     t: f64,
+    cache: TransportCache,
 }
 
 impl<'a> Simulation<'a> {
@@ -341,6 +393,7 @@ impl<'a> Simulation<'a> {
             pulse_done: false,
             stats: StepStats::default(),
             t: 0.0,
+            cache: TransportCache::default(),
             comp,
         })
     }
@@ -396,8 +449,8 @@ impl<'a> Simulation<'a> {
         let nf = self.comp.field_n_cells();
         let status = if self.flux_mode {
             let status = self
-                .field
-                .transport_into(q, &mut self.tn, &mut self.tj)
+                .cache
+                .fetch(&mut *self.field, q, &mut self.tn, &mut self.tj)
                 .map_err(|source| PbmError::Field { t_s: tm, source })?;
             for i in 0..n {
                 let c = self.comp.cell(i);
@@ -434,8 +487,8 @@ impl<'a> Simulation<'a> {
                     ..q
                 };
                 // `tj` was copied into `cj` above and is free to reuse.
-                self.field
-                    .transport_into(q2, &mut self.tn2, &mut self.tj)
+                self.cache
+                    .fetch(&mut *self.field, q2, &mut self.tn2, &mut self.tj)
                     .map_err(|source| PbmError::Field { t_s: tm, source })?;
                 for (i, s) in self.nominal.iter_mut().enumerate() {
                     let c = self.comp.cell(i);
@@ -610,8 +663,10 @@ impl<'a> Simulation<'a> {
             stats,
             mut health,
             mut records,
+            cache,
             ..
         } = self;
+        health.transport_cache_hits = cache.hits;
         let n = comp.len();
         let rq = &params.reports;
         health.substeps = stats.substeps;

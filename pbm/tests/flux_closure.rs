@@ -278,3 +278,72 @@ fn flux_closure_without_transport_fields_is_refused() {
     let err = simulate(&mut field, &params, &scenario).unwrap_err();
     assert!(err.to_string().contains("transport"), "{err}");
 }
+
+/// A field source that counts its transport evaluations.
+struct Counting {
+    inner: TestField,
+    calls: u64,
+}
+
+impl VelocityField for Counting {
+    fn mesh(&self) -> &field::Mesh {
+        self.inner.mesh()
+    }
+    fn rpm_range(&self) -> (f64, f64) {
+        self.inner.rpm_range()
+    }
+    fn settling_horizon_s(&self) -> f64 {
+        self.inner.settling_horizon_s()
+    }
+    fn is_active(&self, cell: usize) -> bool {
+        self.inner.is_active(cell)
+    }
+    fn velocity_into(&mut self, q: Query, out: &mut [f64]) -> field::Result<field::FieldStatus> {
+        self.inner.velocity_into(q, out)
+    }
+    fn has_transport(&self) -> bool {
+        self.inner.has_transport()
+    }
+    fn carries_transport(&self, cell: usize) -> bool {
+        self.inner.carries_transport(cell)
+    }
+    fn transport_feed_rate(&self) -> f64 {
+        self.inner.transport_feed_rate()
+    }
+    fn transport_into(
+        &mut self,
+        q: Query,
+        n: &mut [f64],
+        j: &mut [f64],
+    ) -> field::Result<field::FieldStatus> {
+        self.calls += 1;
+        self.inner.transport_into(q, n, j)
+    }
+}
+
+#[test]
+fn the_forward_difference_reuses_the_evaluations_of_later_steps() {
+    // Never settled: every step is transient and needs the field at q and q + 0.5 s; the
+    // latter is the query of the step 5 later, so each query is evaluated once.
+    let mut f = Counting {
+        inner: blender_with_counts(3).with_horizon(1e9),
+        calls: 0,
+    };
+    let sc = Scenario {
+        schedule: RpmSchedule::steps(&[(0.0, 150.0), (10.0, 220.0)]).unwrap(),
+        feed: Feed::constant(250.0, 0.5),
+        t_end_s: 20.0,
+        initial_per_compartment: [0.0; 2],
+    };
+    let mut p = PbmParams::default();
+    p.compartments.housing_radius_m = Some(0.05);
+    p.closure = Closure::Flux;
+    let run = simulate(&mut f, &p, &sc).unwrap();
+    let h = &run.health;
+    assert_eq!(h.field_evaluations, 200);
+    // 2 per step without reuse; with it, 1 per step plus the first 5 steps of each of the
+    // two holds.
+    assert_eq!(f.calls, 200 + 2 * 5, "{} calls", f.calls);
+    assert_eq!(h.transport_cache_hits, 2 * 200 - f.calls);
+    assert!(h.mass_balance_rel_error < 1e-12 && h.min_count >= 0.0);
+}
