@@ -502,7 +502,7 @@ def wait_until(p, pred, deadline) -> bool:
 
 
 def write_subsample_drds(src: Path, dst: Path, idx: np.ndarray, name: str) -> None:
-    """Write a .drds holding the samples `idx` of `src` (rom/src/dataset.rs format v1):
+    """Write a .drds holding the samples `idx` of `src` (dem/src/dataset.rs format v1):
     the same header (campaigns, mesh, thresholds) with the chosen samples, their cell
     records, and all exit records unchanged."""
     raw = src.read_bytes()
