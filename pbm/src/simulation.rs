@@ -151,16 +151,27 @@ where
     }
 }
 
+/// Equal steps of at most `dt_s` that cover the piece `[a, b]` between two breakpoints.
+fn steps_in(a: f64, b: f64, dt_s: f64) -> usize {
+    ((b - a) / dt_s - 1e-9).ceil().max(1.0) as usize
+}
+
+/// Steps of all pieces between consecutive `cuts`.
+fn total_steps(cuts: &[f64], dt_s: f64) -> u64 {
+    cuts.windows(2)
+        .map(|w| steps_in(w[0], w[1], dt_s) as u64)
+        .sum()
+}
+
 /// Total number of steps of `scenario` under `params` (every breakpoint kept), without
 /// building anything: what a run will cost before it starts.
 pub fn planned_steps(params: &PbmParams, scenario: &Scenario) -> Result<u64> {
     positive("dt_s", params.dt_s)?;
     positive("t_end_s", scenario.t_end_s)?;
-    let cuts = breakpoints(params, scenario, &[]);
-    Ok(cuts
-        .windows(2)
-        .map(|w| ((w[1] - w[0]) / params.dt_s - 1e-9).ceil().max(1.0))
-        .sum::<f64>() as u64)
+    Ok(total_steps(
+        &breakpoints(params, scenario, &[]),
+        params.dt_s,
+    ))
 }
 
 fn breakpoints(params: &PbmParams, scenario: &Scenario, stops: &[f64]) -> Vec<f64> {
@@ -437,10 +448,7 @@ impl<'a> Simulation<'a> {
 
     /// Steps of the whole run (every breakpoint and stop kept).
     pub fn steps_planned(&self) -> u64 {
-        self.cuts
-            .windows(2)
-            .map(|w| ((w[1] - w[0]) / self.params.dt_s - 1e-9).ceil().max(1.0))
-            .sum::<f64>() as u64
+        total_steps(&self.cuts, self.params.dt_s)
     }
 
     /// Evaluate the field for `q` at the step midpoint `tm` and rebuild the generator.
@@ -551,7 +559,7 @@ impl<'a> Simulation<'a> {
             return Ok(false);
         }
         let (a, b) = (self.cuts[self.piece], self.cuts[self.piece + 1]);
-        let m = ((b - a) / self.params.dt_s - 1e-9).ceil().max(1.0) as usize;
+        let m = steps_in(a, b, self.params.dt_s);
         let h = (b - a) / m as f64;
         let k = self.k;
         let t0 = a + k as f64 * h;
