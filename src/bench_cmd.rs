@@ -94,10 +94,8 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     let r = &runs[0];
     let t_end_s = a.t_end.unwrap_or(r.t_end_s);
     let scen = pbm::Scenario {
-        schedule: r.schedule.clone(),
-        feed,
         t_end_s,
-        initial_per_compartment: sc.file.pbm.initial_per_compartment,
+        ..r.scenario(&feed, sc.file.pbm.initial_per_compartment)
     };
     let meshes: Vec<Option<usize>> = if a.meshes.is_empty() {
         vec![None]
@@ -177,13 +175,7 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
         campaign,
     } = prepare(&sc)?;
     let load_s = median_s(a.reps, || prepare(&sc).map(|_| ()))?;
-    let r = &runs[0];
-    let scen = pbm::Scenario {
-        schedule: r.schedule.clone(),
-        feed,
-        t_end_s: r.t_end_s,
-        initial_per_compartment: sc.file.pbm.initial_per_compartment,
-    };
+    let scen = runs[0].scenario(&feed, sc.file.pbm.initial_per_compartment);
     // Field and transport predictions at the queries the run makes (step midpoints).
     let n_q = 1000usize;
     let queries: Vec<field::Query> = (0..n_q)

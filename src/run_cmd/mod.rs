@@ -77,6 +77,18 @@ pub struct RunSpec {
     pub t_end_s: f64,
 }
 
+impl RunSpec {
+    /// The PBM scenario of this run under `feed`, from `initial` particles per compartment.
+    pub fn scenario(&self, feed: &pbm::schedule::Feed, initial: [f64; 2]) -> pbm::Scenario {
+        pbm::Scenario {
+            schedule: self.schedule.clone(),
+            feed: feed.clone(),
+            t_end_s: self.t_end_s,
+            initial_per_compartment: initial,
+        }
+    }
+}
+
 /// Run `derom run`.
 pub fn run(a: RunArgs) -> anyhow::Result<()> {
     let sc = scenario::load(&a.scenario)?;
@@ -113,15 +125,13 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         params.compartments.housing_radius_m,
     );
     // The exact step count of every run, before any output is staged.
+    let scens: Vec<pbm::Scenario> = runs
+        .iter()
+        .map(|r| r.scenario(&feed, sc.file.pbm.initial_per_compartment))
+        .collect();
     let mut planned = Vec::with_capacity(runs.len());
-    for r in &runs {
-        let scen = pbm::Scenario {
-            schedule: r.schedule.clone(),
-            feed: feed.clone(),
-            t_end_s: r.t_end_s,
-            initial_per_compartment: sc.file.pbm.initial_per_compartment,
-        };
-        let n = pbm::planned_steps(&params, &scen)
+    for (r, scen) in runs.iter().zip(&scens) {
+        let n = pbm::planned_steps(&params, scen)
             .with_context(|| format!("{}: {}", sc.path.display(), r.label))?;
         sc.check_step_budget(r.t_end_s, Some(n))?;
         planned.push(n);
@@ -141,12 +151,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             &format!("simulating {} ({}/{})", r.label, k + 1, runs.len()),
             planned[k],
         );
-        let scen = pbm::Scenario {
-            schedule: r.schedule.clone(),
-            feed: feed.clone(),
-            t_end_s: r.t_end_s,
-            initial_per_compartment: sc.file.pbm.initial_per_compartment,
-        };
+        let scen = &scens[k];
         let mut field = src.rom.predictor();
         let t = Instant::now();
         // One pass: the VTK frames, when asked for, are written by an observer of this run.
@@ -156,8 +161,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             .map(|f| crate::vtk::frame_times(scen.t_end_s, f.every_s));
         let stops = frames.clone().unwrap_or_default();
         let mut writer =
-            frames.map(|times| crate::vtk::FrameWriter::new(&staged, &src.rom, &scen, times));
-        let sim = pbm::Simulation::with_stops(&mut field, &params, &scen, &stops)
+            frames.map(|times| crate::vtk::FrameWriter::new(&staged, &src.rom, scen, times));
+        let sim = pbm::Simulation::with_stops(&mut field, &params, scen, &stops)
             .with_context(|| format!("{}: simulating {}", sc.path.display(), r.label))?;
         let mut observe = |s: &pbm::Simulation<'_>| -> Result<(), pbm::simulation::ObserverError> {
             if s.steps_taken() % 64 == 0 {
@@ -193,7 +198,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         }
         if let Some(u) = &rq.uncertainty {
             let pb = spinner(&format!("uncertainty ensemble of {} members", u.members));
-            let (v, bands) = ensemble(&src, &params, &scen, u.members, u.seed)?;
+            let (v, bands) = ensemble(&src, &params, scen, u.members, u.seed)?;
             pb.finish_and_clear();
             rep.uncertainty = Some(v);
             if plots {
