@@ -27,7 +27,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use field::{Query, RpmPoint, RpmSchedule};
+use field::{RpmPoint, RpmSchedule};
 
 use crate::error::{DemError, Result};
 
@@ -126,19 +126,12 @@ impl Schedule {
         }
     }
 
-    /// The schedule as the [`RpmSchedule`] whose history rule gives every sample's inputs.
+    /// The schedule as the [`RpmSchedule`] whose history rule ([`RpmSchedule::query_at`]:
+    /// a ramp is one change, counted from its start; a hold after a ramp counts from the
+    /// ramp's end with the rpm before the ramp as the previous rpm; consecutive steps at the
+    /// same rpm are one hold) gives every sample's inputs.
     pub fn rpm_schedule(&self) -> Result<RpmSchedule> {
         Ok(RpmSchedule::new(self.steps.clone())?)
-    }
-
-    /// The field inputs at `t` by the one history rule ([`RpmSchedule::query_at`]): a ramp is
-    /// one change, counted from its start; a hold after a ramp counts from the ramp's end
-    /// with the rpm before the ramp as the previous rpm; consecutive steps at the same rpm
-    /// are one hold. `None` for a schedule [`Schedule::validate`] refuses.
-    pub fn query_at(&self, t: f64) -> Option<Query> {
-        RpmSchedule::new(self.steps.clone())
-            .ok()
-            .map(|s| s.query_at(t).0)
     }
 }
 
@@ -278,10 +271,10 @@ mod tests {
         assert!((s.rpm_at(5.0) - 240.0).abs() < 1e-12);
         // A hold after a ramp: the rpm before the ramp is the previous rpm, the time counts
         // from the ramp's end.
-        let q = s.query_at(6.5).unwrap();
+        let q = s.rpm_schedule().unwrap().query_at(6.5).0;
         assert!((q.prev_rpm - 40.0).abs() < 1e-12 && (q.t_since_change_s - 2.5).abs() < 1e-12);
         // Inside the ramp: one change, counted from its start.
-        let q = s.query_at(3.0).unwrap();
+        let q = s.rpm_schedule().unwrap().query_at(3.0).0;
         assert!((q.prev_rpm - 40.0).abs() < 1e-12 && (q.t_since_change_s - 3.0).abs() < 1e-12);
         assert!((q.rpm - 190.0).abs() < 1e-12);
     }
@@ -294,6 +287,6 @@ mod tests {
         };
         assert!(s.validate(Path::new("s")).is_err());
         assert!(s.rpm_at(0.5).abs() < 1e-12);
-        assert!(s.query_at(0.5).is_none());
+        assert!(s.rpm_schedule().is_err());
     }
 }

@@ -15,7 +15,7 @@
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
-use field::{Mesh, Query};
+use field::{Mesh, Query, RpmSchedule};
 
 use super::{CampaignReport, Source};
 use crate::binning;
@@ -69,6 +69,9 @@ pub(super) fn batches(files: &[PathBuf]) -> Vec<Vec<PathBuf>> {
 /// State of one campaign while its frames stream by.
 pub(super) struct CampaignRun<'a> {
     src: &'a Source,
+    /// The campaign's schedule as the one history rule takes it, built once (`None` for a
+    /// schedule it refuses, which `Schedule::validate` does not let through).
+    history: Option<RpmSchedule>,
     campaign: u32,
     periodic_lo_hi: Option<(f64, f64)>,
     outflow: Option<Vec<OutflowRecord>>,
@@ -134,6 +137,7 @@ impl<'a> CampaignRun<'a> {
         };
         let last_outflow_s = outflow.as_ref().and_then(|r| r.last()).map(|r| r.time_s);
         Ok(CampaignRun {
+            history: src.schedule.rpm_schedule().ok(),
             src,
             campaign,
             periodic_lo_hi: mesh.periodic_x.then_some((mesh.lo[0], mesh.hi[0])),
@@ -274,11 +278,14 @@ impl<'a> CampaignRun<'a> {
         let tl = t + eps;
         let k = sched.step_index(tl);
         // The one history rule (`field::RpmSchedule::query_at`), as the PBM's queries use it.
-        let q = sched.query_at(tl).unwrap_or(Query {
-            prev_rpm: first_step.rpm,
-            rpm: first_step.rpm,
-            t_since_change_s: t,
-        });
+        let q = self.history.as_ref().map_or(
+            Query {
+                prev_rpm: first_step.rpm,
+                rpm: first_step.rpm,
+                t_since_change_s: t,
+            },
+            |h| h.query_at(tl).0,
+        );
         let since = if q.t_since_change_s < 2.0 * eps {
             0.0
         } else {
