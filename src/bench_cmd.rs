@@ -62,13 +62,9 @@ fn print(rows: &[WorkPrecisionRow]) {
     print!("{}", pbm::precision::format_work_precision(rows));
 }
 
-/// Run `derom bench`.
-pub fn run(a: BenchArgs) -> anyhow::Result<()> {
-    let a = match a.what {
-        BenchWhat::Integrators(a) => a,
-        BenchWhat::Pipeline(p) => return pipeline(p),
-    };
-    let sc = crate::scenario::load(&a.scenario)?;
+/// Read a scenario that has a PBM run (not a `[validation]` one).
+fn pbm_scenario(path: &std::path::Path) -> anyhow::Result<crate::scenario::Loaded> {
+    let sc = crate::scenario::load(path)?;
     sc.check_schedule_sources()?;
     if sc.file.validation.is_some() {
         anyhow::bail!(
@@ -76,6 +72,16 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
             sc.path.display()
         );
     }
+    Ok(sc)
+}
+
+/// Run `derom bench`.
+pub fn run(a: BenchArgs) -> anyhow::Result<()> {
+    let a = match a.what {
+        BenchWhat::Integrators(a) => a,
+        BenchWhat::Pipeline(p) => return pipeline(p),
+    };
+    let sc = pbm_scenario(&a.scenario)?;
     if let Some(t) = a.t_end {
         if !(t.is_finite() && t > 0.0) {
             anyhow::bail!("--t-end {t}: must be a finite number > 0");
@@ -157,14 +163,7 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
     if a.reps == 0 || a.reps > 1000 {
         anyhow::bail!("--reps {}: must lie in 1..=1000", a.reps);
     }
-    let sc = crate::scenario::load(&a.scenario)?;
-    sc.check_schedule_sources()?;
-    if sc.file.validation.is_some() {
-        anyhow::bail!(
-            "{}: a validation scenario has no PBM run",
-            sc.path.display()
-        );
-    }
+    let sc = pbm_scenario(&a.scenario)?;
     // The first call fits or loads the model (and fills the cache); the timings below are
     // of a cached model, as every later run sees it.
     let Prepared {

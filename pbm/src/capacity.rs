@@ -90,13 +90,7 @@ impl Capacity {
     /// Refuse a non-finite or non-positive particle volume, a packing fraction outside
     /// `(0, 1]`.
     pub fn validate(&self) -> Result<()> {
-        let v = self.particle_volume_m3;
-        if !(v.is_finite() && v > 0.0) {
-            return Err(PbmError::InvalidParameter {
-                name: "capacity.particle_volume_m3",
-                msg: format!("{v}: must be finite and > 0"),
-            });
-        }
+        crate::error::positive("capacity.particle_volume_m3", self.particle_volume_m3)?;
         let phi = self.packing_fraction;
         if !(phi.is_finite() && phi > 0.0 && phi <= 1.0) {
             return Err(PbmError::InvalidParameter {

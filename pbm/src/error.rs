@@ -113,6 +113,18 @@ pub enum PbmError {
 /// Result with [`PbmError`].
 pub type Result<T> = std::result::Result<T, PbmError>;
 
+/// `v` finite and `> 0`, else [`PbmError::InvalidParameter`] naming `name`.
+pub(crate) fn positive(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(PbmError::InvalidParameter {
+            name,
+            msg: format!("{v}: must be finite and > 0"),
+        })
+    }
+}
+
 impl From<FieldError> for PbmError {
     /// The `field` crate's refusals under the names the PBM has always given them.
     fn from(e: FieldError) -> Self {

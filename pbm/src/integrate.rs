@@ -101,16 +101,7 @@ impl Integrator {
     }
 
     pub(crate) fn validate(&self) -> Result<()> {
-        let pos = |name: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(PbmError::InvalidParameter {
-                    name,
-                    msg: format!("{v}: must be finite and > 0"),
-                })
-            }
-        };
+        let pos = crate::error::positive;
         match *self {
             Self::Uniformization => Ok(()),
             Self::BackwardEuler { max_step_s } => {
@@ -269,12 +260,7 @@ impl Stepper {
                 found: state.len(),
             });
         }
-        if !(h.is_finite() && h > 0.0) {
-            return Err(PbmError::InvalidParameter {
-                name: "step (s)",
-                msg: format!("{h}: must be finite and > 0"),
-            });
-        }
+        crate::error::positive("step (s)", h)?;
         src.check(n)?;
         match self.integrator {
             Integrator::Uniformization => Ok(self.uniformization(gen, gen_id, src, state, h)),

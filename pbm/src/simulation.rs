@@ -22,7 +22,7 @@ use std::time::Instant;
 use field::{FieldStatus, Query, VelocityField};
 
 use crate::capacity;
-use crate::error::{PbmError, Result};
+use crate::error::{positive, PbmError, Result};
 use crate::flux::Generator;
 use crate::flux_closure::{count_weighted_shares, FluxClosure};
 use crate::integrate::{Source, StepStats, Stepper};
@@ -34,17 +34,6 @@ use crate::sim::{Closure, PbmParams, Scenario, TRANSIENT_DT_S};
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0)
-}
-
-fn positive(name: &'static str, v: f64) -> Result<()> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(PbmError::InvalidParameter {
-            name,
-            msg: format!("{v}: must be finite and > 0"),
-        })
-    }
 }
 
 /// Run `scenario` on `field` with `params`.
