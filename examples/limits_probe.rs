@@ -158,18 +158,7 @@ fn main() {
             "  r gather (N=2000): {:.3} us per Kriging call",
             t.elapsed().as_secs_f64() / reps as f64 * 1e6
         );
-        fn dot(a: &[f64], b: &[f64]) -> f64 {
-            let mut acc = [0.0; 4];
-            let (ca, ra) = a.split_at(a.len() - a.len() % 4);
-            let (cb, rb) = b.split_at(ca.len());
-            for (x, y) in ca.chunks_exact(4).zip(cb.chunks_exact(4)) {
-                for k in 0..4 {
-                    acc[k] += x[k] * y[k];
-                }
-            }
-            let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-            (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
-        }
+        use field::kernels::dot;
         let alpha: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
         let t = std::time::Instant::now();
         for _ in 0..reps {

@@ -7,7 +7,7 @@
 # binary writes to its own folder under ${DIFF_OUT:-out/diff_reports}/{before,after}/NAME
 # (plots off); COMPARE_ONLY=1 compares the reports already there. Numbers are compared leaf
 # by leaf (the same JSON path in both reports); timings (`timing_s`, `*wall_s`, `load_s`,
-# `fit_s`: `skip` below) are skipped; round-off measures (mass-balance and continuity
+# `fit_s`: `skip` below, plus the regex alternatives in ${SKIP_EXTRA}, e.g. '|field_reuses$') are skipped; round-off measures (mass-balance and continuity
 # defects, `absolute` below) and values below 1e-12 in magnitude are compared absolutely. Prints, per scenario,
 # the number of numeric leaves, the largest relative difference and its path, and the
 # leaves present in only one report; exits 1 if any difference exceeds ${TOL:-1e-7} (a refit
@@ -36,7 +36,7 @@ done
 python3 - "$OUT" "${TOL:-1e-7}" "${SCEN[@]}" <<'PY'
 import json, math, os, re, sys
 out, tol, scen = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
-skip = re.compile(r'(timing_s\.|wall_s$|load_s$|fit_s$|elapsed|seconds$|cached$)')
+skip = re.compile(r'(timing_s\.|wall_s$|load_s$|fit_s$|elapsed|seconds$|cached$' + os.environ.get('SKIP_EXTRA', '') + r')')
 absolute = re.compile(r'(mass_balance_rel_error|flux_defect_before|flux_defect_after)$')
 def leaves(v, p=''):
     if isinstance(v, dict):

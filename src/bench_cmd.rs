@@ -175,6 +175,39 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
     } = prepare(&sc)?;
     let load_s = median_s(a.reps, || prepare(&sc).map(|_| ()))?;
     let scen = runs[0].scenario(&feed, sc.file.pbm.initial_per_compartment);
+    // The model file alone (format 2), and the first predictions of a freshly loaded model,
+    // which build its line indices.
+    let tmp = std::env::temp_dir().join(format!("derom-bench-{}.drom", std::process::id()));
+    src.rom.save(&tmp)?;
+    let q0 = scen.schedule.query_at(0.5 * scen.t_end_s).0;
+    let timed = || -> anyhow::Result<(f64, f64)> {
+        let t0 = std::time::Instant::now();
+        let rom = rom::model::Rom::load(&tmp)?;
+        let loaded = t0.elapsed().as_secs_f64();
+        let nc = rom.mesh.n_cells();
+        let mut p = rom.predictor();
+        let t1 = std::time::Instant::now();
+        p.velocity_into(q0, &mut vec![0.0; 3 * nc])?;
+        if p.has_transport() {
+            p.transport_into(q0, &mut vec![0.0; nc], &mut vec![0.0; 3 * nc])?;
+        }
+        Ok((loaded, t1.elapsed().as_secs_f64()))
+    };
+    let mut file_t = Vec::new();
+    let mut first_t = Vec::new();
+    for _ in 0..a.reps {
+        let r = timed();
+        if r.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        let (l, f) = r?;
+        file_t.push(l);
+        first_t.push(f);
+    }
+    let _ = std::fs::remove_file(&tmp);
+    file_t.sort_by(f64::total_cmp);
+    first_t.sort_by(f64::total_cmp);
+    let (model_file_s, first_prediction_s) = (file_t[file_t.len() / 2], first_t[first_t.len() / 2]);
     // Field and transport predictions at the queries the run makes (step midpoints).
     let n_q = 1000usize;
     let queries: Vec<field::Query> = (0..n_q)
@@ -234,6 +267,8 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
         "training_samples": src.rom.n_train,
         "closure": params.closure,
         "model_load_s": load_s,
+        "model_file_load_s": model_file_s,
+        "first_prediction_s": first_prediction_s,
         "field_prediction_s": field_s,
         "transport_prediction_s": transport_s,
         "pbm_run_s": pbm_s,
@@ -255,8 +290,16 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
         sc.name, scen.t_end_s, src.rom.n_train, params.closure, a.reps
     );
     println!(
-        "  model load (dataset read, cached model)  {:>10.3} ms",
+        "  load (dataset read, cached model)        {:>10.3} ms",
         load_s * 1e3
+    );
+    println!(
+        "  of which the model file (format 2)       {:>10.3} ms",
+        model_file_s * 1e3
+    );
+    println!(
+        "  first field + transport prediction       {:>10.3} ms (builds the line indices)",
+        first_prediction_s * 1e3
     );
     println!(
         "  one field prediction                     {:>10.1} us",

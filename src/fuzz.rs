@@ -7,11 +7,12 @@
 //! replay of the committed corpora in `tests/fuzz_replay.rs`, so a crash once found stays
 //! a failing test.
 //!
-//! The binary formats (dataset, model) are gzip inside a magic and version preamble, and
-//! mutating compressed bytes mostly exercises the decompressor. So their entry points read
-//! the first byte as a mode: `0` hands the rest to the reader as a whole file; any other
-//! value writes the preamble and compresses the rest, so the fuzzer mutates the header,
-//! JSON and records themselves.
+//! The binary formats (dataset, model) wrap their content in a magic and version preamble
+//! (the dataset and format-1 models gzip it), and mutating compressed bytes mostly
+//! exercises the decompressor. So their entry points read the first byte as a mode: `0`
+//! hands the rest to the reader as a whole file; any other value writes the preamble (and
+//! compresses the rest where the format does), so the fuzzer mutates the header, JSON and
+//! records themselves; see [`model`] for the model's modes.
 
 use std::io::{Cursor, Write};
 use std::path::Path;
@@ -87,10 +88,34 @@ pub fn dataset(data: &[u8]) {
     let _ = dem::ingest::outlet_stream_rsd(&ds, 1.0);
 }
 
+/// The bytes the model entry point reads: mode 0 as for [`container`]; mode 1 format 1
+/// (`magic ‖ 1 ‖ gzip(rest)`); any other mode format 2 with `rest` as its JSON and again as
+/// its float block, so references into the block resolve to the fuzzer's bytes.
+fn model_container(data: &[u8]) -> Vec<u8> {
+    match data.split_first() {
+        Some((1, _)) => container(
+            data,
+            rom::model::MODEL_MAGIC,
+            rom::model::MODEL_VERSION_GZIP_JSON,
+        ),
+        Some((m, rest)) if *m != 0 => {
+            let mut out = Vec::with_capacity(2 * rest.len() + 32);
+            out.extend_from_slice(rom::model::MODEL_MAGIC);
+            out.extend_from_slice(&rom::model::MODEL_VERSION.to_le_bytes());
+            for _ in 0..2 {
+                out.extend_from_slice(&(rest.len() as u64).to_le_bytes());
+                out.extend_from_slice(rest);
+            }
+            out
+        }
+        _ => container(data, rom::model::MODEL_MAGIC, rom::model::MODEL_VERSION),
+    }
+}
+
 /// A fitted-model file (`.drom`); see the module notes for the mode byte. A model that
 /// loads predicts a field, its variances and the RSD at the centre of its input range.
 pub fn model(data: &[u8]) {
-    let bytes = container(data, rom::model::MODEL_MAGIC, rom::model::MODEL_VERSION);
+    let bytes = model_container(data);
     let Ok(rom) = rom::model::Rom::read_from(Cursor::new(bytes), &name("model")) else {
         return;
     };

@@ -199,11 +199,15 @@ fn files_of_another_format_version_name_both_versions() {
             "{err}"
         );
     }
-    for v in [0u32, 2] {
+    // Models: this build writes version 2 and also reads version 1.
+    for v in [0u32, 3] {
+        let newer_or_older = if v > 2 { "newer" } else { "older" };
         let bad_model = bump(&model, v);
         let e = rom::model::Rom::load(&bad_model).unwrap_err().to_string();
         assert!(
-            e.contains(&format!("format version {v}")) && e.contains("reads version 1"),
+            e.contains(&format!("format version {v}"))
+                && e.contains("reads version 2")
+                && e.contains(newer_or_older),
             "{e}"
         );
     }

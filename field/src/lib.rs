@@ -6,13 +6,15 @@
 //!   Rogers et al. (2014) for training samples and for queries alike;
 //! * [`VelocityField`]: the interface a field source (the ROM, a test field) offers the PBM;
 //! * [`rsd()`]: Eq. 8, the relative standard deviation of a composition;
-//! * [`noise::normal`]: a seeded, counter-based standard normal stream.
+//! * [`noise::normal`]: a seeded, counter-based standard normal stream;
+//! * [`kernels::dot`]: the dot product of the ROM's and the PBM's inner loops.
 //!
 //! It depends on nothing of the DEM readers, the ROM or the PBM.
 #![warn(missing_docs)]
 #![deny(clippy::float_cmp)]
 
 pub mod error;
+pub mod kernels;
 pub mod mesh;
 pub mod noise;
 pub mod rsd;

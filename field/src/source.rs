@@ -56,6 +56,15 @@ pub trait VelocityField {
         false
     }
 
+    /// Time since a change (s) from which the transport fields stay exactly constant at
+    /// constant rpm (`None`: not known to settle before [`settling_horizon_s`]). A consumer
+    /// may reuse the last transport evaluation past it.
+    ///
+    /// [`settling_horizon_s`]: VelocityField::settling_horizon_s
+    fn transport_settled_s(&self) -> Option<f64> {
+        None
+    }
+
     /// Feed rate (particles/s) under which the transport fields were measured (0: none).
     fn transport_feed_rate(&self) -> f64 {
         0.0

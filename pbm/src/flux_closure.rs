@@ -28,8 +28,13 @@
 //! continuity defect of `F⁰, G⁰` and `L` the weighted graph Laplacian of the compartments
 //! grounded through the outlet faces (symmetric positive definite when every connected set
 //! of compartments reaches an outlet face; a ridge of 1e-12 of its largest diagonal keeps it
-//! definite otherwise). `L μ = r` is solved by Jacobi-preconditioned conjugate gradients to a
-//! relative residual of 1e-12. An outlet face whose projected `G` comes out negative (an
+//! definite otherwise). `L μ = r` is solved directly, by a banded Cholesky factorisation in
+//! the compartments' order, where its cost `n b²/2` (bandwidth `b`, the largest index gap of
+//! a face) is at most [`DIRECT_MAX_WORK`], refined iteratively up to three times: the
+//! 6 × 6 × 6 blender (`b` ≤ 36) costs ~10⁵ multiply-adds where conjugate gradients needed
+//! hundreds of iterations, the weights `min(N_p, N_q)` spanning five decades. Larger meshes,
+//! and a solve whose computed residual exceeds 1e-8 of `|r|`, use Jacobi-preconditioned
+//! conjugate gradients to a (recurred) relative residual of 1e-12. An outlet face whose projected `G` comes out negative (an
 //! inflow through the outlet) is closed and the projection repeated; only faces where the
 //! predicted flow leaves stay open ("outlet only where the DEM discharges"). The weights
 //! `min(N_p, N_q)` put the corrections where particles are, so a nearly empty compartment's
@@ -46,6 +51,7 @@
 //! equal and opposite fluxes `E = D min(N_p, N_q) / Δx²` on every face, which leave the
 //! steady state unchanged and carry axial dispersion.
 
+use field::kernels::dot;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
@@ -58,6 +64,14 @@ pub const N_FLOOR: f64 = 1e-3;
 pub const U_CAP_M_S: f64 = 2.5;
 /// Relative residual of the conjugate-gradient solve.
 pub const CG_TOL: f64 = 1e-12;
+/// Largest `n b²/2` (multiply-adds) of the banded factorisation; beyond it, conjugate
+/// gradients.
+pub const DIRECT_MAX_WORK: usize = 2_000_000;
+/// Largest relative residual `|r − L μ| / |r|` (computed, not recurred) a direct solve may
+/// leave before conjugate gradients take over. Where the weights span many decades the
+/// computed residual of the refined solution levels off near 1e-10 (rounding of `L μ`
+/// itself), so the bound sits above that.
+const DIRECT_TOL: f64 = 1e-8;
 
 /// Settings of the flux closure.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -114,6 +128,12 @@ pub struct FluxClosure {
     p: Vec<f64>,
     ap: Vec<f64>,
     diag: Vec<f64>,
+    /// Bandwidth of `L` in the compartments' order, when the direct solve applies.
+    band_width: Option<usize>,
+    /// Banded Cholesky factor, `n × (b + 1)`: row `i` holds columns `i − b ..= i`.
+    band: Vec<f64>,
+    /// `1 / L_ii` of the factor.
+    inv_diag: Vec<f64>,
     /// Statistics of the last projection.
     pub stats: ProjectionStats,
 }
@@ -130,7 +150,16 @@ impl FluxClosure {
         let outlet = comp.outlet().to_vec();
         let nf = faces.len();
         let no = outlet.len();
+        let b = faces
+            .iter()
+            .map(|f| f.0.abs_diff(f.1) as usize)
+            .max()
+            .unwrap_or(0);
+        let band_width = (n.saturating_mul(b * b) / 2 <= DIRECT_MAX_WORK).then_some(b);
         Self {
+            band_width,
+            band: vec![0.0; band_width.map_or(0, |b| n * (b + 1))],
+            inv_diag: vec![0.0; n],
             n_comp: n,
             faces,
             dx_out: comp.mesh().spacing()[0],
@@ -290,8 +319,97 @@ impl FluxClosure {
         }
     }
 
-    /// Solve `L μ = r` by Jacobi-preconditioned CG; returns the iterations.
+    /// Solve `L μ = r`: directly where that applies and succeeds, otherwise by
+    /// conjugate gradients; returns the conjugate-gradient iterations (0 when direct).
     fn solve(&mut self) -> Result<u64> {
+        if self.solve_direct() {
+            return Ok(0);
+        }
+        self.solve_cg()
+    }
+
+    /// Banded Cholesky solve of `L μ = r` (`r` left unchanged); `false` where it does not
+    /// apply, a pivot is not positive, or the residual exceeds [`DIRECT_TOL`].
+    fn solve_direct(&mut self) -> bool {
+        let Some(b) = self.band_width else {
+            return false;
+        };
+        let n = self.n_comp;
+        let w = b + 1;
+        let at = |i: usize, j: usize| i * w + (j + b - i);
+        let band = &mut self.band;
+        band.fill(0.0);
+        let mut dmax = 0.0f64;
+        for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
+            let (p, q) = (p as usize, q as usize);
+            let c = self.cf[k];
+            band[at(p, p)] += c;
+            band[at(q, q)] += c;
+            let (hi, lo) = if p > q { (p, q) } else { (q, p) };
+            band[at(hi, lo)] -= c;
+        }
+        for (k, &i) in self.outlet.iter().enumerate() {
+            band[at(i as usize, i as usize)] += self.cg_[k];
+        }
+        for i in 0..n {
+            dmax = dmax.max(band[at(i, i)]);
+        }
+        let ridge = 1e-12 * dmax.max(f64::MIN_POSITIVE);
+        for i in 0..n {
+            band[at(i, i)] += ridge;
+        }
+        // L Lᵀ = A in place (row-oriented, band of half-width b).
+        for i in 0..n {
+            let j0 = i.saturating_sub(b);
+            for j in j0..=i {
+                let k0 = j0.max(j.saturating_sub(b));
+                // Σ_k L_ik L_jk over k0..j: both rows are contiguous in the band.
+                let s =
+                    band[at(i, j)] - dot(&band[at(i, k0)..at(i, j)], &band[at(j, k0)..at(j, j)]);
+                if j == i {
+                    if !(s > 0.0 && s.is_finite()) {
+                        return false;
+                    }
+                    band[at(i, i)] = s.sqrt();
+                    self.inv_diag[i] = 1.0 / band[at(i, i)];
+                } else {
+                    band[at(i, j)] = s * self.inv_diag[j];
+                }
+            }
+        }
+        // μ = A⁻¹ r by forward and backward substitution, then up to three steps of
+        // iterative refinement (μ += A⁻¹ (r − A μ)) while the residual exceeds DIRECT_TOL.
+        let r0 = norm(&self.r);
+        self.mu.copy_from_slice(&self.r);
+        band_solve(band, &self.inv_diag, b, &mut self.mu);
+        let mut ap = std::mem::take(&mut self.ap);
+        let mut z = std::mem::take(&mut self.z);
+        let mut ok = false;
+        for _ in 0..4 {
+            self.apply_l(&self.mu, &mut ap, ridge);
+            for ((zi, a), r) in z.iter_mut().zip(&ap).zip(&self.r) {
+                *zi = r - a;
+            }
+            let res = norm(&z);
+            if !res.is_finite() {
+                break;
+            }
+            if res <= DIRECT_TOL * r0 {
+                ok = true;
+                break;
+            }
+            band_solve(&self.band, &self.inv_diag, b, &mut z);
+            for (m, d) in self.mu.iter_mut().zip(&z) {
+                *m += d;
+            }
+        }
+        self.ap = ap;
+        self.z = z;
+        ok
+    }
+
+    /// Solve `L μ = r` by Jacobi-preconditioned CG; returns the iterations.
+    fn solve_cg(&mut self) -> Result<u64> {
         let n = self.n_comp;
         self.diag.fill(0.0);
         for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
@@ -413,8 +531,25 @@ pub fn count_weighted_shares(base: &[f64], inlet: &[u32], n: &[f64], out: &mut [
     }
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+/// Solve `L Lᵀ x = y` in place for the banded factor `band` (half-width `b`, the inverses
+/// of its diagonal in `inv_diag`; see
+/// [`FluxClosure::solve_direct`]).
+fn band_solve(band: &[f64], inv_diag: &[f64], b: usize, x: &mut [f64]) {
+    let n = x.len();
+    let w = b + 1;
+    let at = |i: usize, j: usize| i * w + (j + b - i);
+    for i in 0..n {
+        let j0 = i.saturating_sub(b);
+        let s = x[i] - dot(&band[at(i, j0)..at(i, i)], &x[j0..i]);
+        x[i] = s * inv_diag[i];
+    }
+    for i in (0..n).rev() {
+        x[i] *= inv_diag[i];
+        let v = x[i];
+        for j in i.saturating_sub(b)..i {
+            x[j] -= band[at(i, j)] * v;
+        }
+    }
 }
 
 fn norm(a: &[f64]) -> f64 {

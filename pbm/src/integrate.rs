@@ -199,6 +199,9 @@ pub struct Stepper {
     lambda: f64,
     pdiag: Vec<f64>,
     pval: Vec<f64>,
+    /// `P`'s off-diagonal part in a fixed-width layout ([`ELL_WIDTH`] entries a row, padded
+    /// with zeros), when every row fits: columns and values.
+    ell: Option<(Vec<u32>, Vec<f64>)>,
     lu_key: Option<(u64, u64)>,
     lu: Option<Lu<usize, f64>>,
     symbolic: Option<(u64, SymbolicLu<usize>)>,
@@ -206,6 +209,48 @@ pub struct Stepper {
     w: Vec<f64>,
     acc: Vec<f64>,
     feed: Vec<f64>,
+}
+
+/// Width of the fixed-width layout of the uniformized matrix: the six face neighbours of a
+/// compartment. The product over it needs no row pointers and a fixed inner loop, and adds
+/// the same terms in the same order as the compressed-row product (the padding adds exact
+/// zeros), so the result is bit for bit the same.
+pub const ELL_WIDTH: usize = 6;
+
+/// The fixed-width layout of a compressed-row matrix, `None` if a row has more than
+/// [`ELL_WIDTH`] entries.
+fn ell_layout(row_ptr: &[usize], col: &[u32], val: &[f64]) -> Option<(Vec<u32>, Vec<f64>)> {
+    let n = row_ptr.len().saturating_sub(1);
+    let mut ec = Vec::with_capacity(n * ELL_WIDTH);
+    let mut ev = Vec::with_capacity(n * ELL_WIDTH);
+    for i in 0..n {
+        let r = row_ptr[i]..row_ptr[i + 1];
+        if r.len() > ELL_WIDTH {
+            return None;
+        }
+        let pad = ELL_WIDTH - r.len();
+        ec.extend_from_slice(&col[r.clone()]);
+        ev.extend_from_slice(&val[r]);
+        ec.extend(std::iter::repeat_n(i as u32, pad));
+        ev.extend(std::iter::repeat_n(0.0, pad));
+    }
+    Some((ec, ev))
+}
+
+/// `out_i = d_i x_i + Σ_k v_ik x_{c_ik}` over the fixed-width layout.
+fn ell_matvec(d: &[f64], col: &[u32], val: &[f64], x: &[f64], out: &mut [f64]) {
+    for (((o, (&di, &xi)), c), v) in out
+        .iter_mut()
+        .zip(d.iter().zip(x))
+        .zip(col.chunks_exact(ELL_WIDTH))
+        .zip(val.chunks_exact(ELL_WIDTH))
+    {
+        let mut y = di * xi;
+        for k in 0..ELL_WIDTH {
+            y += v[k] * x[c[k] as usize];
+        }
+        *o = y;
+    }
 }
 
 impl std::fmt::Debug for Stepper {
@@ -225,6 +270,7 @@ impl Stepper {
             lambda: 0.0,
             pdiag: Vec::new(),
             pval: Vec::new(),
+            ell: None,
             lu_key: None,
             lu: None,
             symbolic: None,
@@ -296,6 +342,7 @@ impl Stepper {
                 .map(|d| (1.0 + d / lambda_rate).max(0.0))
                 .collect();
             self.pval = val.iter().map(|v| v / lambda_rate).collect();
+            self.ell = ell_layout(gen.csr().0, gen.csr().1, &self.pval);
             self.uni_key = Some(gen_id);
         }
         let lam = lambda_rate * h;
@@ -335,12 +382,17 @@ impl Stepper {
             for s in 0..ns {
                 let vin = &self.v[s * n..(s + 1) * n];
                 let vout = &mut self.w[s * n..(s + 1) * n];
-                for i in 0..n {
-                    let mut y = self.pdiag[i] * vin[i];
-                    for j in row_ptr[i]..row_ptr[i + 1] {
-                        y += self.pval[j] * vin[col[j] as usize];
+                match &self.ell {
+                    Some((ec, ev)) => ell_matvec(&self.pdiag, ec, ev, vin, vout),
+                    None => {
+                        for i in 0..n {
+                            let mut y = self.pdiag[i] * vin[i];
+                            for j in row_ptr[i]..row_ptr[i + 1] {
+                                y += self.pval[j] * vin[col[j] as usize];
+                            }
+                            vout[i] = y;
+                        }
                     }
-                    vout[i] = y;
                 }
                 for (&i, &b) in src.inlet.iter().zip(&self.feed[s * m..(s + 1) * m]) {
                     vout[i as usize] += b;

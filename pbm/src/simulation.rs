@@ -8,7 +8,8 @@
 //! holds the feed at its midpoint value, and integrates `dN/dt = A N + b` with `A`, `b`
 //! constant. At constant rpm past the field's settling horizon the last field is reused
 //! instead of re-evaluated (the field is held there anyway), and with it the assembled
-//! generator and its caches.
+//! generator and its caches; under the flux closure, past the time the transport fields are
+//! exactly constant from ([`VelocityField::transport_settled_s`]) if that comes first.
 //!
 //! [`Simulation::new`] checks every input before anything is evaluated;
 //! [`Simulation::step`] advances one step; [`Simulation::run`] steps to the end, handing the
@@ -202,6 +203,8 @@ pub struct Simulation<'a> {
     piece: usize,
     k: usize,
     horizon: f64,
+    /// Time since the change past which the last evaluation is reused.
+    reuse_after: f64,
     flux_mode: bool,
     fu: Vec<f64>,
     cu: Vec<f64>,
@@ -302,6 +305,10 @@ impl<'a> Simulation<'a> {
         let horizon = field.settling_horizon_s();
 
         let flux_mode = params.closure == Closure::Flux;
+        let reuse_after = match field.transport_settled_s() {
+            Some(t) if flux_mode && t.is_finite() => horizon.min(t.max(0.0)),
+            _ => horizon,
+        };
         if flux_mode && !field.has_transport() {
             return Err(PbmError::InvalidParameter {
                 name: "closure",
@@ -366,6 +373,7 @@ impl<'a> Simulation<'a> {
             piece: 0,
             k: 0,
             horizon,
+            reuse_after,
             flux_mode,
             fu: vec![0.0; 3 * nf],
             cu: vec![0.0; 3 * n],
@@ -555,7 +563,7 @@ impl<'a> Simulation<'a> {
         let tm = t0 + 0.5 * h;
         let sc = self.scenario;
         let (q, in_ramp) = sc.schedule.query_at(tm);
-        let horizon = self.horizon;
+        let horizon = self.reuse_after;
         let reuse = !in_ramp
             && q.t_since_change_s - 0.5 * h >= horizon
             && self.last_eval.is_some_and(|l| {

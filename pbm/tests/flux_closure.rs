@@ -283,6 +283,10 @@ fn flux_closure_without_transport_fields_is_refused() {
 struct Counting {
     inner: TestField,
     calls: u64,
+    /// Hold the transport fields constant from this time since the change, and say so
+    /// through `transport_settled_s` when `announce` is set.
+    settled_from: Option<f64>,
+    announce: bool,
 }
 
 impl VelocityField for Counting {
@@ -310,6 +314,9 @@ impl VelocityField for Counting {
     fn transport_feed_rate(&self) -> f64 {
         self.inner.transport_feed_rate()
     }
+    fn transport_settled_s(&self) -> Option<f64> {
+        self.settled_from.filter(|_| self.announce)
+    }
     fn transport_into(
         &mut self,
         q: Query,
@@ -317,18 +324,19 @@ impl VelocityField for Counting {
         j: &mut [f64],
     ) -> field::Result<field::FieldStatus> {
         self.calls += 1;
+        let q = match self.settled_from {
+            Some(t) => Query {
+                t_since_change_s: q.t_since_change_s.min(t),
+                ..q
+            },
+            None => q,
+        };
         self.inner.transport_into(q, n, j)
     }
 }
 
-#[test]
-fn the_forward_difference_reuses_the_evaluations_of_later_steps() {
-    // Never settled: every step is transient and needs the field at q and q + 0.5 s; the
-    // latter is the query of the step 5 later, so each query is evaluated once.
-    let mut f = Counting {
-        inner: blender_with_counts(3).with_horizon(1e9),
-        calls: 0,
-    };
+/// 150 rpm for 10 s, then 220 rpm for 10 s, under the nominal feed, with the flux closure.
+fn two_holds() -> (Scenario, PbmParams) {
     let sc = Scenario {
         schedule: RpmSchedule::steps(&[(0.0, 150.0), (10.0, 220.0)]).unwrap(),
         feed: Feed::constant(250.0, 0.5),
@@ -338,6 +346,20 @@ fn the_forward_difference_reuses_the_evaluations_of_later_steps() {
     let mut p = PbmParams::default();
     p.compartments.housing_radius_m = Some(0.05);
     p.closure = Closure::Flux;
+    (sc, p)
+}
+
+#[test]
+fn the_forward_difference_reuses_the_evaluations_of_later_steps() {
+    // Never settled: every step is transient and needs the field at q and q + 0.5 s; the
+    // latter is the query of the step 5 later, so each query is evaluated once.
+    let mut f = Counting {
+        inner: blender_with_counts(3).with_horizon(1e9),
+        calls: 0,
+        settled_from: None,
+        announce: false,
+    };
+    let (sc, p) = two_holds();
     let run = simulate(&mut f, &p, &sc).unwrap();
     let h = &run.health;
     assert_eq!(h.field_evaluations, 200);
@@ -346,4 +368,36 @@ fn the_forward_difference_reuses_the_evaluations_of_later_steps() {
     assert_eq!(f.calls, 200 + 2 * 5, "{} calls", f.calls);
     assert_eq!(h.transport_cache_hits, 2 * 200 - f.calls);
     assert!(h.mass_balance_rel_error < 1e-12 && h.min_count >= 0.0);
+}
+
+#[test]
+fn reusing_the_evaluation_once_the_transport_fields_settle_changes_nothing() {
+    // The same field, held constant from 3 s after each change, once announced through
+    // `transport_settled_s` and once not: the runs must agree bit for bit, the announced
+    // one with fewer evaluations (none past 3 s of each 10 s hold).
+    let (sc, p) = two_holds();
+    let run = |announce: bool| {
+        let mut f = Counting {
+            // A 2 s transient: the fields change until the hold at 3 s.
+            inner: blender_with_counts(5).with_horizon(1e9).with_transient(2.0),
+            calls: 0,
+            settled_from: Some(3.0),
+            announce,
+        };
+        simulate(&mut f, &p, &sc).unwrap()
+    };
+    let (plain, reused) = (run(false), run(true));
+    assert_eq!(plain.health.field_evaluations, 200);
+    assert!(
+        reused.health.field_evaluations < 80,
+        "{} evaluations",
+        reused.health.field_evaluations
+    );
+    assert_eq!(
+        plain.health.field_evaluations,
+        reused.health.field_evaluations + reused.health.field_reuses
+    );
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&plain.final_state), bits(&reused.final_state));
+    assert!(plain.records == reused.records);
 }

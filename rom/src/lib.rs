@@ -19,6 +19,7 @@
 #![warn(missing_docs)]
 #![deny(clippy::float_cmp)]
 
+pub mod blob;
 pub mod cv;
 pub mod error;
 pub mod kriging;

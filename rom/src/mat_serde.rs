@@ -8,6 +8,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 struct Raw {
     nrows: usize,
     ncols: usize,
+    #[serde(with = "crate::blob")]
     data: Vec<f64>,
 }
 

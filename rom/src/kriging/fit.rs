@@ -248,6 +248,7 @@ impl OrdinaryKriging {
                 mean: sol.mean,
                 sill: sol.sill,
                 axes,
+                lines: std::sync::OnceLock::new(),
             });
         }
         let (llt, eta) = match rho {
@@ -306,6 +307,7 @@ impl OrdinaryKriging {
             mean,
             sill,
             axes,
+            lines: std::sync::OnceLock::new(),
         })
     }
 }

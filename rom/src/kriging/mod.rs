@@ -60,6 +60,9 @@
 //! **Cost.** The correlation is a product over dimensions, so `r` is computed from the
 //! distinct training values of each input (19 rpm levels, a few hundred times since change)
 //! and an index table: `O(Σ_d n_d)` exponentials and `N·d` multiplications per query.
+//! Where the training samples lie on a few lines of the input space (one per constant-rpm
+//! segment), the estimate is summed line by line from prefix sums instead, in a time that
+//! does not grow with the samples per line (module `lines`); the variance keeps the direct form.
 //!
 //! # References
 //! Seed paper Eqs. 1–5; N. Cressie, *Statistics for Spatial Data* (1993), §3.2.
@@ -68,6 +71,7 @@ pub mod loo;
 pub mod variogram;
 
 mod fit;
+mod lines;
 mod predict;
 #[cfg(test)]
 mod tests;
@@ -232,6 +236,8 @@ pub struct OrdinaryKriging {
     mean: Vec<f64>,
     sill: Vec<f64>,
     axes: Vec<Axis>,
+    /// Samples grouped by line for the fast estimate, built on the first prediction.
+    lines: std::sync::OnceLock<Option<lines::LineIndex>>,
 }
 
 /// The solved system of a fitted model, saved so that a loaded model predicts without
@@ -239,10 +245,12 @@ pub struct OrdinaryKriging {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KrigingSolution {
     /// `K⁻¹ 1`.
+    #[serde(with = "crate::blob")]
     pub k1: Vec<f64>,
     /// `1' K⁻¹ 1`.
     pub one_k_one: f64,
     /// `α`, output-major.
+    #[serde(with = "crate::blob")]
     pub alpha: Vec<f64>,
     /// GLS means.
     pub mean: Vec<f64>,
@@ -262,8 +270,10 @@ pub struct KrigingParts {
     /// Input scaling.
     pub scaler: InputScaler,
     /// Scaled inputs.
+    #[serde(with = "crate::blob")]
     pub x: Vec<f64>,
     /// Outputs.
+    #[serde(with = "crate::blob::nested")]
     pub y: Vec<Vec<f64>>,
     /// Fitted variogram.
     pub variogram: Fitted,

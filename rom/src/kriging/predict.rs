@@ -4,8 +4,10 @@
 
 use faer::linalg::solvers::Solve;
 use faer::Mat;
+use field::kernels::dot;
 
 use super::fit::factor;
+use super::lines::LineIndex;
 use super::{OrdinaryKriging, Workspace};
 
 impl OrdinaryKriging {
@@ -56,8 +58,50 @@ impl OrdinaryKriging {
     }
 
     /// Predict every output at raw query point `query` (length d) into `out`, using the
-    /// scratch `ws` (no allocation after the first call).
+    /// scratch `ws` (no allocation after the first call). Sums line by line where the
+    /// model's line index (module `lines`) applies (built on the first call), otherwise
+    /// over every sample; both give the same estimate up to rounding.
     pub fn predict_into(&self, query: &[f64], ws: &mut Workspace, out: &mut [f64]) {
+        if let Some(index) = self.line_index() {
+            ws.g.clear();
+            ws.g.extend(
+                query[..self.dims]
+                    .iter()
+                    .zip(self.scaler.lo.iter().zip(&self.scaler.span))
+                    .map(|(q, (lo, span))| (q - lo) / span),
+            );
+            let out = &mut out[..self.n_outputs()];
+            out.copy_from_slice(&self.mean);
+            index.add_into(&ws.g, out);
+            return;
+        }
+        self.predict_direct(query, ws, out);
+    }
+
+    /// The line index, built on first use (`None`: the direct sum applies).
+    fn line_index(&self) -> Option<&LineIndex> {
+        self.lines
+            .get_or_init(|| {
+                LineIndex::build(
+                    &self.x,
+                    self.dims,
+                    &self.alpha,
+                    self.n_outputs(),
+                    self.variogram.model,
+                    &self.variogram.ranges,
+                )
+            })
+            .as_ref()
+    }
+
+    /// Number of lines the estimate is summed over (`None`: summed over every sample).
+    pub fn n_lines(&self) -> Option<usize> {
+        self.line_index().map(LineIndex::n_lines)
+    }
+
+    /// [`predict_into`](Self::predict_into) by the sum over every sample, leaving the
+    /// correlations `r` in `ws`.
+    pub fn predict_direct(&self, query: &[f64], ws: &mut Workspace, out: &mut [f64]) {
         let n = self.n_samples();
         ws.r.resize(n, 0.0);
         self.correlations(query, &mut ws.r, &mut ws.g);
@@ -70,7 +114,7 @@ impl OrdinaryKriging {
     pub fn predict_with_variance(&self, query: &[f64]) -> (Vec<f64>, Vec<f64>) {
         let mut ws = Workspace::default();
         let mut out = vec![0.0; self.n_outputs()];
-        self.predict_into(query, &mut ws, &mut out);
+        self.predict_direct(query, &mut ws, &mut out);
         let v = self.normalised_variance(&ws.r);
         (out, self.sill.iter().map(|c| c * v).collect())
     }
@@ -114,18 +158,4 @@ impl OrdinaryKriging {
         let gap = 1.0 - q.iter().sum::<f64>();
         (1.0 - rq + gap * gap / self.one_k_one).max(0.0)
     }
-}
-
-/// Dot product with four independent accumulators (lets the compiler vectorise).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let (ca, ra) = a.split_at(a.len() - a.len() % 4);
-    let (cb, rb) = b.split_at(ca.len());
-    for (x, y) in ca.chunks_exact(4).zip(cb.chunks_exact(4)) {
-        for k in 0..4 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }

@@ -225,3 +225,131 @@ fn predict_into_matches_direct_weighted_sum() {
     ok.predict_into(&q, &mut Workspace::default(), &mut out);
     assert!((direct - out[0]).abs() < 1e-9 * (1.0 + direct.abs()));
 }
+
+/// Inputs on segments as the DEM gives them: `(prev rpm, rpm, t)` with `t` every 0.1 s, and
+/// with `transport` the relaxed form `(rpm, (prev − rpm) w, w)`, two dimensions moving.
+fn segment_design(transport: bool) -> (Vec<f64>, Vec<f64>, usize) {
+    let segs = [
+        (250.0, 175.0, 40),
+        (175.0, 45.0, 60),
+        (45.0, 201.0, 30),
+        (250.0, 175.0, 25),
+    ];
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for &(prev, rpm, n) in &segs {
+        for k in 0..n {
+            let t = 0.1 * k as f64;
+            let w = ((-t / 1.5f64).exp() - (-3.0f64).exp()).max(0.0);
+            let row = if transport {
+                [rpm, (prev - rpm) * w, w]
+            } else {
+                [prev, rpm, t]
+            };
+            x.extend_from_slice(&row);
+            y.push((rpm / 80.0).sin() + 0.3 * (prev / 100.0) * (-t).exp() + 0.05 * (7.0 * t).cos());
+        }
+    }
+    // The fourth segment repeats the first one's (prev, rpm): one line, not two.
+    (x, y, segs.len() - 1)
+}
+
+fn with_variogram(x: &[f64], y: &[f64], model: Model, ranges: Vec<f64>) -> OrdinaryKriging {
+    let scaler = InputScaler::fit(x, 3);
+    let mut xs = x.to_vec();
+    for row in xs.chunks_exact_mut(3) {
+        scaler.apply(row);
+    }
+    OrdinaryKriging::assemble(KrigingParts {
+        dims: 3,
+        scaler,
+        x: xs,
+        y: vec![y.to_vec(), y.iter().map(|v| v * v - 0.5).collect()],
+        variogram: variogram::Fitted {
+            model,
+            ranges,
+            nugget: 0.0,
+            sill: 1.0,
+            wsse: 0.0,
+        },
+        nugget_ratio: 1e-3,
+        solution: None,
+    })
+    .unwrap()
+}
+
+#[test]
+fn line_sums_equal_the_direct_sum_for_both_families_and_any_range() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    for transport in [false, true] {
+        let (x, y, lines) = segment_design(transport);
+        let lo: Vec<f64> = (0..3)
+            .map(|k| {
+                x.iter()
+                    .skip(k)
+                    .step_by(3)
+                    .copied()
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let hi: Vec<f64> = (0..3)
+            .map(|k| {
+                x.iter()
+                    .skip(k)
+                    .step_by(3)
+                    .copied()
+                    .fold(f64::NEG_INFINITY, f64::max)
+            })
+            .collect();
+        for model in [Model::Spherical, Model::Exponential] {
+            // Ranges beyond the span (no breakpoint inside) and short ones (compact support
+            // of the spherical family cuts every line).
+            for ranges in [
+                vec![1.7, 0.8, 8.0],
+                vec![0.3, 0.25, 0.2],
+                vec![2.0, 0.35, 0.6],
+            ] {
+                let ok = with_variogram(&x, &y, model, ranges.clone());
+                assert_eq!(
+                    ok.n_lines(),
+                    Some(lines),
+                    "{model:?} {ranges:?} transport {transport}"
+                );
+                let mut ws = Workspace::default();
+                let (mut fast, mut direct) = ([0.0; 2], [0.0; 2]);
+                for _ in 0..300 {
+                    // Inside the data and up to 20 % beyond it on every side.
+                    let q: Vec<f64> = (0..3)
+                        .map(|k| lo[k] + (hi[k] - lo[k]) * rng.gen_range(-0.2..1.2))
+                        .collect();
+                    ok.predict_into(&q, &mut ws, &mut fast);
+                    ok.predict_direct(&q, &mut ws, &mut direct);
+                    for o in 0..2 {
+                        let scale = ok.sills()[o].sqrt().max(1e-12);
+                        assert!(
+                            (fast[o] - direct[o]).abs() <= 1e-9 * scale,
+                            "{model:?} {ranges:?} transport {transport}: {} vs {}",
+                            fast[o],
+                            direct[o]
+                        );
+                    }
+                }
+                // At a training point too (the root of every moving dimension is a sample).
+                let q = &x[3 * 17..3 * 18];
+                ok.predict_into(q, &mut ws, &mut fast);
+                ok.predict_direct(q, &mut ws, &mut direct);
+                assert!((fast[0] - direct[0]).abs() <= 1e-9 * ok.sills()[0].sqrt().max(1e-12));
+            }
+        }
+    }
+}
+
+#[test]
+fn scattered_inputs_and_the_gaussian_family_keep_the_direct_sum() {
+    let (x, y) = design(200, 5);
+    let ok = OrdinaryKriging::fit(&x, 2, &[y], &KrigingParams::default()).unwrap();
+    assert_eq!(ok.n_lines(), None, "random points lie on no few lines");
+    let (x, y, _) = segment_design(false);
+    let ok = with_variogram(&x, &y, Model::Gaussian, vec![1.0, 1.0, 1.0]);
+    assert_eq!(ok.n_lines(), None, "no prefix form for the Gaussian family");
+}

@@ -1,6 +1,16 @@
-//! The `.drom` model file: a magic, a format version, then the model as gzip-compressed
-//! JSON; [`Rom::save`] writes it atomically and [`Rom::read_from`] checks the version, the
-//! size and the consistency of every part before a model is handed out.
+//! The `.drom` model file: a magic, a format version, then the model. [`Rom::save`] writes
+//! it atomically and [`Rom::read_from`] checks the version, the sizes and the consistency of
+//! every part before a model is handed out.
+//!
+//! ```text
+//! format 2 (written):  magic ‖ 2u32 ‖ json_len u64 ‖ JSON ‖ block_len u64 ‖ block
+//! format 1 (read):     magic ‖ 1u32 ‖ gzip(JSON)
+//! ```
+//!
+//! (integers little-endian). In format 2 the JSON holds the structure and the small values,
+//! and its large float arrays refer into the block of raw little-endian `f64` that follows
+//! ([`crate::blob`]): a load copies bytes instead of parsing and decompressing 12 MB of
+//! decimal numbers (full blender: 0.32 s in format 1, figures in `docs/benchmarks.md`).
 
 use std::io::Read;
 use std::path::Path;
@@ -17,8 +27,12 @@ use field::Mesh;
 
 /// File magic of a fitted model.
 pub const MODEL_MAGIC: &[u8; 8] = b"DEROMMD\n";
-/// Fitted-model format version.
-pub const MODEL_VERSION: u32 = 1;
+/// Fitted-model format version written.
+pub const MODEL_VERSION: u32 = 2;
+/// The format version before the out-of-line arrays (still read).
+pub const MODEL_VERSION_GZIP_JSON: u32 = 1;
+/// Most bytes of the float block of a format-2 file (8 GiB).
+pub const MAX_MODEL_BLOCK_BYTES: u64 = 1 << 33;
 
 /// Most decompressed JSON bytes a model file may hold (1 GiB). The cached full-blender
 /// model is about 5 MB compressed.
@@ -50,9 +64,9 @@ struct RomFile {
 }
 
 impl Rom {
-    /// Save atomically (gzip-compressed JSON after a magic and version).
-    pub fn save(&self, path: &Path) -> Result<()> {
-        let file = RomFile {
+    /// The file form of the model.
+    fn file(&self) -> RomFile {
+        RomFile {
             format: "derom-model".into(),
             params: self.params.clone(),
             mesh: self.mesh.clone(),
@@ -72,10 +86,35 @@ impl Rom {
             n_train: self.n_train,
             dataset: self.dataset.clone(),
             transport: self.transport.as_ref().map(TransportRom::parts),
-        };
+        }
+    }
+
+    /// Save atomically, in format 2 (module docs).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let file = self.file();
+        let scope = crate::blob::write_scope();
+        let json = serde_json::to_vec(&file)
+            .map_err(|e| RomError::format(path, "model", e.to_string()))?;
+        let block = scope.finish();
         dem::io::write_atomic(path, |w| {
             w.write_all(MODEL_MAGIC)?;
             w.write_all(&MODEL_VERSION.to_le_bytes())?;
+            w.write_all(&(json.len() as u64).to_le_bytes())?;
+            w.write_all(&json)?;
+            w.write_all(&(block.len() as u64).to_le_bytes())?;
+            w.write_all(&block)?;
+            Ok(())
+        })?;
+        Ok(())
+    }
+
+    /// Save in format 1 (gzip-compressed JSON), for tests of the older reader.
+    #[cfg(test)]
+    pub(crate) fn save_format1(&self, path: &Path) -> Result<()> {
+        let file = self.file();
+        dem::io::write_atomic(path, |w| {
+            w.write_all(MODEL_MAGIC)?;
+            w.write_all(&MODEL_VERSION_GZIP_JSON.to_le_bytes())?;
             let mut gz = flate2::write::GzEncoder::new(w, flate2::Compression::new(6));
             serde_json::to_writer(&mut gz, &file).map_err(std::io::Error::other)?;
             gz.finish()?;
@@ -115,27 +154,40 @@ impl Rom {
             ));
         }
         let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
-        if version != MODEL_VERSION {
-            return Err(RomError::Version {
-                path: path.into(),
-                found: version,
-                expected: MODEL_VERSION,
-            });
-        }
-        let mut json = Vec::new();
-        flate2::read::GzDecoder::new(r)
-            .take(MAX_MODEL_JSON_BYTES + 1)
-            .read_to_end(&mut json)
-            .map_err(|e| RomError::format(path, "model", e.to_string()))?;
-        if json.len() as u64 > MAX_MODEL_JSON_BYTES {
-            return Err(RomError::format(
-                path,
-                "model",
-                format!("more than {MAX_MODEL_JSON_BYTES} bytes of JSON once decompressed"),
-            ));
-        }
-        let file: RomFile = serde_json::from_slice(&json)
-            .map_err(|e| RomError::format(path, "model", e.to_string()))?;
+        let (json, block) = match version {
+            MODEL_VERSION => {
+                let json = read_sized(&mut r, path, "json", MAX_MODEL_JSON_BYTES)?;
+                let block = read_sized(&mut r, path, "block", MAX_MODEL_BLOCK_BYTES)?;
+                (json, block)
+            }
+            MODEL_VERSION_GZIP_JSON => {
+                let mut json = Vec::new();
+                flate2::read::GzDecoder::new(r)
+                    .take(MAX_MODEL_JSON_BYTES + 1)
+                    .read_to_end(&mut json)
+                    .map_err(|e| RomError::format(path, "model", e.to_string()))?;
+                if json.len() as u64 > MAX_MODEL_JSON_BYTES {
+                    return Err(RomError::format(
+                        path,
+                        "model",
+                        format!("more than {MAX_MODEL_JSON_BYTES} bytes of JSON once decompressed"),
+                    ));
+                }
+                (json, Vec::new())
+            }
+            _ => {
+                return Err(RomError::Version {
+                    path: path.into(),
+                    found: version,
+                    expected: MODEL_VERSION,
+                })
+            }
+        };
+        let file: RomFile = {
+            let _scope = crate::blob::read_scope(block);
+            serde_json::from_slice(&json)
+                .map_err(|e| RomError::format(path, "model", e.to_string()))?
+        };
         let bad = |f: &str, m: &str| RomError::format(path, f, m);
         if file.format != "derom-model" {
             return Err(bad("format", "expected \"derom-model\""));
@@ -223,4 +275,32 @@ impl Rom {
             dataset: file.dataset,
         })
     }
+}
+
+/// A length-prefixed section (`len u64 ‖ bytes`) of at most `max` bytes. The bytes are read
+/// as they come, so a length beyond the file costs no allocation beyond what it holds.
+fn read_sized(r: &mut impl Read, path: &Path, what: &str, max: u64) -> Result<Vec<u8>> {
+    let mut len = [0u8; 8];
+    r.read_exact(&mut len)
+        .map_err(|e| RomError::format(path, what, format!("length: {e}")))?;
+    let len = u64::from_le_bytes(len);
+    if len > max {
+        return Err(RomError::format(
+            path,
+            what,
+            format!("{len} bytes, more than the {max} allowed"),
+        ));
+    }
+    let mut buf = Vec::new();
+    r.take(len)
+        .read_to_end(&mut buf)
+        .map_err(|e| RomError::format(path, what, e.to_string()))?;
+    if buf.len() as u64 != len {
+        return Err(RomError::format(
+            path,
+            what,
+            format!("{} of {len} bytes: the file is truncated", buf.len()),
+        ));
+    }
+    Ok(buf)
 }

@@ -55,7 +55,10 @@ use crate::transport::{TransportParams, TransportRom};
 use field::Mesh;
 use field::Query;
 
-pub use file::{MAX_MODEL_JSON_BYTES, MODEL_MAGIC, MODEL_VERSION};
+pub use file::{
+    MAX_MODEL_BLOCK_BYTES, MAX_MODEL_JSON_BYTES, MODEL_MAGIC, MODEL_VERSION,
+    MODEL_VERSION_GZIP_JSON,
+};
 pub use fit::{active_cells, inputs_of, training_state};
 pub use predict::{Predictor, ScoresWithVariance};
 

@@ -274,6 +274,11 @@ impl VelocityField for Predictor<'_> {
             .is_some_and(|t| t.is_modelled(cell))
     }
 
+    fn transport_settled_s(&self) -> Option<f64> {
+        // The relaxed inputs are exactly `(rpm, 0, 0)` from 3 τ_s on (`transport` docs).
+        self.rom.transport.as_ref().map(|t| 3.0 * t.settling_tau_s)
+    }
+
     fn transport_feed_rate(&self) -> f64 {
         self.rom
             .transport

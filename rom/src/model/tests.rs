@@ -40,10 +40,44 @@ fn save_load_round_trip_predicts_identically() {
     std::fs::write(dir.join("bad"), b"DEROMMD\n\x07\0\0\0").unwrap();
     let e = Rom::load(&dir.join("bad")).unwrap_err().to_string();
     assert!(
-        e.contains("format version 7") && e.contains("reads version 1"),
+        e.contains("format version 7") && e.contains("reads version 2"),
         "{e}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn format_2_round_trips_bit_for_bit_format_1_still_loads_and_truncation_is_an_error() {
+    let (_, rom) = fitted();
+    let dir = tempfile::tempdir().unwrap();
+    let (p2, p1) = (dir.path().join("m2.drom"), dir.path().join("m1.drom"));
+    rom.save(&p2).unwrap();
+    rom.save_format1(&p1).unwrap();
+    let bytes = std::fs::read(&p2).unwrap();
+    assert_eq!(bytes[8..12], MODEL_VERSION.to_le_bytes());
+    for back in [Rom::load(&p2).unwrap(), Rom::load(&p1).unwrap()] {
+        for (g, h) in rom.groups.iter().zip(&back.groups) {
+            assert!(
+                g.kriging.parts() == h.kriging.parts(),
+                "score surfaces differ"
+            );
+        }
+        assert!(rom.rsd.as_ref().map(|k| k.parts()) == back.rsd.as_ref().map(|k| k.parts()));
+        assert!(rom.pca == back.pca);
+    }
+    let load = |b: &[u8]| Rom::read_from(b, Path::new("m.drom"));
+    for cut in [12, 19, 20 + 10, bytes.len() / 2, bytes.len() - 1] {
+        let e = load(&bytes[..cut])
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("m.drom"), "cut at {cut}: {e}");
+    }
+    // A JSON length beyond the bound is refused before anything is read.
+    let mut huge = bytes[..12].to_vec();
+    huge.extend_from_slice(&u64::MAX.to_le_bytes());
+    let e = load(&huge).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("json") && e.contains("allowed"), "{e}");
 }
 
 /// The bytes of `rom` saved, with its JSON changed by `edit`.
@@ -52,7 +86,8 @@ fn edited_model(rom: &Rom, edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8>
     // A directory of its own: tests run in parallel.
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("m.drom");
-    rom.save(&p).unwrap();
+    // Format 1: the JSON with every array inline, which the edits address.
+    rom.save_format1(&p).unwrap();
     let saved = std::fs::read(&p).unwrap();
     let mut json = Vec::new();
     flate2::read::GzDecoder::new(&saved[12..])
