@@ -220,7 +220,6 @@ impl OrdinaryKriging {
             solution,
         } = parts;
         let n = x.len() / dims.max(1);
-        let axes = axes_of(&x, dims);
         if let Some(sol) = solution {
             let n_out = y.len();
             if sol.k1.len() != n
@@ -247,10 +246,11 @@ impl OrdinaryKriging {
                 alpha: sol.alpha,
                 mean: sol.mean,
                 sill: sol.sill,
-                axes,
+                axes: std::sync::OnceLock::new(),
                 lines: std::sync::OnceLock::new(),
             });
         }
+        let axes = axes_of(&x, dims);
         let (llt, eta) = match rho {
             Some(r) => factor_matrix(r, nugget_ratio)?,
             None => factor(&axes, &variogram, n, nugget_ratio)?,
@@ -306,14 +306,14 @@ impl OrdinaryKriging {
             alpha,
             mean,
             sill,
-            axes,
+            axes: std::sync::OnceLock::from(axes),
             lines: std::sync::OnceLock::new(),
         })
     }
 }
 
 /// The distinct values of every input dimension of the scaled inputs `x` (`n × dims`).
-fn axes_of(x: &[f64], dims: usize) -> Vec<Axis> {
+pub(super) fn axes_of(x: &[f64], dims: usize) -> Vec<Axis> {
     let n = x.len() / dims.max(1);
     (0..dims)
         .map(|k| {

@@ -235,7 +235,9 @@ pub struct OrdinaryKriging {
     alpha: Vec<f64>,
     mean: Vec<f64>,
     sill: Vec<f64>,
-    axes: Vec<Axis>,
+    /// Distinct values per input and each sample's index into them, built on first use (a
+    /// loaded model that predicts by its line index never needs them).
+    axes: std::sync::OnceLock<Vec<Axis>>,
     /// Samples grouped by line for the fast estimate, built on the first prediction.
     lines: std::sync::OnceLock<Option<lines::LineIndex>>,
 }
@@ -312,6 +314,13 @@ impl OrdinaryKriging {
     /// Number of training samples.
     pub fn n_samples(&self) -> usize {
         self.x.len() / self.dims
+    }
+
+    /// The distinct values of every input (built on first use).
+    fn axes(&self) -> &[Axis] {
+        self.axes
+            .get_or_init(|| fit::axes_of(&self.x, self.dims))
+            .as_slice()
     }
 
     /// Number of outputs.

@@ -16,7 +16,7 @@ impl OrdinaryKriging {
     fn correlations(&self, query: &[f64], r: &mut [f64], g: &mut Vec<f64>) {
         g.clear();
         let mut offsets = [0usize; 3];
-        for (k, ax) in self.axes.iter().enumerate() {
+        for (k, ax) in self.axes().iter().enumerate() {
             if let Some(o) = offsets.get_mut(k) {
                 *o = g.len();
             }
@@ -28,7 +28,7 @@ impl OrdinaryKriging {
                     .map(|v| self.variogram.model.rho((v - q).abs() / a)),
             );
         }
-        match self.axes.as_slice() {
+        match self.axes() {
             [a0, a1] => {
                 let (g0, g1) = g.split_at(offsets[1]);
                 for ((ri, &i0), &i1) in r.iter_mut().zip(&a0.index).zip(&a1.index) {
@@ -141,7 +141,7 @@ impl OrdinaryKriging {
     fn solve(&self, r: &[f64]) -> Vec<f64> {
         let llt = match self.llt.get() {
             Some(l) => l,
-            None => match factor(&self.axes, &self.variogram, r.len(), self.nugget_ratio) {
+            None => match factor(self.axes(), &self.variogram, r.len(), self.nugget_ratio) {
                 Ok((l, _)) => self.llt.get_or_init(|| l),
                 Err(_) => return vec![f64::NAN; r.len()],
             },

@@ -291,7 +291,9 @@ fn read_sized(r: &mut impl Read, path: &Path, what: &str, max: u64) -> Result<Ve
             format!("{len} bytes, more than the {max} allowed"),
         ));
     }
-    let mut buf = Vec::new();
+    // Reserve what the length announces, up to 64 MiB: a growing buffer would copy the
+    // block several times, and an announced length is not trusted beyond that.
+    let mut buf = Vec::with_capacity(len.min(1 << 26) as usize);
     r.take(len)
         .read_to_end(&mut buf)
         .map_err(|e| RomError::format(path, what, e.to_string()))?;
