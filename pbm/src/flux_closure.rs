@@ -28,8 +28,10 @@
 //! continuity defect of `F⁰, G⁰` and `L` the weighted graph Laplacian of the compartments
 //! grounded through the outlet faces (symmetric positive definite when every connected set
 //! of compartments reaches an outlet face; a ridge of 1e-12 of its largest diagonal keeps it
-//! definite otherwise). `L μ = r` is solved directly, by a banded Cholesky factorisation in
-//! the compartments' order, where its cost `n b²/2` (bandwidth `b`, the largest index gap of
+//! definite otherwise). `L μ = r` is solved directly, by a banded Cholesky factorisation with
+//! the compartments ordered by x slice (the outlet slice last, so an active-set pass, which
+//! changes only outlet weights, factorises only the rows from the first outlet compartment
+//! on), where its cost `n b²/2` (bandwidth `b`, the largest index gap of
 //! a face) is at most [`DIRECT_MAX_WORK`], refined iteratively up to three times: the
 //! 6 × 6 × 6 blender (`b` ≤ 36) costs ~10⁵ multiply-adds where conjugate gradients needed
 //! hundreds of iterations, the weights `min(N_p, N_q)` spanning five decades. Larger meshes,
@@ -134,6 +136,17 @@ pub struct FluxClosure {
     band: Vec<f64>,
     /// `1 / L_ii` of the factor.
     inv_diag: Vec<f64>,
+    /// Row of every compartment in the factorisation: ordered by x slice, then y, then z,
+    /// so the outlet compartments (last slice) come last.
+    pos: Vec<usize>,
+    /// First row of an outlet compartment in that order.
+    first_outlet_row: usize,
+    /// Whether `band` holds the factor of this projection's last pass.
+    factored: bool,
+    /// The ridge of this projection (1e-12 of its first pass's largest diagonal).
+    ridge: f64,
+    /// Scratch in the factorisation's order.
+    y: Vec<f64>,
     /// Statistics of the last projection.
     pub stats: ProjectionStats,
 }
@@ -150,16 +163,34 @@ impl FluxClosure {
         let outlet = comp.outlet().to_vec();
         let nf = faces.len();
         let no = outlet.len();
+        // Slice order: x slowest, so the outlet slice is last; the bandwidth is about one
+        // slice, as in the mesh's own order.
+        let mesh = comp.mesh();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by_key(|&i| {
+            let (ix, iy, iz) = mesh.coords(comp.cell(i));
+            (ix, iy, iz)
+        });
+        let mut pos = vec![0usize; n];
+        for (row, &i) in order.iter().enumerate() {
+            pos[i] = row;
+        }
         let b = faces
             .iter()
-            .map(|f| f.0.abs_diff(f.1) as usize)
+            .map(|f| pos[f.0 as usize].abs_diff(pos[f.1 as usize]))
             .max()
             .unwrap_or(0);
+        let first_outlet_row = outlet.iter().map(|&i| pos[i as usize]).min().unwrap_or(n);
         let band_width = (n.saturating_mul(b * b) / 2 <= DIRECT_MAX_WORK).then_some(b);
         Self {
             band_width,
             band: vec![0.0; band_width.map_or(0, |b| n * (b + 1))],
             inv_diag: vec![0.0; n],
+            pos,
+            first_outlet_row,
+            factored: false,
+            ridge: 0.0,
+            y: vec![0.0; n],
             n_comp: n,
             faces,
             dx_out: comp.mesh().spacing()[0],
@@ -240,9 +271,10 @@ impl FluxClosure {
         let mut iters = 0u64;
         let mut closed = 0u64;
         // Active set on the outlet faces: at most one pass per outlet face.
-        for _ in 0..=self.outlet.len() {
+        self.factored = false;
+        for pass in 0..=self.outlet.len() {
             self.defect(source);
-            iters += self.solve()?;
+            iters += self.solve(pass > 0)?;
             for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
                 self.face_flux[k] += self.cf[k] * (self.mu[p as usize] - self.mu[q as usize]);
             }
@@ -321,45 +353,64 @@ impl FluxClosure {
 
     /// Solve `L μ = r`: directly where that applies and succeeds, otherwise by
     /// conjugate gradients; returns the conjugate-gradient iterations (0 when direct).
-    fn solve(&mut self) -> Result<u64> {
-        if self.solve_direct() {
+    /// `outlet_pass`: see [`Self::solve_direct`].
+    fn solve(&mut self, outlet_pass: bool) -> Result<u64> {
+        if self.solve_direct(outlet_pass) {
             return Ok(0);
         }
         self.solve_cg()
     }
 
-    /// Banded Cholesky solve of `L μ = r` (`r` left unchanged); `false` where it does not
-    /// apply, a pivot is not positive, or the residual exceeds [`DIRECT_TOL`].
-    fn solve_direct(&mut self) -> bool {
+    /// Banded Cholesky solve of `L μ = r` (`r` left unchanged), in the slice order; `false`
+    /// where it does not apply, a pivot is not positive, or the residual exceeds
+    /// [`DIRECT_TOL`]. With `outlet_pass`, only the outlet faces' weights changed since the
+    /// last factorisation (an active-set pass of the same projection): the rows before the
+    /// first outlet compartment keep their factor and only the rest is factorised again.
+    fn solve_direct(&mut self, outlet_pass: bool) -> bool {
         let Some(b) = self.band_width else {
             return false;
         };
         let n = self.n_comp;
         let w = b + 1;
         let at = |i: usize, j: usize| i * w + (j + b - i);
+        let from = if outlet_pass && self.factored {
+            self.first_outlet_row
+        } else {
+            0
+        };
+        self.factored = false;
+        let pos = &self.pos;
         let band = &mut self.band;
-        band.fill(0.0);
-        let mut dmax = 0.0f64;
+        band[from * w..].fill(0.0);
         for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
-            let (p, q) = (p as usize, q as usize);
+            let (rp, rq) = (pos[p as usize], pos[q as usize]);
             let c = self.cf[k];
-            band[at(p, p)] += c;
-            band[at(q, q)] += c;
-            let (hi, lo) = if p > q { (p, q) } else { (q, p) };
-            band[at(hi, lo)] -= c;
+            let (hi, lo) = if rp > rq { (rp, rq) } else { (rq, rp) };
+            if hi >= from {
+                band[at(hi, lo)] -= c;
+                band[at(hi, hi)] += c;
+            }
+            if lo >= from {
+                band[at(lo, lo)] += c;
+            }
         }
         for (k, &i) in self.outlet.iter().enumerate() {
-            band[at(i as usize, i as usize)] += self.cg_[k];
+            let r = pos[i as usize];
+            if r >= from {
+                band[at(r, r)] += self.cg_[k];
+            }
         }
-        for i in 0..n {
-            dmax = dmax.max(band[at(i, i)]);
+        if from == 0 {
+            // The ridge is fixed for the projection by its first pass.
+            let dmax = (0..n).fold(0.0f64, |m, i| m.max(band[at(i, i)]));
+            self.ridge = 1e-12 * dmax.max(f64::MIN_POSITIVE);
         }
-        let ridge = 1e-12 * dmax.max(f64::MIN_POSITIVE);
-        for i in 0..n {
+        let ridge = self.ridge;
+        for i in from..n {
             band[at(i, i)] += ridge;
         }
-        // L Lᵀ = A in place (row-oriented, band of half-width b).
-        for i in 0..n {
+        // L Lᵀ = A in place (row-oriented, band of half-width b), rows `from..n`.
+        for i in from..n {
             let j0 = i.saturating_sub(b);
             for j in j0..=i {
                 let k0 = j0.max(j.saturating_sub(b));
@@ -377,20 +428,29 @@ impl FluxClosure {
                 }
             }
         }
-        // μ = A⁻¹ r by forward and backward substitution, then up to three steps of
-        // iterative refinement (μ += A⁻¹ (r − A μ)) while the residual exceeds DIRECT_TOL.
+        self.factored = true;
+        // μ = A⁻¹ r by forward and backward substitution (in the slice order), then up to
+        // three steps of iterative refinement (μ += A⁻¹ (r − A μ)) while the residual
+        // exceeds DIRECT_TOL.
         let r0 = norm(&self.r);
-        self.mu.copy_from_slice(&self.r);
-        band_solve(band, &self.inv_diag, b, &mut self.mu);
+        let mut y = std::mem::take(&mut self.y);
+        for (i, &p) in self.pos.iter().enumerate() {
+            y[p] = self.r[i];
+        }
+        band_solve(&self.band, &self.inv_diag, b, &mut y);
+        for (m, &p) in self.mu.iter_mut().zip(&self.pos) {
+            *m = y[p];
+        }
         let mut ap = std::mem::take(&mut self.ap);
-        let mut z = std::mem::take(&mut self.z);
         let mut ok = false;
         for _ in 0..4 {
             self.apply_l(&self.mu, &mut ap, ridge);
-            for ((zi, a), r) in z.iter_mut().zip(&ap).zip(&self.r) {
-                *zi = r - a;
+            let mut res = 0.0;
+            for ((&p, a), r) in self.pos.iter().zip(&ap).zip(&self.r) {
+                y[p] = r - a;
+                res += (r - a) * (r - a);
             }
-            let res = norm(&z);
+            let res = res.sqrt();
             if !res.is_finite() {
                 break;
             }
@@ -398,13 +458,13 @@ impl FluxClosure {
                 ok = true;
                 break;
             }
-            band_solve(&self.band, &self.inv_diag, b, &mut z);
-            for (m, d) in self.mu.iter_mut().zip(&z) {
-                *m += d;
+            band_solve(&self.band, &self.inv_diag, b, &mut y);
+            for (m, &p) in self.mu.iter_mut().zip(&self.pos) {
+                *m += y[p];
             }
         }
         self.ap = ap;
-        self.z = z;
+        self.y = y;
         ok
     }
 
