@@ -106,6 +106,11 @@ pub struct ProjectionStats {
     pub cg_iterations: u64,
     /// Outlet faces closed because their projected flux came out as an inflow.
     pub outlets_closed: u64,
+    /// Every open outlet face came out as an inflow: the source less the predicted rate of
+    /// change of the counts leaves nothing to discharge (the predicted bed rises faster than
+    /// the feed fills it). The outflows are then all zero and the continuity defect
+    /// remains, instead of round-off.
+    pub no_outflow: bool,
 }
 
 /// Projection of predicted fluxes onto continuity (see the module docs).
@@ -270,6 +275,7 @@ impl FluxClosure {
         let before = self.r.iter().fold(0.0f64, |m, v| m.max(v.abs())) / scale;
         let mut iters = 0u64;
         let mut closed = 0u64;
+        let mut no_outflow = false;
         // Active set on the outlet faces: at most one pass per outlet face.
         self.factored = false;
         for pass in 0..=self.outlet.len() {
@@ -298,6 +304,7 @@ impl FluxClosure {
                 .filter(|(g, o)| **o && **g >= 0.0)
                 .count();
             if open_after == 0 {
+                no_outflow = true;
                 break;
             }
             for k in 0..self.outlet.len() {
@@ -319,6 +326,7 @@ impl FluxClosure {
             defect_after: after,
             cg_iterations: iters,
             outlets_closed: closed,
+            no_outflow,
         };
         Ok(())
     }

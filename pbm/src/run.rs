@@ -54,10 +54,16 @@ pub struct Health {
     /// Flux closure: largest continuity defect of the predicted fluxes before the
     /// projection, relative to the nominal feed (0 under the velocity closure).
     pub flux_defect_before: f64,
-    /// Flux closure: largest defect after it (round-off), same scale.
+    /// Flux closure: largest defect after it, same scale: round-off, except in the
+    /// projections without outflow (below), where it is what the predicted rise of the bed
+    /// asks beyond the feed.
     pub flux_defect_after: f64,
     /// Flux closure: most outlet faces closed in one projection (predicted inflow).
     pub outlets_closed: u64,
+    /// Flux closure: projections in which every outlet face came out as an inflow (the
+    /// predicted bed rises faster than the feed fills it), so nothing was discharged in
+    /// that step ([`crate::flux_closure::ProjectionStats::no_outflow`]).
+    pub projections_without_outflow: u64,
     /// Wall time (s).
     pub wall_s: f64,
 }

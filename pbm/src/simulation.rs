@@ -512,6 +512,7 @@ impl<'a> Simulation<'a> {
             h.flux_defect_before = h.flux_defect_before.max(st.defect_before);
             h.flux_defect_after = h.flux_defect_after.max(st.defect_after);
             h.outlets_closed = h.outlets_closed.max(st.outlets_closed);
+            h.projections_without_outflow += u64::from(st.no_outflow);
             status
         } else {
             let status = self

@@ -141,6 +141,25 @@ fn projection_conserves_and_the_predicted_counts_are_the_steady_state() {
     }
 }
 
+#[test]
+fn a_bed_predicted_to_rise_faster_than_the_feed_discharges_nothing_and_says_so() {
+    let mut field = blender_with_counts(2);
+    let comp = comp_of(&field);
+    let (cn, cj, s) = inputs(&mut field, &comp, Q);
+    let mut closure = FluxClosure::new(&comp);
+    closure.project(&cn, &cj, &s).unwrap();
+    assert!(!closure.stats.no_outflow && closure.stats.defect_after < 1e-9);
+    // The predicted counts rise at twice the feed in the inlet compartments: continuity
+    // would need an inflow through the outlet, so every outlet face closes.
+    let rising: Vec<f64> = s.iter().map(|v| -v).collect();
+    closure.project(&cn, &cj, &rising).unwrap();
+    assert!(closure.stats.no_outflow, "{:?}", closure.stats);
+    assert!(closure.outlet_flux.iter().all(|g| *g == 0.0));
+    // What remains is a defect of the order of the fluxes (the scale without a positive
+    // feed), not round-off.
+    assert!(closure.stats.defect_after > 1e-2, "{:?}", closure.stats);
+}
+
 /// Compartments reachable from the inlets through positive rates must all reach an open
 /// outlet: no trap.
 #[test]
