@@ -153,8 +153,13 @@ fn median_s(reps: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::R
         f()?;
         t.push(t0.elapsed().as_secs_f64());
     }
+    Ok(median(t))
+}
+
+/// The median of a non-empty sample (the upper one of an even count).
+fn median(mut t: Vec<f64>) -> f64 {
     t.sort_by(f64::total_cmp);
-    Ok(t[t.len() / 2])
+    t[t.len() / 2]
 }
 
 /// `derom bench pipeline`.
@@ -193,21 +198,14 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
         }
         Ok((loaded, t1.elapsed().as_secs_f64()))
     };
-    let mut file_t = Vec::new();
-    let mut first_t = Vec::new();
-    for _ in 0..a.reps {
-        let r = timed();
-        if r.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        let (l, f) = r?;
-        file_t.push(l);
-        first_t.push(f);
-    }
+    let timings: Vec<anyhow::Result<(f64, f64)>> = (0..a.reps).map(|_| timed()).collect();
     let _ = std::fs::remove_file(&tmp);
-    file_t.sort_by(f64::total_cmp);
-    first_t.sort_by(f64::total_cmp);
-    let (model_file_s, first_prediction_s) = (file_t[file_t.len() / 2], first_t[first_t.len() / 2]);
+    let (file_t, first_t): (Vec<f64>, Vec<f64>) = timings
+        .into_iter()
+        .collect::<anyhow::Result<Vec<_>>>()?
+        .into_iter()
+        .unzip();
+    let (model_file_s, first_prediction_s) = (median(file_t), median(first_t));
     // Field and transport predictions at the queries the run makes (step midpoints).
     let n_q = 1000usize;
     let queries: Vec<field::Query> = (0..n_q)

@@ -277,7 +277,6 @@ impl FluxClosure {
         let mut closed = 0u64;
         let mut no_outflow = false;
         // Active set on the outlet faces: at most one pass per outlet face.
-        self.factored = false;
         for pass in 0..=self.outlet.len() {
             self.defect(source);
             iters += self.solve(pass > 0)?;

@@ -139,11 +139,6 @@ fn group_lines(x: &[f64], d: usize) -> Option<Vec<Group>> {
     Some(lines)
 }
 
-/// `ρ` of the family at `h ≥ 0`.
-fn rho(model: Model, h: f64) -> f64 {
-    model.rho(h)
-}
-
 /// `(Σ r_i a_i, Σ |r_i a_i|)` with four independent accumulators each.
 fn dot_abs(r: &[f64], a: &[f64]) -> (f64, f64) {
     let (mut s, mut m) = ([0.0; 4], [0.0; 4]);
@@ -357,7 +352,7 @@ impl LineIndex {
         for q in &probes {
             for (i, ri) in r.iter_mut().enumerate() {
                 *ri = (0..d)
-                    .map(|c| rho(self.model, (q[c] - x[i * d + c]).abs() / self.ranges[c]))
+                    .map(|c| self.model.rho((q[c] - x[i * d + c]).abs() / self.ranges[c]))
                     .product();
             }
             fast.fill(0.0);
@@ -379,7 +374,9 @@ impl LineIndex {
         for line in &self.lines {
             let mut fixed = 1.0;
             for &k in &line.fixed {
-                fixed *= rho(self.model, (q[k] - line.origin[k]).abs() / self.ranges[k]);
+                fixed *= self
+                    .model
+                    .rho((q[k] - line.origin[k]).abs() / self.ranges[k]);
             }
             if fixed == 0.0 {
                 continue;

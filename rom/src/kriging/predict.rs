@@ -64,12 +64,8 @@ impl OrdinaryKriging {
     pub fn predict_into(&self, query: &[f64], ws: &mut Workspace, out: &mut [f64]) {
         if let Some(index) = self.line_index() {
             ws.g.clear();
-            ws.g.extend(
-                query[..self.dims]
-                    .iter()
-                    .zip(self.scaler.lo.iter().zip(&self.scaler.span))
-                    .map(|(q, (lo, span))| (q - lo) / span),
-            );
+            ws.g.extend_from_slice(&query[..self.dims]);
+            self.scaler.apply(&mut ws.g);
             let out = &mut out[..self.n_outputs()];
             out.copy_from_slice(&self.mean);
             index.add_into(&ws.g, out);
