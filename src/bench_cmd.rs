@@ -29,6 +29,29 @@ enum BenchWhat {
     /// step, the scenario end to end, and the ratio to the DEM wall time of the same
     /// schedule (a `dem_schedule` scenario).
     Pipeline(PipelineArgs),
+    /// The Kriging fit on synthetic data of N samples (segments of a blade-speed design,
+    /// smooth outputs plus noise; not DEM data): wall time, peak memory, the solver path
+    /// taken and the held-out error against the noise-free truth.
+    Fit(FitBenchArgs),
+}
+
+#[derive(Args)]
+struct FitBenchArgs {
+    /// Training samples (segments of 420 samples, 0.1 s apart).
+    #[arg(long, default_value_t = 100_000)]
+    samples: usize,
+    /// Outputs fitted together (one shared correlation).
+    #[arg(long, default_value_t = 8)]
+    outputs: usize,
+    /// Basis samples of the low-rank approximation (`auto` solver).
+    #[arg(long, default_value_t = rom::kriging::AUTO_RANK)]
+    rank: usize,
+    /// Largest dense block solved exactly.
+    #[arg(long, default_value_t = rom::kriging::AUTO_MAX_EXACT)]
+    max_exact: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -80,6 +103,7 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     let a = match a.what {
         BenchWhat::Integrators(a) => a,
         BenchWhat::Pipeline(p) => return pipeline(p),
+        BenchWhat::Fit(f) => return fit_bench(f),
     };
     let sc = pbm_scenario(&a.scenario)?;
     if let Some(t) = a.t_end {
@@ -323,6 +347,118 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
             "  DEM {name}: {wall:.1} s wall: {:.0}x end to end, {:.0}x the PBM alone",
             wall / end_to_end_s,
             wall / pbm_s
+        );
+    }
+    Ok(())
+}
+
+/// The synthetic truth of `derom bench fit`: output `k` at `(prev rpm, rpm, t)`, a
+/// first-order relaxation from the previous level's value to the new one, as the DEM's
+/// scores behave, with level shapes that differ per output.
+fn synthetic_truth(k: usize, prev: f64, rpm: f64, t: f64) -> f64 {
+    let level = |w: f64| ((w / 60.0) * (1.0 + 0.15 * k as f64)).sin() + 0.3 * (w / 250.0).powi(2);
+    let relax = (-t / (1.5 + 0.2 * k as f64)).exp();
+    level(rpm) + (level(prev) - level(rpm)) * relax
+}
+
+/// Peak resident memory of this process (bytes), from `/proc/self/status` (`VmHWM`).
+fn peak_rss_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// `derom bench fit`.
+fn fit_bench(a: FitBenchArgs) -> anyhow::Result<()> {
+    use rand::{Rng, SeedableRng};
+    if a.samples < 10 || a.samples > 2_000_000 {
+        anyhow::bail!("--samples {}: must lie in 10..=2000000", a.samples);
+    }
+    if a.outputs == 0 || a.outputs > 64 {
+        anyhow::bail!("--outputs {}: must lie in 1..=64", a.outputs);
+    }
+    const PER_SEGMENT: usize = 420;
+    const NOISE: f64 = 0.05;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20_141_217);
+    let (mut x, mut truth) = (
+        Vec::with_capacity(3 * a.samples),
+        Vec::with_capacity(a.samples),
+    );
+    let mut prev = 0.0;
+    while truth.len() < a.samples {
+        let rpm: f64 = rng.gen_range(40.0..250.0);
+        for j in 0..PER_SEGMENT.min(a.samples - truth.len()) {
+            let t = 0.1 * j as f64;
+            x.extend_from_slice(&[prev, rpm, t]);
+            truth.push((prev, rpm, t));
+        }
+        prev = rpm;
+    }
+    let ys: Vec<Vec<f64>> = (0..a.outputs)
+        .map(|k| {
+            truth
+                .iter()
+                .map(|&(p, r, t)| {
+                    synthetic_truth(k, p, r, t) + NOISE * rng.gen_range(-1.0..1.0) * 3f64.sqrt()
+                })
+                .collect()
+        })
+        .collect();
+    let params = rom::kriging::KrigingParams {
+        solver: rom::kriging::Solver::Auto {
+            max_exact: a.max_exact,
+            rank: a.rank.max(1),
+        },
+        ..Default::default()
+    };
+    let rss_before = peak_rss_bytes();
+    let t0 = std::time::Instant::now();
+    let ok = rom::kriging::OrdinaryKriging::fit(&x, 3, &ys, &params)?;
+    let fit_s = t0.elapsed().as_secs_f64();
+    let rss_after = peak_rss_bytes();
+    // Held out: fresh segments and times, against the noise-free truth.
+    let mut ws = rom::kriging::Workspace::default();
+    let mut out = vec![0.0; a.outputs];
+    let (mut se, mut count, mut pred_s) = (0.0, 0usize, 0.0);
+    for _ in 0..2_000 {
+        let (p, r) = (rng.gen_range(40.0..250.0), rng.gen_range(40.0..250.0));
+        let t = rng.gen_range(0.0..0.1 * PER_SEGMENT as f64);
+        let t1 = std::time::Instant::now();
+        ok.predict_into(&[p, r, t], &mut ws, &mut out);
+        pred_s += t1.elapsed().as_secs_f64();
+        for (k, o) in out.iter().enumerate() {
+            se += (o - synthetic_truth(k, p, r, t)).powi(2);
+            count += 1;
+        }
+    }
+    let rmse = (se / count as f64).sqrt();
+    let summary = serde_json::json!({
+        "samples": a.samples,
+        "outputs": a.outputs,
+        "solver": ok.solve_summary(),
+        "basis_samples": ok.n_samples(),
+        "fit_s": fit_s,
+        "peak_rss_bytes_before_fit": rss_before,
+        "peak_rss_bytes": rss_after,
+        "held_out_rmse": rmse,
+        "noise_sd": NOISE,
+        "predict_us": 1e6 * pred_s / 2_000.0,
+        "data": "synthetic (bench fit), not DEM",
+    });
+    if a.json {
+        println!("{summary}");
+    } else {
+        println!(
+            "Kriging fit on {} synthetic samples x {} outputs: {:.2} s, peak memory {:.2} GiB; {}; \
+             held-out RMSE {:.4} against the noise-free truth (noise sd {NOISE}); prediction {:.1} µs",
+            a.samples,
+            a.outputs,
+            fit_s,
+            rss_after.unwrap_or(0) as f64 / (1u64 << 30) as f64,
+            ok.solve_summary(),
+            rmse,
+            1e6 * pred_s / 2_000.0
         );
     }
     Ok(())

@@ -38,6 +38,29 @@ pub struct RomOptions {
     /// `low-rank` (PCA with missing values by iterated low-rank imputation).
     #[arg(long, value_enum, default_value = "cell-mean")]
     pub imputation: ImputationArg,
+    /// How the Kriging systems are solved: `auto` (exact up to `--max-exact` samples in a
+    /// dense block, low-rank with `--rank` basis samples beyond) or `exact`.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub solver: SolverArg,
+    /// Largest dense block the `auto` solver solves exactly.
+    #[arg(long, default_value_t = rom::kriging::AUTO_MAX_EXACT)]
+    pub max_exact: usize,
+    /// Basis samples of the `auto` solver's low-rank approximation.
+    #[arg(long, default_value_t = rom::kriging::AUTO_RANK)]
+    pub rank: usize,
+    /// Largest dense block of the transport fields (what the PBM integrates) solved
+    /// exactly, whatever `--max-exact` says.
+    #[arg(long, default_value_t = rom::transport::TRANSPORT_MAX_EXACT)]
+    pub transport_max_exact: usize,
+}
+
+/// `--solver` (see `rom::kriging::Solver`).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SolverArg {
+    /// Exact up to `--max-exact` samples per dense block, low-rank (DTC) beyond.
+    Auto,
+    /// The exact solve at any size (dense blocks up to 30,000 samples).
+    Exact,
 }
 
 /// Arguments of `derom fit`.
@@ -147,7 +170,26 @@ impl RomOptions {
                 ImputationArg::CellMean => rom::model::Imputation::CellMean,
                 ImputationArg::LowRank => rom::model::Imputation::LowRank,
             },
+            kriging: rom::kriging::KrigingParams {
+                solver: self.solver(),
+                ..rom::kriging::KrigingParams::default()
+            },
+            transport: rom::transport::TransportParams {
+                max_exact: self.transport_max_exact,
+                ..rom::transport::TransportParams::default()
+            },
             ..RomParams::default()
+        }
+    }
+
+    /// The Kriging solver asked for.
+    pub(crate) fn solver(&self) -> rom::kriging::Solver {
+        match self.solver {
+            SolverArg::Exact => rom::kriging::Solver::Exact,
+            SolverArg::Auto => rom::kriging::Solver::Auto {
+                max_exact: self.max_exact,
+                rank: self.rank.max(1),
+            },
         }
     }
 }

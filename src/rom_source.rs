@@ -17,7 +17,7 @@ use sha2::{Digest, Sha256};
 use crate::scenario::{Loaded, ScenarioError};
 
 /// Format version of cached models (bump when `Rom`'s meaning changes).
-const CACHE_VERSION: &str = "drom-9";
+const CACHE_VERSION: &str = "drom-11";
 
 /// A loaded ROM and where it came from.
 pub struct RomSource {

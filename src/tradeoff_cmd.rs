@@ -93,6 +93,16 @@ pub struct TradeoffArgs {
     /// training sets are thinned to an evenly strided subset for the criterion only).
     #[arg(long, default_value_t = rom::kriging::LOO_MAX_SAMPLES)]
     pub loo_max_samples: usize,
+    /// Kriging solver (`auto`: exact up to `--max-exact` samples per dense block, low-rank
+    /// with `--rank` basis samples beyond; `exact`).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub solver: crate::rom_cmd::SolverArg,
+    /// Largest dense block the `auto` solver solves exactly.
+    #[arg(long, default_value_t = rom::kriging::AUTO_MAX_EXACT)]
+    pub max_exact: usize,
+    /// Basis samples of the `auto` solver's low-rank approximation.
+    #[arg(long, default_value_t = rom::kriging::AUTO_RANK)]
+    pub rank: usize,
 }
 
 /// `--nugget` of `derom tradeoff`.
@@ -240,6 +250,10 @@ fn measure(
         grouping,
         variance,
         imputation: crate::rom_cmd::ImputationArg::CellMean,
+        solver: a.solver,
+        max_exact: a.max_exact,
+        rank: a.rank,
+        transport_max_exact: rom::transport::TRANSPORT_MAX_EXACT,
     };
     let t0 = Instant::now();
     let inputs = match a.inputs {

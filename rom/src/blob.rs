@@ -127,20 +127,23 @@ pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error
     }
 }
 
+/// One array, borrowed, serialised out of line (an element of [`nested`] or [`optional`]).
+struct One<'a>(&'a [f64]);
+
+impl Serialize for One<'_> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        serialize(self.0, s)
+    }
+}
+
+/// One array, owned, read inline or out of line.
+#[derive(Deserialize)]
+struct Owned(#[serde(with = "self")] Vec<f64>);
+
 /// The same for a list of arrays (`#[serde(with = "crate::blob::nested")]`).
 pub mod nested {
-    use serde::{Deserialize, Deserializer, Serialize, Serializer};
-
-    struct One<'a>(&'a [f64]);
-
-    impl Serialize for One<'_> {
-        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            super::serialize(self.0, s)
-        }
-    }
-
-    #[derive(Deserialize)]
-    struct Owned(#[serde(with = "super")] Vec<f64>);
+    use super::{One, Owned};
+    use serde::{Deserialize, Deserializer, Serializer};
 
     /// Serialise.
     pub fn serialize<S: Serializer>(v: &[Vec<f64>], s: S) -> Result<S::Ok, S::Error> {
@@ -156,6 +159,22 @@ pub mod nested {
     }
 }
 
+/// The same for an optional array (`#[serde(default, with = "crate::blob::optional")]`).
+pub mod optional {
+    use super::{One, Owned};
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// Serialise.
+    pub fn serialize<S: Serializer>(v: &Option<Vec<f64>>, s: S) -> Result<S::Ok, S::Error> {
+        v.as_deref().map(One).serialize(s)
+    }
+
+    /// Deserialise.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Vec<f64>>, D::Error> {
+        Ok(Option::<Owned>::deserialize(d)?.map(|o| o.0))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,12 +185,15 @@ mod tests {
         a: Vec<f64>,
         #[serde(with = "crate::blob::nested")]
         b: Vec<Vec<f64>>,
+        #[serde(default, with = "crate::blob::optional")]
+        c: Option<Vec<f64>>,
     }
 
     fn sample() -> T {
         T {
             a: vec![1.5, -0.0, f64::MIN_POSITIVE, 1e300],
             b: vec![vec![], vec![3.0, 4.0]],
+            c: Some(vec![2.5, -7.0]),
         }
     }
 
@@ -181,7 +203,7 @@ mod tests {
         let json = serde_json::to_string(&sample()).unwrap();
         let block = scope.finish();
         assert!(json.contains("\"blob\""), "{json}");
-        assert_eq!(block.len(), 8 * 6);
+        assert_eq!(block.len(), 8 * 8, "4 + 2 + 2 values out of line");
         let _r = read_scope(block);
         let back: T = serde_json::from_str(&json).unwrap();
         assert_eq!(
@@ -189,6 +211,9 @@ mod tests {
             sample().a.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
         assert_eq!(back.b, sample().b);
+        assert_eq!(back.c, sample().c);
+        let none: T = serde_json::from_str(r#"{"a": [], "b": []}"#).unwrap();
+        assert_eq!(none.c, None, "a missing optional array reads as None");
     }
 
     #[test]

@@ -63,6 +63,17 @@ pub const N_FIELDS: usize = 4;
 /// Names of the transport fields, in order.
 pub const FIELD_NAMES: [&str; N_FIELDS] = ["N", "J_x", "J_y", "J_z"];
 
+/// Default of [`TransportParams::max_exact`]: the transport fields are solved exactly up to
+/// this many samples per dense block, whatever [`KrigingParams::solver`]'s own `max_exact`
+/// (`Solver::Auto` beyond it, at its `rank`). The PBM integrates these fields for hundreds of seconds, so the small bias
+/// of the low-rank approximation accumulates in the hold-up: on the stored full blender
+/// (8,009 samples) the settled hold-up at 239 rpm was 693 particles exact, 757 with a
+/// 1,000-sample basis and 720 with 2,000, against the DEM's 679
+/// (`scripts/solver_choice.sh`, `docs/solver-choice.md`).
+///
+/// [`KrigingParams::solver`]: crate::kriging::KrigingParams::solver
+pub const TRANSPORT_MAX_EXACT: usize = 10_000;
+
 /// Settings of the transport fields.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TransportParams {
@@ -73,10 +84,18 @@ pub struct TransportParams {
     /// Relaxation time of the inputs (s; see the module docs).
     #[serde(default = "default_tau")]
     pub settling_tau_s: f64,
+    /// The transport fields are solved exactly up to this many samples per dense block,
+    /// whatever the Kriging solver's own `max_exact` (see [`TRANSPORT_MAX_EXACT`]).
+    #[serde(default = "default_max_exact")]
+    pub max_exact: usize,
 }
 
 fn default_tau() -> f64 {
     10.0
+}
+
+fn default_max_exact() -> usize {
+    TRANSPORT_MAX_EXACT
 }
 
 /// The transport inputs of `q` into `out` (length 3; see the module docs).
@@ -94,6 +113,7 @@ impl Default for TransportParams {
             enabled: true,
             min_mean_count: 0.2,
             settling_tau_s: default_tau(),
+            max_exact: TRANSPORT_MAX_EXACT,
         }
     }
 }
@@ -244,7 +264,11 @@ impl TransportRom {
             .zip(&shifts)
             .map(|(y, s)| (y.as_slice(), s.as_ref()))
             .collect();
-        let kriging = OrdinaryKriging::fit_groups(&x, d, &parts, kriging)?;
+        let kp = KrigingParams {
+            solver: kriging.solver.exact_up_to(tp.max_exact),
+            ..kriging.clone()
+        };
+        let kriging = OrdinaryKriging::fit_groups(&x, d, &parts, &kp)?;
         let feeds: Vec<f64> = ds
             .campaigns
             .iter()

@@ -28,7 +28,9 @@
 # With DEADLINE="13:37 UTC" (anything `date -d` reads), LIGGGHTS is stopped at that time if
 # still running; the campaign is then cut at its last complete dump frame: the last frame
 # file is dropped, outflow rows after the cut are dropped, schedule_cut.toml (the schedule
-# ending at the cut) replaces the schedule in the manifest and the notes say so.
+# ending at the cut) replaces the schedule in the manifest and the notes say so. With
+# CUT_AT_RESTART=1 as well, the cut is at the newest restart (frames after it are dropped):
+# the part then ends exactly where a resumed part starts (scenarios/dem/checkpoint.sh).
 set -euo pipefail
 
 if [ $# -lt 3 ]; then
@@ -203,6 +205,20 @@ if [ -f "$RUN/stopped_at_deadline" ]; then
     last=$(find "$RUN/dump" -name '*.dump' | sed 's/.*_\([0-9]*\)\.dump$/\1/' | sort -n | tail -n 1)
     [ -n "$last" ] && rm -f "$RUN/dump/"*"_$last.dump"
     step=$(find "$RUN/dump" -name '*.dump' | sed 's/.*_\([0-9]*\)\.dump$/\1/' | sort -n | tail -n 1)
+    if [ "${CUT_AT_RESTART:-0}" = 1 ]; then
+        # Cut at the newest restart instead, so that the next part (RESUME=1, perhaps on
+        # another machine after scenarios/dem/checkpoint.sh) continues exactly where this
+        # part's frames end: frames after the restart's step are dropped.
+        rs=$(find "$RUN/restart" -name '*.restart' 2>/dev/null | sed 's/.*_\([0-9]*\)\.restart$/\1/' | sort -n | tail -n 1)
+        if [ -n "$rs" ] && [ -n "$step" ] && [ "$rs" -lt "$step" ]; then
+            for f in "$RUN"/dump/*.dump; do
+                [ -e "$f" ] || continue
+                st=$(basename "$f" .dump | sed 's/.*_//')
+                [ "$st" -gt "$rs" ] && rm -f "$f"
+            done
+            step=$rs
+        fi
+    fi
     CUT=$(awk -v s="${step:-0}" -v dt="$DT" 'BEGIN{printf "%.10g", s * dt}')
     awk -v t="$CUT" '
         /^t_end_s/ {next}

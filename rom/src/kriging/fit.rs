@@ -2,16 +2,21 @@
 //! groups fitted together), the choice of the nugget ratio ([`NuggetRule`]), and the
 //! factorised system; also the rebuild of a model from its saved [`KrigingParts`].
 
-use faer::linalg::solvers::{Llt, Solve};
-use faer::{Mat, Side};
+use faer::Mat;
 use rayon::prelude::*;
 
+use super::factor::{
+    correlation_of_rows, escalate, factor_blocks, try_llt, uncorrelated_blocks, Factor,
+    EXACT_MAX_BLOCK,
+};
 use super::loo::{LooShifts, Spectrum};
+use super::low_rank::{self, basis_rows};
 use super::variogram::{self, Fitted, Model};
 use super::{
-    loo_subset, Axis, InputScaler, KrigingParams, KrigingParts, NuggetRule, OrdinaryKriging,
-    MAX_JITTER_RATIO, MIN_NUGGET_RATIO,
+    loo_subset, Axis, InputScaler, KrigingParams, KrigingParts, NuggetRule, OrdinaryKriging, Solver,
 };
+#[cfg(doc)]
+use super::{MAX_JITTER_RATIO, MIN_NUGGET_RATIO};
 use crate::error::{Result, RomError};
 
 impl OrdinaryKriging {
@@ -110,21 +115,30 @@ impl OrdinaryKriging {
             sill: 1.0,
             wsse: 0.0,
         };
-        let build = |ys: &[Vec<f64>], mut vg: Fitted, rho: Option<&Mat<f64>>, sills| {
+        let build = |ys: &[Vec<f64>], mut vg: Fitted, sills| {
             if p.zero_nugget {
                 vg.nugget = 0.0;
             }
+            let (x, train_x) = match low_rank_basis(&xs, d, &vg, p.solver) {
+                None => (xs.clone(), None),
+                Some(rows) => (
+                    rows.iter()
+                        .flat_map(|&r| xs[r * d..(r + 1) * d].iter().copied())
+                        .collect(),
+                    Some(xs.clone()),
+                ),
+            };
             Self::assemble_with(
                 KrigingParts {
                     dims: d,
                     scaler: scaler.clone(),
-                    x: xs.clone(),
+                    x,
                     y: ys.to_vec(),
+                    train_x,
                     nugget_ratio: vg.nugget_ratio().max(p.min_nugget_ratio),
                     variogram: vg,
                     solution: None,
                 },
-                rho,
                 sills,
             )
         };
@@ -145,25 +159,20 @@ impl OrdinaryKriging {
                         (false, Some(f)) if f.sill > 0.0 => f,
                         _ => flat(nz.is_empty()),
                     };
-                    build(ys, vg, None, None)
+                    build(ys, vg, None)
                 })
                 .collect();
         };
-        let axes = axes_of(&xs, d);
-        let rho = correlation_matrix(&axes, &shared, n, 0.0);
         let subset = loo_subset(n, p.loo_max_samples);
-        let spectrum = match &subset {
-            None => Spectrum::new(&rho)?,
-            Some(rows) => Spectrum::new(&Mat::from_fn(rows.len(), rows.len(), |a, b| {
-                rho[(rows[a], rows[b])]
-            }))?,
-        };
-        groups
+        let loo_rows: Vec<usize> = subset.clone().unwrap_or_else(|| (0..n).collect());
+        let spectrum = Spectrum::new(&correlation_of_rows(&xs, d, &shared, &loo_rows, 0.0))?;
+        // Each group's nugget ratio and calibrated sills (`None`: a constant group).
+        let chosen: Vec<Option<(Fitted, Option<Vec<f64>>)>> = groups
             .par_iter()
             .zip(normalised.par_iter())
             .map(|((ys, shifts), nz)| {
                 if nz.is_empty() {
-                    return build(ys, flat(true), None, None);
+                    return Ok(None);
                 }
                 let mut vg = shared.clone();
                 let choose = |ys: &[Vec<f64>], shifts: Option<&LooShifts>| -> Result<_> {
@@ -191,35 +200,124 @@ impl OrdinaryKriging {
                     vg.nugget = eta * vg.sill;
                     sills = Some(calibrated);
                 }
-                build(ys, vg, Some(&rho), sills)
+                Ok(Some((vg, sills)))
+            })
+            .collect::<Result<_>>()?;
+        let Some(rows) = low_rank_basis(&xs, d, &shared, p.solver) else {
+            return groups
+                .par_iter()
+                .zip(chosen)
+                .map(|((ys, _), c)| match c {
+                    None => build(ys, flat(true), None),
+                    Some((vg, sills)) => build(ys, vg, sills),
+                })
+                .collect();
+        };
+        // Low-rank: the groups share the correlation and the basis, so the sums over the
+        // training rows are made once for all of them (`low_rank::fit_many`).
+        let xb: Vec<f64> = rows
+            .iter()
+            .flat_map(|&r| xs[r * d..(r + 1) * d].iter().copied())
+            .collect();
+        let refs: Vec<Vec<&[f64]>> = groups
+            .iter()
+            .map(|(ys, _)| ys.iter().map(Vec::as_slice).collect())
+            .collect();
+        let jobs: Vec<(f64, &[&[f64]])> = chosen
+            .iter()
+            .zip(&refs)
+            .filter_map(|(c, r)| {
+                c.as_ref()
+                    .map(|(vg, _)| (vg.nugget_ratio().max(p.min_nugget_ratio), r.as_slice()))
+            })
+            .collect();
+        let mut fits = low_rank::fit_many(&xs, &xb, d, &shared, &jobs)?.into_iter();
+        groups
+            .iter()
+            .zip(chosen)
+            .map(|((ys, _), c)| match c {
+                None => build(ys, flat(true), None),
+                Some((vg, sills)) => {
+                    let lr = fits.next().ok_or(RomError::InvalidParameter {
+                        name: "kriging outputs",
+                        msg: "low-rank groups out of step".into(),
+                    })?;
+                    Ok(Self::from_low_rank(
+                        KrigingParts {
+                            dims: d,
+                            scaler: scaler.clone(),
+                            x: xb.clone(),
+                            y: ys.to_vec(),
+                            train_x: Some(xs.clone()),
+                            nugget_ratio: lr.eta,
+                            variogram: vg,
+                            solution: None,
+                        },
+                        lr,
+                        sills,
+                    ))
+                }
             })
             .collect()
     }
 
-    /// Rebuild from saved parts: with a saved solution, without factorising `K`.
-    pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
-        Self::assemble_with(parts, None, None)
+    /// The model of a fitted low-rank system (its parts: basis `x`, training `train_x`).
+    fn from_low_rank(
+        parts: KrigingParts,
+        lr: low_rank::LowRankFit,
+        calibrated: Option<Vec<f64>>,
+    ) -> OrdinaryKriging {
+        let sill = match calibrated {
+            Some(c) if c.len() == lr.ml_sill.len() => c.iter().map(|v| v.max(0.0)).collect(),
+            _ => lr.ml_sill,
+        };
+        OrdinaryKriging {
+            dims: parts.dims,
+            scaler: parts.scaler,
+            x: parts.x,
+            y: parts.y,
+            train_x: parts.train_x,
+            variogram: parts.variogram,
+            nugget_ratio: lr.eta,
+            factor: std::sync::OnceLock::from(Factor::LowRank(lr.factor)),
+            k1: lr.k1,
+            one_k_one: lr.one_k_one,
+            alpha: lr.alpha,
+            mean: lr.mean,
+            sill,
+            axes: std::sync::OnceLock::new(),
+            lines: std::sync::OnceLock::new(),
+        }
     }
 
-    /// [`assemble`](Self::assemble), given the correlation matrix of the parts' variogram
-    /// at their inputs when it is at hand (the lower triangle is read), and the outputs'
-    /// sills when they were calibrated by leave-one-out
-    /// ([`loo::LooCriterion::calibrated_sills`]; otherwise the maximum-likelihood sills).
-    fn assemble_with(
-        parts: KrigingParts,
-        rho: Option<&Mat<f64>>,
-        calibrated: Option<Vec<f64>>,
-    ) -> Result<OrdinaryKriging> {
+    /// Rebuild from saved parts: with a saved solution, without factorising `K`.
+    pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
+        Self::assemble_with(parts, None)
+    }
+
+    /// [`assemble`](Self::assemble), given the outputs' sills when they were calibrated by
+    /// leave-one-out ([`loo::LooCriterion::calibrated_sills`]; otherwise the
+    /// maximum-likelihood sills).
+    fn assemble_with(parts: KrigingParts, calibrated: Option<Vec<f64>>) -> Result<OrdinaryKriging> {
         let KrigingParts {
             dims,
             scaler,
             x,
             y,
+            train_x,
             variogram,
             nugget_ratio,
             solution,
         } = parts;
         let n = x.len() / dims.max(1);
+        let n_train = train_x.as_ref().map_or(n, |t| t.len() / dims.max(1));
+        if let Some(i) = y.iter().position(|v| v.len() != n_train) {
+            return Err(RomError::DimensionMismatch {
+                what: "Kriging outputs",
+                expected: n_train,
+                found: y[i].len(),
+            });
+        }
         if let Some(sol) = solution {
             let n_out = y.len();
             if sol.k1.len() != n
@@ -238,9 +336,10 @@ impl OrdinaryKriging {
                 scaler,
                 x,
                 y,
+                train_x,
                 variogram,
                 nugget_ratio,
-                llt: std::sync::OnceLock::new(),
+                factor: std::sync::OnceLock::new(),
                 k1: sol.k1,
                 one_k_one: sol.one_k_one,
                 alpha: sol.alpha,
@@ -250,13 +349,24 @@ impl OrdinaryKriging {
                 lines: std::sync::OnceLock::new(),
             });
         }
+        if let Some(tx) = train_x {
+            let lr = low_rank::fit(&tx, &x, dims, &variogram, nugget_ratio, &y)?;
+            let parts = KrigingParts {
+                dims,
+                scaler,
+                x,
+                y,
+                train_x: Some(tx),
+                variogram,
+                nugget_ratio,
+                solution: None,
+            };
+            return Ok(Self::from_low_rank(parts, lr, calibrated));
+        }
         let axes = axes_of(&x, dims);
-        let (llt, eta) = match rho {
-            Some(r) => factor_matrix(r, nugget_ratio)?,
-            None => factor(&axes, &variogram, n, nugget_ratio)?,
-        };
+        let (fac, eta) = factor(&axes, &x, dims, &variogram, nugget_ratio)?;
         let ones = Mat::from_fn(n, 1, |_, _| 1.0);
-        let k1m = llt.solve(&ones);
+        let k1m = fac.solve(&ones);
         let k1: Vec<f64> = (0..n).map(|i| k1m[(i, 0)]).collect();
         let one_k_one: f64 = k1.iter().sum();
         if !(one_k_one.is_finite() && one_k_one > 0.0) {
@@ -267,7 +377,7 @@ impl OrdinaryKriging {
         }
         let n_out = y.len();
         let fmat = Mat::from_fn(n, n_out, |i, s| y[s][i]);
-        let kf = llt.solve(&fmat);
+        let kf = fac.solve(&fmat);
         let mut alpha = vec![0.0; n * n_out];
         // α is stored output-major (`alpha[s·N + i]`) so that a prediction is one dot
         // product per output.
@@ -298,9 +408,10 @@ impl OrdinaryKriging {
             scaler,
             x,
             y,
+            train_x: None,
             variogram,
             nugget_ratio: eta,
-            llt: llt_once(llt),
+            factor: std::sync::OnceLock::from(fac),
             k1,
             one_k_one,
             alpha,
@@ -365,52 +476,61 @@ fn correlation_matrix(axes: &[Axis], variogram: &Fitted, n: usize, eta: f64) -> 
     out
 }
 
-/// Assemble `K` (plus the nugget ratio on the diagonal) from the per-axis correlation
-/// tables and factor it, raising the ratio tenfold from `nugget_ratio` (floored at
-/// [`MIN_NUGGET_RATIO`]) up to [`MAX_JITTER_RATIO`] until the Cholesky factor is finite and
-/// positive. Returns the factor and the ratio used.
+/// The rows of a low-rank basis for the scaled inputs `x` (`n × d`) under `solver`, or
+/// `None` for the exact solve (see [`Solver`]).
+fn low_rank_basis(x: &[f64], d: usize, vg: &Fitted, solver: Solver) -> Option<Vec<usize>> {
+    let Solver::Auto { max_exact, rank } = solver else {
+        return None;
+    };
+    let n = x.len() / d;
+    if n <= max_exact || rank >= n {
+        return None;
+    }
+    let largest = uncorrelated_blocks(x, d, vg)
+        .iter()
+        .map(Vec::len)
+        .max()
+        .unwrap_or(0);
+    (largest > max_exact).then(|| basis_rows(x, d, rank))
+}
+
+/// The exact factor of `K = ρ + η I` at the scaled inputs `x` (`n × dims`, distinct values
+/// `axes`): by blocks where the correlation splits the samples (module `factor`),
+/// otherwise one dense Cholesky factor. The ratio is raised tenfold from `nugget_ratio`
+/// (floored at [`MIN_NUGGET_RATIO`]) up to [`MAX_JITTER_RATIO`] until the factor is finite
+/// and positive. Returns the factor and the ratio used.
 pub(super) fn factor(
     axes: &[Axis],
+    x: &[f64],
+    dims: usize,
     variogram: &Fitted,
-    n: usize,
     nugget_ratio: f64,
-) -> Result<(Llt<f64>, f64)> {
-    factor_matrix(&correlation_matrix(axes, variogram, n, 0.0), nugget_ratio)
-}
-
-/// [`factor`] from the correlation matrix `rho` (lower triangle).
-fn factor_matrix(rho: &Mat<f64>, nugget_ratio: f64) -> Result<(Llt<f64>, f64)> {
-    let n = rho.nrows();
-    let mut eta = nugget_ratio.max(0.0);
-    let llt = loop {
-        let mut kmat = rho.clone();
-        for i in 0..n {
-            kmat[(i, i)] += eta;
-        }
-        match kmat.llt(Side::Lower) {
-            Ok(l)
-                if l.L()
-                    .diagonal()
-                    .column_vector()
-                    .iter()
-                    .all(|v| *v > 0.0 && v.is_finite()) =>
-            {
-                break l
-            }
-            _ if eta < MAX_JITTER_RATIO => eta = (eta * 10.0).max(MIN_NUGGET_RATIO),
-            _ => {
-                return Err(RomError::Singular {
-                    what: "Kriging covariance",
-                    msg: format!("Cholesky failed with nugget ratio {eta:e} (duplicate inputs?)"),
-                })
-            }
-        }
+) -> Result<(Factor, f64)> {
+    if let Some(f) = factor_blocks(x, dims, variogram, nugget_ratio)? {
+        return Ok(f);
+    }
+    let n = x.len() / dims.max(1);
+    if n > EXACT_MAX_BLOCK {
+        return Err(RomError::InvalidParameter {
+            name: "kriging solver",
+            msg: format!(
+                "the exact solve of {n} correlated samples needs a dense {n} × {n} matrix (at most {EXACT_MAX_BLOCK}); use the low-rank solver"
+            ),
+        });
+    }
+    // Per-axis tables where the inputs have few distinct values (the DEM's levels and
+    // sample times), direct evaluation otherwise.
+    let table_work: usize = axes.iter().map(|a| a.values.len().pow(2)).sum();
+    let rho = if table_work <= n * n {
+        correlation_matrix(axes, variogram, n, 0.0)
+    } else {
+        correlation_of_rows(x, dims, variogram, &(0..n).collect::<Vec<_>>(), 0.0)
     };
-    Ok((llt, eta))
-}
-
-fn llt_once(l: Llt<f64>) -> std::sync::OnceLock<Llt<f64>> {
-    let c = std::sync::OnceLock::new();
-    let _ = c.set(l);
-    c
+    let mut eta = nugget_ratio.max(0.0);
+    loop {
+        if let Some(l) = try_llt(&rho, eta) {
+            return Ok((Factor::Dense(l), eta));
+        }
+        eta = escalate(eta, "Kriging covariance")?;
+    }
 }

@@ -70,16 +70,21 @@
 pub mod loo;
 pub mod variogram;
 
+mod factor;
 mod fit;
 mod lines;
+mod low_rank;
 mod predict;
 #[cfg(test)]
 mod tests;
 
-use faer::linalg::solvers::Llt;
 use serde::{Deserialize, Serialize};
 
+use factor::Factor;
 use variogram::{EmpiricalParams, Fitted, Model};
+
+pub use factor::EXACT_MAX_BLOCK;
+pub use low_rank::basis_rows;
 
 /// Smallest nugget ratio used (jitter floor).
 pub const MIN_NUGGET_RATIO: f64 = 1e-8;
@@ -127,6 +132,66 @@ pub struct KrigingParams {
     /// [`loo_subset`]), and the model itself is fitted to every sample.
     #[serde(default = "default_loo_max_samples")]
     pub loo_max_samples: usize,
+    /// How the system is solved (absent in older files: [`Solver::Exact`], what they were
+    /// fitted with).
+    #[serde(default = "Solver::legacy")]
+    pub solver: Solver,
+}
+
+/// How the Kriging system of a fit is solved.
+///
+/// Whatever the choice, `K` is factorised by blocks wherever the correlation is exactly
+/// zero between groups of samples (module `factor`): that is the exact solve, only cheaper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Solver {
+    /// The exact solve (Eqs. 1–5): Cholesky factor of the whole `K`, `N³ / 3` flops and
+    /// `8 N²` bytes for a dense block (at most [`EXACT_MAX_BLOCK`] samples).
+    Exact,
+    /// The exact solve while no dense block exceeds `max_exact` samples; beyond it the
+    /// low-rank (DTC) approximation with `rank` basis samples (module `low_rank`): `2 N m²`
+    /// flops and `O(m²)` memory, prediction over `m` samples.
+    Auto {
+        /// Largest dense block solved exactly.
+        max_exact: usize,
+        /// Basis samples of the low-rank approximation.
+        rank: usize,
+    },
+}
+
+/// Default of [`Solver::Auto`]'s `max_exact`: a dense block of this size factors in about
+/// 0.1 s on one core.
+pub const AUTO_MAX_EXACT: usize = 2_000;
+/// Default of [`Solver::Auto`]'s `rank`, chosen by 10-fold cross-validation on the full
+/// blender against the exact solve (`docs/method.md`).
+pub const AUTO_RANK: usize = 1_000;
+
+impl Solver {
+    /// What model files written before the choice existed used.
+    fn legacy() -> Solver {
+        Solver::Exact
+    }
+
+    /// This solver with the exact solve kept up to at least `n` samples per dense block
+    /// (`Exact` stays `Exact`).
+    pub fn exact_up_to(self, n: usize) -> Solver {
+        match self {
+            Solver::Exact => Solver::Exact,
+            Solver::Auto { max_exact, rank } => Solver::Auto {
+                max_exact: max_exact.max(n),
+                rank,
+            },
+        }
+    }
+}
+
+impl Default for Solver {
+    fn default() -> Self {
+        Solver::Auto {
+            max_exact: AUTO_MAX_EXACT,
+            rank: AUTO_RANK,
+        }
+    }
 }
 
 /// Default of [`KrigingParams::loo_max_samples`].
@@ -161,6 +226,7 @@ impl Default for KrigingParams {
             zero_nugget: false,
             nugget: NuggetRule::LeaveOneOut,
             loo_max_samples: LOO_MAX_SAMPLES,
+            solver: Solver::default(),
         }
     }
 }
@@ -218,18 +284,21 @@ struct Axis {
 pub struct OrdinaryKriging {
     dims: usize,
     scaler: InputScaler,
-    /// Scaled training inputs, `n × d` row-major.
+    /// Scaled inputs the estimate sums over, `n × d` row-major: the training inputs, or
+    /// the basis inputs of a low-rank model.
     x: Vec<f64>,
-    /// Training outputs, one vector per output.
+    /// Training outputs, one vector per output (at `train_x` for a low-rank model).
     y: Vec<Vec<f64>>,
+    /// The scaled training inputs of a low-rank model (`None`: exact, they are `x`).
+    train_x: Option<Vec<f64>>,
     variogram: Fitted,
     nugget_ratio: f64,
-    /// Cholesky factor of `K`; a model loaded with its saved solution rebuilds it on the
-    /// first variance or weight query.
-    llt: std::sync::OnceLock<Llt<f64>>,
-    /// `K⁻¹ 1`.
+    /// The factorised system (module `factor`); a model loaded with its saved solution
+    /// rebuilds it on the first variance or weight query.
+    factor: std::sync::OnceLock<Factor>,
+    /// `K⁻¹ 1` (low-rank: `A⁻¹ s`, module `low_rank`).
     k1: Vec<f64>,
-    /// `1' K⁻¹ 1`.
+    /// `1' K⁻¹ 1` (low-rank: `1'Q⁻¹1`).
     one_k_one: f64,
     /// `α`, `n_out × n` (output-major).
     alpha: Vec<f64>,
@@ -271,12 +340,15 @@ pub struct KrigingParts {
     pub dims: usize,
     /// Input scaling.
     pub scaler: InputScaler,
-    /// Scaled inputs.
+    /// Scaled inputs the estimate sums over (a low-rank model's basis inputs).
     #[serde(with = "crate::blob")]
     pub x: Vec<f64>,
-    /// Outputs.
+    /// Outputs (at `train_x` for a low-rank model).
     #[serde(with = "crate::blob::nested")]
     pub y: Vec<Vec<f64>>,
+    /// Scaled training inputs of a low-rank model (absent: exact, they are `x`).
+    #[serde(default, with = "crate::blob::optional")]
+    pub train_x: Option<Vec<f64>>,
     /// Fitted variogram.
     pub variogram: Fitted,
     /// Nugget ratio used.
@@ -294,6 +366,7 @@ impl OrdinaryKriging {
             scaler: self.scaler.clone(),
             x: self.x.clone(),
             y: self.y.clone(),
+            train_x: self.train_x.clone(),
             variogram: self.variogram.clone(),
             nugget_ratio: self.nugget_ratio,
             solution: Some(KrigingSolution {
@@ -311,9 +384,19 @@ impl OrdinaryKriging {
         self.dims
     }
 
-    /// Number of training samples.
+    /// Number of samples the estimate sums over (the basis of a low-rank model).
     pub fn n_samples(&self) -> usize {
         self.x.len() / self.dims
+    }
+
+    /// Number of training samples.
+    pub fn n_training(&self) -> usize {
+        self.train_x.as_ref().unwrap_or(&self.x).len() / self.dims
+    }
+
+    /// Whether the model is the low-rank approximation (module `low_rank`).
+    pub fn is_low_rank(&self) -> bool {
+        self.train_x.is_some()
     }
 
     /// The distinct values of every input (built on first use).

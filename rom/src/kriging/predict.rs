@@ -2,12 +2,13 @@
 //! the training inputs from per-axis tables, the estimate (Eq. 1 in its dual form), the
 //! Kriging weights and the prediction variance (Eq. 5).
 
-use faer::linalg::solvers::Solve;
 use faer::Mat;
 use field::kernels::dot;
 
+use super::factor::{rho_between, Factor};
 use super::fit::factor;
 use super::lines::LineIndex;
+use super::low_rank;
 use super::{OrdinaryKriging, Workspace};
 
 impl OrdinaryKriging {
@@ -115,43 +116,98 @@ impl OrdinaryKriging {
         (out, self.sill.iter().map(|c| c * v).collect())
     }
 
-    /// Kriging weights `w` and Lagrange multiplier `λ` (Eq. 4, unit sill) at `query`.
+    /// Kriging weights `w` over the training samples and Lagrange multiplier `λ` (Eq. 4,
+    /// unit sill) at `query`. For a low-rank model these are the weights its estimate puts
+    /// on each training output (module `low_rank`): `w = K_nm A⁻¹ k + g Q⁻¹1 / 1'Q⁻¹1` with
+    /// `g = 1 − s'A⁻¹k`. NaN where the factor cannot be rebuilt.
     pub fn weights(&self, query: &[f64]) -> (Vec<f64>, f64) {
         let n = self.n_samples();
         let mut r = vec![0.0; n];
         let mut g = Vec::new();
         self.correlations(query, &mut r, &mut g);
-        let q = self.solve(&r);
-        let gap = 1.0 - q.iter().sum::<f64>();
-        let w: Vec<f64> = q
-            .iter()
-            .zip(&self.k1)
-            .map(|(qi, ki)| qi + ki * gap / self.one_k_one)
-            .collect();
+        let Some(fac) = self.factor() else {
+            return (vec![f64::NAN; self.n_training()], f64::NAN);
+        };
+        let rm = Mat::from_fn(n, 1, |i, _| r[i]);
+        let q = fac.solve(&rm);
+        let gap = 1.0 - (0..n).map(|i| q[(i, 0)]).sum::<f64>();
+        let w: Vec<f64> = match (fac, &self.train_x) {
+            (Factor::LowRank(lr), Some(tx)) => {
+                // Here q = A⁻¹k over the basis, and its sum is not the weights' sum.
+                let d = self.dims;
+                let gap = 1.0 - dot(&r, &self.k1);
+                let w = tx
+                    .chunks_exact(d)
+                    .map(|xi| {
+                        let ki: Vec<f64> = self
+                            .x
+                            .chunks_exact(d)
+                            .map(|xb| rho_between(&self.variogram, xi, xb))
+                            .collect();
+                        let a: f64 = (0..n).map(|j| ki[j] * q[(j, 0)]).sum();
+                        let qi = (1.0 - dot(&ki, &self.k1)) / lr.eta();
+                        a + gap * qi / self.one_k_one
+                    })
+                    .collect();
+                return (w, -gap / self.one_k_one);
+            }
+            _ => (0..n)
+                .map(|i| q[(i, 0)] + self.k1[i] * gap / self.one_k_one)
+                .collect(),
+        };
         // From the first block row: K w + λ 1 = r  ⇒  λ = −gap / 1'K⁻¹1.
         (w, -gap / self.one_k_one)
     }
 
-    /// `K⁻¹ r`. A loaded model factors `K` here on first use, at the nugget ratio that
-    /// factored at fit time; should that ever fail, the result is NaN (so is the variance).
-    fn solve(&self, r: &[f64]) -> Vec<f64> {
-        let llt = match self.llt.get() {
-            Some(l) => l,
-            None => match factor(self.axes(), &self.variogram, r.len(), self.nugget_ratio) {
-                Ok((l, _)) => self.llt.get_or_init(|| l),
-                Err(_) => return vec![f64::NAN; r.len()],
-            },
-        };
-        let rm = Mat::from_fn(r.len(), 1, |i, _| r[i]);
-        let q = llt.solve(&rm);
-        (0..r.len()).map(|i| q[(i, 0)]).collect()
+    /// How the system is solved, in words: `exact, dense (N)`, `exact, B blocks (largest
+    /// b of N)` or `low-rank, m basis samples of N`.
+    pub fn solve_summary(&self) -> String {
+        match self.factor() {
+            Some(Factor::Dense(_)) => format!("exact, dense ({})", self.n_samples()),
+            Some(Factor::Blocks(b)) => format!(
+                "exact, {} blocks (largest {} of {})",
+                b.len(),
+                b.iter().map(|(r, _)| r.len()).max().unwrap_or(0),
+                self.n_samples()
+            ),
+            Some(Factor::LowRank(_)) => format!(
+                "low-rank, {} basis samples of {}",
+                self.n_samples(),
+                self.n_training()
+            ),
+            None => "unfactorable".into(),
+        }
     }
 
-    /// `1 − r'K⁻¹r + (1 − 1'K⁻¹r)² / 1'K⁻¹1`, clamped at zero.
+    /// The factorised system. A loaded model factors `K` here on first use, at the nugget
+    /// ratio that factored at fit time; should that ever fail, `None`.
+    fn factor(&self) -> Option<&Factor> {
+        if let Some(f) = self.factor.get() {
+            return Some(f);
+        }
+        let built = match &self.train_x {
+            Some(tx) => {
+                low_rank::factor(tx, &self.x, self.dims, &self.variogram, self.nugget_ratio)
+                    .map(Factor::LowRank)
+            }
+            None => factor(
+                self.axes(),
+                &self.x,
+                self.dims,
+                &self.variogram,
+                self.nugget_ratio,
+            )
+            .map(|(f, _)| f),
+        };
+        built.ok().map(|f| self.factor.get_or_init(|| f))
+    }
+
+    /// `1 − r'K⁻¹r + (1 − 1'K⁻¹r)² / 1'K⁻¹1` (low-rank: module `low_rank`), clamped at zero.
     fn normalised_variance(&self, r: &[f64]) -> f64 {
-        let q = self.solve(r);
-        let rq: f64 = r.iter().zip(&q).map(|(a, b)| a * b).sum();
-        let gap = 1.0 - q.iter().sum::<f64>();
-        (1.0 - rq + gap * gap / self.one_k_one).max(0.0)
+        let Some(fac) = self.factor() else {
+            return f64::NAN;
+        };
+        let gap = 1.0 - dot(r, &self.k1);
+        (1.0 - fac.quad(r) + gap * gap / self.one_k_one).max(0.0)
     }
 }

@@ -19,7 +19,7 @@ fn a_model_rebuilt_from_its_saved_solution_predicts_the_same_without_refactoring
     let ok = OrdinaryKriging::fit(&x, 2, &[y.clone(), y], &KrigingParams::default()).unwrap();
     let saved = ok.parts();
     let loaded = OrdinaryKriging::assemble(saved.clone()).unwrap();
-    assert!(loaded.llt.get().is_none(), "no factorisation on load");
+    assert!(loaded.factor.get().is_none(), "no factorisation on load");
     let refactored = OrdinaryKriging::assemble(KrigingParts {
         solution: None,
         ..saved
@@ -46,7 +46,7 @@ fn a_model_rebuilt_from_its_saved_solution_predicts_the_same_without_refactoring
         }
     }
     assert!(
-        loaded.llt.get().is_some(),
+        loaded.factor.get().is_some(),
         "factored on the first variance query"
     );
 }
@@ -265,6 +265,7 @@ fn with_variogram(x: &[f64], y: &[f64], model: Model, ranges: Vec<f64>) -> Ordin
         scaler,
         x: xs,
         y: vec![y.to_vec(), y.iter().map(|v| v * v - 0.5).collect()],
+        train_x: None,
         variogram: variogram::Fitted {
             model,
             ranges,
@@ -352,4 +353,282 @@ fn scattered_inputs_and_the_gaussian_family_keep_the_direct_sum() {
     let (x, y, _) = segment_design(false);
     let ok = with_variogram(&x, &y, Model::Gaussian, vec![1.0, 1.0, 1.0]);
     assert_eq!(ok.n_lines(), None, "no prefix form for the Gaussian family");
+}
+
+/// The estimate and the unit-sill variance at the scaled query `q` from the bordered system
+/// of Eq. 4 written out and solved by LU: the reference the factorisations are held to.
+fn bordered_reference(
+    xs: &[f64],
+    d: usize,
+    vg: &variogram::Fitted,
+    eta: f64,
+    y: &[f64],
+    q: &[f64],
+) -> (f64, f64) {
+    use faer::linalg::solvers::Solve;
+    let n = xs.len() / d;
+    let row = |i: usize| &xs[i * d..(i + 1) * d];
+    let a = faer::Mat::from_fn(n + 1, n + 1, |i, j| match (i < n, j < n) {
+        (true, true) => factor::rho_between(vg, row(i), row(j)) + if i == j { eta } else { 0.0 },
+        (false, false) => 0.0,
+        _ => 1.0,
+    });
+    let r = faer::Mat::from_fn(n + 1, 1, |i, _| {
+        if i < n {
+            factor::rho_between(vg, row(i), q)
+        } else {
+            1.0
+        }
+    });
+    let sol = a.partial_piv_lu().solve(&r);
+    let est: f64 = (0..n).map(|i| sol[(i, 0)] * y[i]).sum();
+    // σ² = 1 − w'r − λ (unit sill, Eq. 5 with the Lagrange multiplier).
+    let var = 1.0 - (0..n).map(|i| sol[(i, 0)] * r[(i, 0)]).sum::<f64>() - sol[(n, 0)];
+    (est, var)
+}
+
+fn scaled(x: &[f64], d: usize, scaler: &InputScaler) -> Vec<f64> {
+    let mut xs = x.to_vec();
+    for row in xs.chunks_exact_mut(d) {
+        scaler.apply(row);
+    }
+    xs
+}
+
+fn spherical(ranges: Vec<f64>) -> variogram::Fitted {
+    variogram::Fitted {
+        model: Model::Spherical,
+        ranges,
+        nugget: 0.0,
+        sill: 1.0,
+        wsse: 0.0,
+    }
+}
+
+#[test]
+fn uncorrelated_groups_factor_by_blocks_with_the_estimate_and_variance_of_the_full_system() {
+    // Three previous-rpm levels 0.5 of the span apart under a range of 0.2: three blocks.
+    let (x, y, _) = segment_design(false);
+    let scaler = InputScaler::fit(&x, 3);
+    let xs = scaled(&x, 3, &scaler);
+    let vg = spherical(vec![0.2, 0.3, 2.0]);
+    let blocks = factor::uncorrelated_blocks(&xs, 3, &vg);
+    assert_eq!(blocks.len(), 3, "prev = 45, 175, 250 rpm");
+    // Every pair across blocks is exactly uncorrelated; the blocks cover every row once.
+    let mut seen = vec![0; xs.len() / 3];
+    for (a, ba) in blocks.iter().enumerate() {
+        for &i in ba {
+            seen[i] += 1;
+            for bb in &blocks[a + 1..] {
+                for &j in bb {
+                    let r = factor::rho_between(&vg, &xs[i * 3..i * 3 + 3], &xs[j * 3..j * 3 + 3]);
+                    assert!(r.to_bits() == 0, "ρ = {r} across blocks");
+                }
+            }
+        }
+    }
+    assert!(seen.iter().all(|&c| c == 1));
+    let ok = OrdinaryKriging::assemble(KrigingParts {
+        dims: 3,
+        scaler: scaler.clone(),
+        x: xs.clone(),
+        y: vec![y.clone()],
+        train_x: None,
+        variogram: vg.clone(),
+        nugget_ratio: 1e-3,
+        solution: None,
+    })
+    .unwrap();
+    assert!(matches!(ok.factor.get(), Some(factor::Factor::Blocks(b)) if b.len() == 3));
+    for q in [[250.0, 175.0, 1.3], [100.0, 120.0, 0.4], [45.0, 201.0, 2.9]] {
+        let mut qs = q.to_vec();
+        scaler.apply(&mut qs);
+        let (est, var) = bordered_reference(&xs, 3, &vg, 1e-3, &y, &qs);
+        let (f, v) = ok.predict_with_variance(&q);
+        assert!(
+            (f[0] - est).abs() <= 1e-9 * (1.0 + est.abs()),
+            "{} vs {est}",
+            f[0]
+        );
+        let unit = v[0] / ok.sills()[0];
+        assert!((unit - var).abs() <= 1e-9, "{unit} vs {var}");
+    }
+}
+
+fn low_rank_model(
+    x: &[f64],
+    y: &[f64],
+    vg: &variogram::Fitted,
+    eta: f64,
+    m: usize,
+) -> OrdinaryKriging {
+    let d = 3;
+    let scaler = InputScaler::fit(x, d);
+    let xs = scaled(x, d, &scaler);
+    let basis: Vec<f64> = basis_rows(&xs, d, m)
+        .iter()
+        .flat_map(|&r| xs[r * d..(r + 1) * d].iter().copied())
+        .collect();
+    OrdinaryKriging::assemble(KrigingParts {
+        dims: d,
+        scaler,
+        x: basis,
+        y: vec![y.to_vec()],
+        train_x: Some(xs),
+        variogram: vg.clone(),
+        nugget_ratio: eta,
+        solution: None,
+    })
+    .unwrap()
+}
+
+#[test]
+fn low_rank_with_every_sample_in_its_basis_is_the_exact_solve() {
+    // Q = K_nm K_mm⁻¹ K_mn + η I = K when the basis is every sample (up to the basis jitter).
+    let (x, y, _) = segment_design(false);
+    let vg = spherical(vec![0.8, 0.6, 1.5]);
+    let n = y.len();
+    let lr = low_rank_model(&x, &y, &vg, 1e-2, n);
+    assert!(lr.is_low_rank());
+    let xs = scaled(&x, 3, lr.scaler());
+    for q in [
+        [250.0, 175.0, 1.3],
+        [100.0, 120.0, 0.4],
+        [45.0, 201.0, 2.9],
+        [300.0, 20.0, 9.0],
+    ] {
+        let mut qs = q.to_vec();
+        lr.scaler().apply(&mut qs);
+        let (est, var) = bordered_reference(&xs, 3, &vg, 1e-2, &y, &qs);
+        let (f, v) = lr.predict_with_variance(&q);
+        assert!(
+            (f[0] - est).abs() <= 1e-5 * (1.0 + est.abs()),
+            "{} vs {est}",
+            f[0]
+        );
+        assert!(
+            (v[0] / lr.sills()[0] - var).abs() <= 1e-5,
+            "{} vs {var}",
+            v[0] / lr.sills()[0]
+        );
+    }
+}
+
+#[test]
+fn low_rank_weights_sum_to_one_and_give_its_estimate() {
+    // Unbiasedness (Σw = 1) and f̂ = w'f hold for the DTC estimate with any basis.
+    let (x, y, _) = segment_design(false);
+    let vg = spherical(vec![0.8, 0.6, 1.5]);
+    let lr = low_rank_model(&x, &y, &vg, 5e-2, 37);
+    assert_eq!(
+        lr.n_samples(),
+        basis_rows(&lr.train_x.clone().unwrap(), 3, 37).len()
+    );
+    assert_eq!(lr.n_training(), y.len());
+    for q in [[250.0, 175.0, 1.3], [100.0, 120.0, 0.4], [10.0, 300.0, 0.0]] {
+        let (w, lambda) = lr.weights(&q);
+        assert_eq!(w.len(), y.len());
+        assert!(
+            (w.iter().sum::<f64>() - 1.0).abs() < 1e-9,
+            "Σw = {}",
+            w.iter().sum::<f64>()
+        );
+        let (f, v) = lr.predict_with_variance(&q);
+        let wf: f64 = w.iter().zip(&y).map(|(a, b)| a * b).sum();
+        assert!(
+            (wf - f[0]).abs() <= 1e-8 * (1.0 + f[0].abs()),
+            "{wf} vs {}",
+            f[0]
+        );
+        assert!(lambda.is_finite() && v[0].is_finite() && v[0] >= 0.0);
+    }
+}
+
+#[test]
+fn low_rank_approaches_the_exact_estimate_as_its_basis_grows_and_survives_a_reload() {
+    let (x, y, _) = segment_design(false);
+    let vg = spherical(vec![0.8, 0.6, 1.5]);
+    let xs = scaled(&x, 3, &InputScaler::fit(&x, 3));
+    let scaler = InputScaler::fit(&x, 3);
+    let queries: Vec<[f64; 3]> = (0..20)
+        .map(|k| {
+            [
+                45.0 + 10.0 * k as f64,
+                200.0 - 7.0 * k as f64,
+                0.2 * k as f64,
+            ]
+        })
+        .collect();
+    let err = |m: usize| -> f64 {
+        let lr = low_rank_model(&x, &y, &vg, 1e-2, m);
+        queries
+            .iter()
+            .map(|q| {
+                let mut qs = q.to_vec();
+                scaler.apply(&mut qs);
+                let (est, _) = bordered_reference(&xs, 3, &vg, 1e-2, &y, &qs);
+                (lr.predict_with_variance(q).0[0] - est).abs()
+            })
+            .fold(0.0, f64::max)
+    };
+    let (coarse, fine) = (err(16), err(78));
+    assert!(
+        fine < coarse,
+        "max error {fine} at m = 78 vs {coarse} at m = 16"
+    );
+    assert!(fine < 2e-2, "max error {fine} at half the samples");
+    // Saved and reloaded: the same estimate, and the factor rebuilt for the variance.
+    let lr = low_rank_model(&x, &y, &vg, 1e-2, 40);
+    let loaded = OrdinaryKriging::assemble(lr.parts()).unwrap();
+    assert!(loaded.factor.get().is_none());
+    for q in &queries {
+        let (fa, va) = lr.predict_with_variance(q);
+        let (fb, vb) = loaded.predict_with_variance(q);
+        assert_eq!(fa[0].to_bits(), fb[0].to_bits());
+        assert!((va[0] - vb[0]).abs() <= 1e-12 * va[0].abs().max(1e-300));
+    }
+}
+
+#[test]
+fn auto_solver_keeps_the_exact_solve_for_small_fits_and_goes_low_rank_past_the_limit() {
+    let (x, y) = design(300, 5);
+    let mut p = KrigingParams::default();
+    let exact = OrdinaryKriging::fit(&x, 2, std::slice::from_ref(&y), &p).unwrap();
+    assert!(!exact.is_low_rank());
+    p.solver = Solver::Auto {
+        max_exact: 100,
+        rank: 120,
+    };
+    let lr = OrdinaryKriging::fit(&x, 2, std::slice::from_ref(&y), &p).unwrap();
+    assert!(lr.is_low_rank());
+    assert!(
+        lr.n_samples() <= 120 && lr.n_samples() >= 100,
+        "{}",
+        lr.n_samples()
+    );
+    let mut worst: f64 = 0.0;
+    for q in [[0.3, 0.7], [0.9, 0.1], [0.5, 0.5]] {
+        let (a, b) = (
+            exact.predict_with_variance(&q).0[0],
+            lr.predict_with_variance(&q).0[0],
+        );
+        worst = worst.max((a - b).abs());
+    }
+    // The test function spans about 2; a 120-sample basis of a smooth surface is close.
+    assert!(worst < 0.05, "low-rank differs from exact by {worst}");
+}
+
+#[test]
+fn the_low_rank_basis_skips_duplicates_and_keeps_inputs_that_carry_many_samples() {
+    // 100 distinct inputs, then one input repeated 50 times (a settled transport input).
+    let mut x: Vec<f64> = (0..100).flat_map(|i| [i as f64 / 100.0, 0.5]).collect();
+    for _ in 0..50 {
+        x.extend_from_slice(&[2.0, 0.0]);
+    }
+    let rows = basis_rows(&x, 2, 10);
+    // 101 distinct inputs: every ⌈101 / 10⌉ = 11th of them, and the repeated input (the
+    // 101st, row 100: 50 ≥ ⌈150 / 10⌉ = 15 samples) once.
+    assert_eq!(rows, vec![0, 11, 22, 33, 44, 55, 66, 77, 88, 99, 100]);
+    let rows = basis_rows(&x, 2, 1000);
+    assert_eq!(rows.len(), 101, "every distinct input once");
 }

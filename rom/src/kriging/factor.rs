@@ -1,0 +1,217 @@
+//! How `K⁻¹` is applied: the exact Cholesky factor of `K = ρ + η I` over every training
+//! sample, dense or block-diagonal, or the low-rank (DTC) factors of module `low_rank`.
+//!
+//! **Blocks.** Every family's `ρ_m(h)` is non-increasing in `h`, and the spherical one is
+//! exactly zero from `h = 1` on (the others underflow to zero far out). Sort the distinct
+//! values of each scaled input; wherever two neighbours are so far apart that
+//! `ρ_m(gap / a_d) = 0`, every sample on one side is uncorrelated with every sample on the
+//! other. Labelling each sample by its side of every such gap, in every dimension, splits
+//! the samples into groups with `K_ij = 0` exactly between groups, so `K` is block-diagonal
+//! under that permutation and its Cholesky factor is the blocks' factors: the same solve,
+//! in `Σ n_b³ / 3` flops instead of `N³ / 3`. On the full blender the velocity scores'
+//! spherical range in the previous rpm (0.0013 of its span) makes every previous-rpm level
+//! its own block. The split is found in `O(N log N)` and needs nothing but the variogram.
+
+use std::collections::HashMap;
+
+use faer::linalg::solvers::{Llt, Solve};
+use faer::{Mat, Side};
+
+use super::low_rank::LowRank;
+use super::variogram::Fitted;
+use super::{MAX_JITTER_RATIO, MIN_NUGGET_RATIO};
+use crate::error::{Result, RomError};
+
+/// Most samples the exact solver takes in one dense block (the matrix alone is
+/// `8 n²` bytes: 7.2 GB at this size); larger fits must split into blocks or go low-rank.
+pub const EXACT_MAX_BLOCK: usize = 30_000;
+
+/// A factorisation of the Kriging system.
+#[derive(Debug, Clone)]
+pub(super) enum Factor {
+    /// Cholesky factor of the whole `K`.
+    Dense(Llt<f64>),
+    /// Cholesky factors of the diagonal blocks of `K` (rows of each block, its factor).
+    Blocks(Vec<(Vec<u32>, Llt<f64>)>),
+    /// The low-rank (DTC) factors.
+    LowRank(LowRank),
+}
+
+impl Factor {
+    /// `K⁻¹ R` for the columns of `rhs` (exact factors only; the low-rank factor applies its
+    /// own inverse, see [`LowRank`]).
+    pub(super) fn solve(&self, rhs: &Mat<f64>) -> Mat<f64> {
+        match self {
+            Factor::Dense(l) => l.solve(rhs),
+            Factor::Blocks(blocks) => {
+                let mut out = Mat::zeros(rhs.nrows(), rhs.ncols());
+                for (rows, l) in blocks {
+                    let sub =
+                        Mat::from_fn(rows.len(), rhs.ncols(), |i, j| rhs[(rows[i] as usize, j)]);
+                    let x = l.solve(&sub);
+                    for (i, &r) in rows.iter().enumerate() {
+                        for j in 0..rhs.ncols() {
+                            out[(r as usize, j)] = x[(i, j)];
+                        }
+                    }
+                }
+                out
+            }
+            Factor::LowRank(lr) => lr.apply_inverse(rhs),
+        }
+    }
+
+    /// The quadratic form of Eq. 5, `r' K⁻¹ r` for the exact factors; for the low-rank one
+    /// `r' K_mm⁻¹ r − η r' A⁻¹ r` (module `low_rank`).
+    pub(super) fn quad(&self, r: &[f64]) -> f64 {
+        match self {
+            Factor::LowRank(lr) => lr.quad(r),
+            _ => {
+                let rm = Mat::from_fn(r.len(), 1, |i, _| r[i]);
+                let q = self.solve(&rm);
+                (0..r.len()).map(|i| r[i] * q[(i, 0)]).sum()
+            }
+        }
+    }
+}
+
+/// `ρ(x_i − y_j)` for scaled points `xi`, `yj` (length `d`).
+#[inline]
+pub(super) fn rho_between(vg: &Fitted, xi: &[f64], yj: &[f64]) -> f64 {
+    let mut r = 1.0;
+    for ((a, b), range) in xi.iter().zip(yj).zip(&vg.ranges) {
+        r *= vg.model.rho((a - b).abs() / range);
+        if r == 0.0 {
+            break;
+        }
+    }
+    r
+}
+
+/// The lower triangle of `ρ + η I` at the rows `rows` of the scaled inputs `x` (`n × d`),
+/// by direct evaluation.
+pub(super) fn correlation_of_rows(
+    x: &[f64],
+    d: usize,
+    vg: &Fitted,
+    rows: &[usize],
+    eta: f64,
+) -> Mat<f64> {
+    let m = rows.len();
+    let mut out = Mat::<f64>::zeros(m, m);
+    for j in 0..m {
+        let xj = &x[rows[j] * d..rows[j] * d + d];
+        out[(j, j)] = rho_between(vg, xj, xj) + eta;
+        for i in j + 1..m {
+            out[(i, j)] = rho_between(vg, &x[rows[i] * d..rows[i] * d + d], xj);
+        }
+    }
+    out
+}
+
+/// Groups of rows of the scaled inputs `x` (`n × d`) with exactly zero correlation between
+/// groups (module docs), each in ascending order, groups ordered by their first row.
+pub(super) fn uncorrelated_blocks(x: &[f64], d: usize, vg: &Fitted) -> Vec<Vec<usize>> {
+    let n = x.len() / d.max(1);
+    // Per dimension: each row's component (side of every zero-correlation gap).
+    let mut label = vec![0u32; n * d];
+    for k in 0..d {
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| x[a * d + k].total_cmp(&x[b * d + k]));
+        let a = vg.ranges[k];
+        let mut comp = 0u32;
+        for w in 0..n {
+            if w > 0 {
+                let gap = x[order[w] * d + k] - x[order[w - 1] * d + k];
+                if gap > 0.0 && vg.model.rho(gap / a) == 0.0 {
+                    comp += 1;
+                }
+            }
+            label[order[w] * d + k] = comp;
+        }
+    }
+    let mut index: HashMap<&[u32], usize> = HashMap::new();
+    let mut blocks: Vec<Vec<usize>> = Vec::new();
+    for i in 0..n {
+        let key = &label[i * d..i * d + d];
+        let b = *index.entry(key).or_insert_with(|| {
+            blocks.push(Vec::new());
+            blocks.len() - 1
+        });
+        blocks[b].push(i);
+    }
+    blocks
+}
+
+/// Cholesky factor of a lower-triangle matrix plus `eta` on its diagonal, `None` when it
+/// is not numerically positive definite.
+pub(super) fn try_llt(rho: &Mat<f64>, eta: f64) -> Option<Llt<f64>> {
+    let mut kmat = rho.clone();
+    for i in 0..kmat.nrows() {
+        kmat[(i, i)] += eta;
+    }
+    kmat.llt(Side::Lower).ok().filter(|l| {
+        l.L()
+            .diagonal()
+            .column_vector()
+            .iter()
+            .all(|v| *v > 0.0 && v.is_finite())
+    })
+}
+
+/// The next nugget ratio of the jitter escalation after `eta` failed, or the error.
+pub(super) fn escalate(eta: f64, what: &'static str) -> Result<f64> {
+    if eta < MAX_JITTER_RATIO {
+        Ok((eta * 10.0).max(MIN_NUGGET_RATIO))
+    } else {
+        Err(RomError::Singular {
+            what,
+            msg: format!("Cholesky failed with nugget ratio {eta:e} (duplicate inputs?)"),
+        })
+    }
+}
+
+/// The exact factor of `K = ρ + η I` at the scaled inputs `x` (`n × d`) by blocks, when
+/// the correlation splits them into more than one ([`uncorrelated_blocks`]); `None` when it
+/// does not. The nugget ratio is raised tenfold from `nugget_ratio` (floored at
+/// [`MIN_NUGGET_RATIO`] once raised) up to [`MAX_JITTER_RATIO`] until every block factors;
+/// returns the factor and the ratio used.
+pub(super) fn factor_blocks(
+    x: &[f64],
+    d: usize,
+    vg: &Fitted,
+    nugget_ratio: f64,
+) -> Result<Option<(Factor, f64)>> {
+    let blocks = uncorrelated_blocks(x, d, vg);
+    if blocks.len() < 2 {
+        return Ok(None);
+    }
+    if let Some(b) = blocks.iter().find(|b| b.len() > EXACT_MAX_BLOCK) {
+        return Err(RomError::InvalidParameter {
+            name: "kriging solver",
+            msg: format!(
+                "the exact solve needs a dense block of {} samples (at most {EXACT_MAX_BLOCK}); use the low-rank solver",
+                b.len()
+            ),
+        });
+    }
+    let rhos: Vec<Mat<f64>> = blocks
+        .iter()
+        .map(|rows| correlation_of_rows(x, d, vg, rows, 0.0))
+        .collect();
+    let mut eta = nugget_ratio.max(0.0);
+    loop {
+        let factors: Option<Vec<Llt<f64>>> = rhos.iter().map(|r| try_llt(r, eta)).collect();
+        match factors {
+            Some(f) => {
+                let parts = blocks
+                    .into_iter()
+                    .map(|rows| rows.into_iter().map(|r| r as u32).collect())
+                    .zip(f)
+                    .collect();
+                return Ok(Some((Factor::Blocks(parts), eta)));
+            }
+            None => eta = escalate(eta, "Kriging covariance")?,
+        }
+    }
+}
