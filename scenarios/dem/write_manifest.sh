@@ -88,7 +88,7 @@ else
     NOTES="$NOTES; full blender: fill from empty with continuous feed through two inlets (material 1 at y<0, material 2 at y>0), outflow recorded and deleted at the outlet plane behind the weir"
 fi
 if [ -n "$CUT" ]; then
-    NOTES="$NOTES; stopped at the deadline ($(cat "$RUN/stopped_at_deadline")): cut at t = $CUT s, the last complete frame; schedule_cut.toml is the schedule up to the cut"
+    NOTES="$NOTES; stopped at the deadline ($(cat "$RUN/stopped_at_deadline")): cut at t = $CUT s, $([ "${CUT_AT_RESTART:-0}" = 1 ] && echo "the newest restart (the next part starts from it)" || echo "the last complete frame"); schedule_cut.toml is the schedule up to the cut"
 elif [ "$RC" != 0 ]; then
     NOTES="$NOTES; RUN FAILED: see stderr.txt / log.liggghts"
 fi
