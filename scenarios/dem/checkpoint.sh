@@ -10,6 +10,8 @@
 # - part-K.drds: the part's frames ingested (`derom dem ingest`, dataset NAME-partK);
 # - part-K.campaign.toml, part-K.log.gz: its manifest and LIGGGHTS log;
 # - NAME_STEP.restart.gz: the newest restart (the previous part's is removed);
+# - bed.txt.gz: the particles in the bed at that restart with their entry times (the
+#   ingest's --bed-out), so that the next part's exits keep their true residence times;
 # - wall_time_s: DEM wall time of all parts so far (s); done: present once finished.
 # The parts are joined into one campaign when the last one is in.
 set -euo pipefail
@@ -24,7 +26,10 @@ CK=$REPO/data/dem/checkpoints/$NAME
 mkdir -p "$CK"
 K=$(( $(find "$CK" -maxdepth 1 -name 'part-*.drds' | wc -l) + 1 ))
 T0=$(date +%s.%N)
-"$DEROM" dem ingest "$RUN/campaign.toml" --name "$NAME-part$K" -o "$CK/part-$K.drds.tmp"
+BED_IN=()
+[ -f "$RUN/bed_in.txt" ] && BED_IN=(--bed-in "$RUN/bed_in.txt")
+"$DEROM" dem ingest "$RUN/campaign.toml" --name "$NAME-part$K" "${BED_IN[@]}" \
+    --bed-out "$RUN/bed_out.txt" -o "$CK/part-$K.drds.tmp"
 mv "$CK/part-$K.drds.tmp" "$CK/part-$K.drds"
 echo "ingest: $(awk -v a="$T0" -v b="$(date +%s.%N)" 'BEGIN{printf "%.1f", b - a}') s"
 cp "$RUN/campaign.toml" "$CK/part-$K.campaign.toml"
@@ -40,5 +45,6 @@ else
     [ -n "$R" ] || { echo "$RUN: no restart to continue from" >&2; exit 2; }
     rm -f "$CK"/*.restart.gz
     gzip -c "$R" > "$CK/$(basename "$R").gz"
+    gzip -9 -c "$RUN/bed_out.txt" > "$CK/bed.txt.gz"
 fi
 ls -la "$CK"

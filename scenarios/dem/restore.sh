@@ -5,8 +5,9 @@
 #   scenarios/dem/restore.sh NAME
 #
 # Does nothing when the run folder already holds a run or the campaign is done. The
-# restored folder holds the restart, the previous part's log (RESUME moves it to parts/)
-# and the wall time of the earlier parts, so the next manifest's wall_time_s is the sum.
+# restored folder holds the restart, the previous part's log (RESUME moves it to parts/),
+# the wall time of the earlier parts, so the next manifest's wall_time_s is the sum, and
+# the bed at the restart (bed_in.txt, which checkpoint.sh passes to the ingest).
 set -euo pipefail
 NAME=${1:?usage: restore.sh NAME}
 REPO=$(cd "$(dirname "$0")/../.." && pwd)
@@ -22,4 +23,5 @@ mkdir -p "$RUN/restart" "$RUN/dump"
 gunzip -c "$R" > "$RUN/restart/$(basename "$R" .gz)"
 gunzip -c "$CK/part-$K.log.gz" > "$RUN/log.liggghts"
 cp "$CK/wall_time_s" "$RUN/wall_time_s"
+gunzip -c "$CK/bed.txt.gz" > "$RUN/bed_in.txt"
 echo "$NAME: restored $(basename "$R" .gz) after $K parts ($(cat "$CK/wall_time_s") s of DEM wall time)"

@@ -40,6 +40,14 @@ pub struct IngestArgs {
     /// Show a progress bar (dump files read).
     #[arg(long)]
     pub progress: bool,
+    /// The bed this campaign part starts from (a file written by `--bed-out` for the
+    /// previous part): its particles keep their entry times. One manifest only.
+    #[arg(long, value_name = "FILE")]
+    pub bed_in: Option<PathBuf>,
+    /// Write the particles still in the bed after the last frame, with their entry times
+    /// (`# id type entry_s`), for the next part's `--bed-in`. One manifest only.
+    #[arg(long, value_name = "FILE")]
+    pub bed_out: Option<PathBuf>,
 }
 
 /// Run `derom dem ingest`.
@@ -69,6 +77,16 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         .map(|m| Source::open(m))
         .collect::<Result<Vec<_>, _>>()
         .map_err(one_line)?;
+    if (a.bed_in.is_some() || a.bed_out.is_some()) && sources.len() > 1 {
+        anyhow::bail!(
+            "--bed-in / --bed-out: a bed belongs to one campaign part, {} manifests given",
+            sources.len()
+        );
+    }
+    let initial_bed = match &a.bed_in {
+        Some(p) => Some(ingest::read_bed(p).map_err(one_line)?),
+        None => None,
+    };
     let opts = IngestOptions {
         name,
         mesh_dims: dims,
@@ -76,6 +94,7 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         mask_min_particles: a.mask_min_particles,
         relabel_at_change: a.relabel_at_change,
         sample_interval_s: a.sample_interval_s,
+        initial_bed,
     };
     let state = ResumeState::open(&a.output)?;
     let multi = sources.len() > 1;
@@ -167,6 +186,15 @@ pub fn run(a: IngestArgs) -> anyhow::Result<()> {
         dem::Dataset::merge(&opts.name, &parts).map_err(one_line)?
     };
     ds.write(&a.output).map_err(one_line)?;
+    if let (Some(p), [c]) = (&a.bed_out, report.campaigns.as_slice()) {
+        ingest::write_bed(p, &c.bed_at_end).map_err(one_line)?;
+        eprintln!(
+            "{}: {} particles in the bed at the end, written to {}",
+            c.name,
+            c.bed_at_end.len(),
+            p.display()
+        );
+    }
     state.finish();
     for w in &report.warnings {
         eprintln!("warning: {w}");

@@ -127,6 +127,65 @@ pub struct IngestOptions {
     pub relabel_at_change: bool,
     /// Sample interval `Δ` (s): the frames of each window `(k·Δ − Δ, k·Δ]` are averaged.
     pub sample_interval_s: f64,
+    /// The bed a campaign part starts from ([`BedParticle`]s from the previous part's
+    /// [`CampaignReport::bed_at_end`]): those particles keep their entry times instead of
+    /// entering at the part's first frame. One campaign only.
+    pub initial_bed: Option<Vec<BedParticle>>,
+}
+
+/// A particle in the bed at the end of a campaign part, with the time it entered (s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BedParticle {
+    /// LIGGGHTS atom id.
+    pub id: u64,
+    /// Atom type (material 1 or 2).
+    pub atom_type: u32,
+    /// When it first appeared in a frame (s).
+    pub entry_s: f64,
+}
+
+/// Write a bed as text: a `# id type entry_s` header, then one particle per line.
+pub fn write_bed(path: &Path, bed: &[BedParticle]) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut text = String::from("# id type entry_s\n");
+    for b in bed {
+        let _ = writeln!(text, "{} {} {:?}", b.id, b.atom_type, b.entry_s);
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| DemError::io(path, e))
+}
+
+/// Read a bed written by [`write_bed`].
+pub fn read_bed(path: &Path) -> Result<Vec<BedParticle>> {
+    let text = std::fs::read_to_string(path).map_err(|e| DemError::io(path, e))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let bad = |what: &str| DemError::format(path, format!("line {}", i + 1), what.to_string());
+        let mut f = line.split_whitespace();
+        let (Some(id), Some(ty), Some(t), None) = (f.next(), f.next(), f.next(), f.next()) else {
+            return Err(bad("expected: id type entry_s"));
+        };
+        let entry_s: f64 = t.parse().map_err(|_| bad("entry_s is not a number"))?;
+        if !entry_s.is_finite() {
+            return Err(bad("entry_s is not finite"));
+        }
+        out.push(BedParticle {
+            id: id
+                .parse()
+                .map_err(|_| bad("id is not an unsigned integer"))?,
+            atom_type: ty
+                .parse()
+                .map_err(|_| bad("type is not an unsigned integer"))?,
+            entry_s,
+        });
+    }
+    Ok(out)
 }
 
 impl IngestOptions {
@@ -139,6 +198,7 @@ impl IngestOptions {
             mask_min_particles: DEFAULT_MASK_MIN_PARTICLES,
             relabel_at_change: false,
             sample_interval_s: DEFAULT_SAMPLE_INTERVAL_S,
+            initial_bed: None,
         }
     }
 }
@@ -195,6 +255,9 @@ pub struct CampaignReport {
     pub transport: IntervalTally,
     /// Moves between distinct cells, and those between cells not sharing a face.
     pub moves: [u64; 2],
+    /// The particles still in the bed after the last frame, by id, with their entry times:
+    /// the next part's [`IngestOptions::initial_bed`].
+    pub bed_at_end: Vec<BedParticle>,
 }
 
 /// Accounting of a whole ingest.
@@ -231,6 +294,15 @@ pub fn ingest(
             msg: "need at least one campaign manifest".into(),
         });
     };
+    if opts.initial_bed.is_some() && sources.len() > 1 {
+        return Err(DemError::InvalidParameter {
+            name: "initial_bed",
+            msg: format!(
+                "a starting bed belongs to one campaign part; {} manifests given",
+                sources.len()
+            ),
+        });
+    }
     let geometry = first.manifest.geometry.clone();
     for s in sources {
         if s.manifest.geometry != geometry {
@@ -287,6 +359,9 @@ pub fn ingest(
         })?;
         let mut run = CampaignRun::new(src, ci32, &ds.mesh, opts.sample_interval_s)?;
         run.relabel = opts.relabel_at_change.then(Relabel::default);
+        if let Some(bed) = &opts.initial_bed {
+            run.start_from_bed(bed);
+        }
         for batch in batches(&src.dump_files) {
             if let [only] = batch.as_slice() {
                 let mut r = DumpReader::open(only)?;

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use field::{Mesh, Query, RpmSchedule};
 
-use super::{CampaignReport, Source};
+use super::{BedParticle, CampaignReport, Source};
 use crate::binning;
 use crate::dataset::{
     Campaign, CellStats, Dataset, ExitRecord, OutletSample, Provenance, SampleMeta,
@@ -80,6 +80,8 @@ pub(super) struct CampaignRun<'a> {
     alive: HashMap<u64, (u32, f64)>,
     /// ids that left but may still be listed until LIGGGHTS deletes them.
     lingering: HashSet<u64>,
+    /// ids of the latest frame.
+    last_present: HashSet<u64>,
     last_timestep: Option<(u64, PathBuf)>,
     pub(super) t_prev: Option<f64>,
     exits: Vec<ExitRecord>,
@@ -145,6 +147,7 @@ impl<'a> CampaignRun<'a> {
             next_event: 0,
             alive: HashMap::new(),
             lingering: HashSet::new(),
+            last_present: HashSet::new(),
             last_timestep: None,
             t_prev: None,
             exits: Vec::new(),
@@ -240,6 +243,7 @@ impl<'a> CampaignRun<'a> {
         let out = self.take_exits(Some(t));
         let present: HashSet<u64> = f.particles.iter().map(|p| p.id).collect();
         self.lingering.retain(|id| present.contains(id));
+        self.last_present = present;
         self.t_prev = Some(t);
         // Schedule window, with a tolerance of a thousandth of a time step.
         let sched = &self.src.schedule;
@@ -393,9 +397,30 @@ impl<'a> CampaignRun<'a> {
         }
     }
 
+    /// Start from the bed of a previous part: its particles keep their entry times.
+    pub(super) fn start_from_bed(&mut self, bed: &[BedParticle]) {
+        for b in bed {
+            self.alive.insert(b.id, (b.atom_type, b.entry_s));
+        }
+    }
+
     pub(super) fn finish(mut self, ds: &mut Dataset) -> (Campaign, CampaignReport) {
         self.flush(ds);
         self.take_exits(None);
+        let mut bed: Vec<BedParticle> = self
+            .alive
+            .iter()
+            // In the last frame and not counted out: a particle that left in an earlier
+            // part but was still listed at this part's first frame is never in it.
+            .filter(|(id, _)| self.last_present.contains(id) && !self.lingering.contains(id))
+            .map(|(&id, &(atom_type, entry_s))| BedParticle {
+                id,
+                atom_type,
+                entry_s,
+            })
+            .collect();
+        bed.sort_by_key(|b| b.id);
+        self.rep.bed_at_end = bed;
         self.rep.outflow_rows = self.outflow.as_ref().map_or(0, |r| r.len() as u64);
         self.rep.exits = self.exits.len() as u64;
         let m = &self.src.manifest;

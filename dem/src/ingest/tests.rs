@@ -373,16 +373,8 @@ fn outflow_bookkeeping_full_blender() {
         "t_end_s = 0.4\n[[step]]\nt_s = 0.0\nrpm = 60.0\n",
     )
     .unwrap();
-    std::fs::write(
-        d.join("m.toml"),
-        "name = \"fb\"\ngeometry = \"full-blender\"\ndeck = \"x.in\"\n\
-             deck_sha256 = \"0\"\nschedule = \"s.toml\"\ndt_s = 1e-3\ndump = \"d_*.dump\"\n\
-             log = \"log\"\noutflow = \"out.txt\"\nwall_time_s = 2.0\n\
-             engine_version = \"LIGGGHTS-PUBLIC 3.8.0\"\ncommand = \"c\"\n\
-             [feed]\nrate_per_s = 250.0\nmaterial1_fraction = 0.5\n",
-    )
-    .unwrap();
-    let (ds, rep) = ingest_manifests(&[d.join("m.toml")], &IngestOptions::new("fb")).unwrap();
+    let m = fb_manifest(d, "[feed]\nrate_per_s = 250.0\nmaterial1_fraction = 0.5\n");
+    let (ds, rep) = ingest_manifests(&[m], &IngestOptions::new("fb")).unwrap();
     assert_eq!((ds.mesh.nx, ds.mesh.ny, ds.mesh.nz), (6, 6, 6));
     let outlet: Vec<[u32; 2]> = ds.samples.iter().map(|s| s.outlet.unwrap().count).collect();
     assert_eq!(outlet, [[0, 0], [2, 1], [0, 0]]);
@@ -446,4 +438,106 @@ fn segment_span_outside_the_samples_is_nan() {
         segment_span(&ds, 1, 3),
         (ds.samples[0].t_s, ds.samples[2].t_s)
     );
+}
+
+/// Writes a full-blender campaign of `frames` (timestep, atoms) and `outflow` rows
+/// (id, time) into `d` with the schedule ending at `t_end_s`; returns the manifest.
+fn fb_campaign(
+    d: &Path,
+    frames: &[(u64, &[(u64, u32)])],
+    outflow: &[(u64, f64)],
+    t_end_s: f64,
+) -> PathBuf {
+    std::fs::create_dir_all(d).unwrap();
+    for (ts, atoms) in frames {
+        write_frame(d, *ts, atoms);
+    }
+    let mut out = String::from("# ID time  diameter x y z u v w  (ex ey ez, color)\n");
+    for (id, t) in outflow {
+        out.push_str(&format!("{id}  {t}  0.004 0.33 0 0 0.1 0 0\n"));
+    }
+    std::fs::write(d.join("out.txt"), out).unwrap();
+    std::fs::write(
+        d.join("s.toml"),
+        format!("t_end_s = {t_end_s:?}\n[[step]]\nt_s = 0.0\nrpm = 60.0\n"),
+    )
+    .unwrap();
+    fb_manifest(d, "")
+}
+
+/// The manifest `m.toml` of a full-blender campaign in `d` (frames `d_*.dump`, outflow
+/// `out.txt`, schedule `s.toml`, dt 1 ms), with `extra` appended.
+fn fb_manifest(d: &Path, extra: &str) -> PathBuf {
+    std::fs::write(
+        d.join("m.toml"),
+        format!(
+            "name = \"fb\"\ngeometry = \"full-blender\"\ndeck = \"x.in\"\n\
+             deck_sha256 = \"0\"\nschedule = \"s.toml\"\ndt_s = 1e-3\ndump = \"d_*.dump\"\n\
+             log = \"log\"\noutflow = \"out.txt\"\nwall_time_s = 2.0\n\
+             engine_version = \"LIGGGHTS-PUBLIC 3.8.0\"\ncommand = \"c\"\n{extra}"
+        ),
+    )
+    .unwrap();
+    d.join("m.toml")
+}
+
+#[test]
+fn a_campaign_ingested_in_two_parts_keeps_the_exit_records_of_one_ingest() {
+    let t = tmp("parts");
+    // Frames every 0.1 s; the parts meet at the frame at 0.3 s (a restart), which both
+    // hold. 1 and 2 are in the bed from the start; 2 leaves in part 1; 1, 4 and 5 leave in
+    // part 2 (1 and 4 entered in part 1); 3 left at 0.29 and is still listed at 0.3.
+    let frames: [(u64, &[(u64, u32)]); 6] = [
+        (100, &[(1, 1), (2, 2)]),
+        (200, &[(1, 1), (2, 2), (3, 1), (4, 2)]),
+        (300, &[(1, 1), (3, 1), (4, 2)]),
+        (400, &[(1, 1), (4, 2), (5, 1)]),
+        (500, &[(5, 1), (6, 2)]),
+        (600, &[(6, 2)]),
+    ];
+    let outflow = [(2, 0.25), (3, 0.29), (1, 0.42), (4, 0.45), (5, 0.55)];
+    let whole = fb_campaign(&t.0.join("whole"), &frames, &outflow, 0.6);
+    let (ds, rep) = ingest_manifests(&[whole], &IngestOptions::new("w")).unwrap();
+    let p1 = fb_campaign(&t.0.join("p1"), &frames[..3], &outflow[..2], 0.3);
+    let (d1, r1) = ingest_manifests(&[p1], &IngestOptions::new("p1")).unwrap();
+    let bed = &r1.campaigns[0].bed_at_end;
+    let ids: Vec<u64> = bed.iter().map(|b| b.id).collect();
+    assert_eq!(ids, [1, 4], "3 has left though still listed");
+    // The bed survives a round trip through its file, bit for bit.
+    let f = t.0.join("bed.txt");
+    write_bed(&f, bed).unwrap();
+    assert_eq!(&read_bed(&f).unwrap(), bed);
+    let p2 = fb_campaign(&t.0.join("p2"), &frames[2..], &outflow[2..], 0.6);
+    let o2 = IngestOptions {
+        initial_bed: Some(read_bed(&f).unwrap()),
+        ..IngestOptions::new("p2")
+    };
+    let (d2, _) = ingest_manifests(std::slice::from_ref(&p2), &o2).unwrap();
+    let key = |d: &Dataset| -> Vec<(u64, u64, u32)> {
+        let mut v: Vec<_> = d
+            .exits
+            .iter()
+            .map(|e| (e.entry_s.to_bits(), e.exit_s.to_bits(), e.material))
+            .collect();
+        v.sort_unstable();
+        v
+    };
+    let mut joined = key(&d1);
+    joined.extend(key(&d2));
+    joined.sort_unstable();
+    assert_eq!(joined, key(&ds));
+    assert_eq!(rep.campaigns[0].exits, 5);
+    // Without the bed, the part's particles 1 and 4 would enter at its first frame.
+    let (d2_blind, _) = ingest_manifests(&[p2], &IngestOptions::new("p2")).unwrap();
+    assert_ne!(key(&d2_blind), key(&d2));
+    // A starting bed belongs to one campaign.
+    let two = IngestOptions {
+        initial_bed: Some(Vec::new()),
+        ..IngestOptions::new("x")
+    };
+    let m = fb_campaign(&t.0.join("q"), &frames, &outflow, 0.6);
+    let e = ingest_manifests(&[m.clone(), m], &two)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("one campaign part"), "{e}");
 }

@@ -35,6 +35,81 @@ pub(super) enum Factor {
     Blocks(Vec<(Vec<u32>, Llt<f64>)>),
     /// The low-rank (DTC) factors.
     LowRank(LowRank),
+    /// The exact factor through the distinct inputs, where samples repeat an input (see
+    /// [`Replicated`]).
+    Replicated(Replicated),
+}
+
+/// `K = P R_u P' + η I` for samples that repeat inputs: `R_u` the correlation between the
+/// `n` distinct inputs, `P` (`N × n`) the indicator of each sample's input, `C = P'P` the
+/// counts. With `K_u = R_u + η C⁻¹` (`n × n`, Cholesky factor here), every `b = P b̄ + e`
+/// (`b̄` the group means, `P'e = 0`) has
+///
+/// ```text
+/// K⁻¹ b = P C⁻¹ K_u⁻¹ b̄ + e / η,      b' K⁻¹ b = b̄' K_u⁻¹ b̄ + |e|² / η,
+/// ```
+///
+/// since `K P = P (R_u C + η I) = P K_u C` and `K e = η e`. This is the exact solve of
+/// the whole system (no approximation) in `n³/3` flops instead of `N³/3`: on the stored
+/// full blender the transport inputs, which collapse to `(rpm, 0, 0)` more than 3 τ_s after
+/// a change, are 5,413 distinct among 8,009 samples.
+#[derive(Debug, Clone)]
+pub(super) struct Replicated {
+    /// Each sample's distinct input.
+    group: Vec<u32>,
+    /// Samples per distinct input.
+    counts: Vec<f64>,
+    /// Cholesky factor of `K_u`.
+    inner: Llt<f64>,
+    /// The nugget ratio `η` (> 0).
+    eta: f64,
+}
+
+impl Replicated {
+    /// Group means `b̄` of the columns of `rhs` (`n × k`).
+    fn means(&self, rhs: &Mat<f64>) -> Mat<f64> {
+        let mut m = Mat::<f64>::zeros(self.counts.len(), rhs.ncols());
+        for (i, &g) in self.group.iter().enumerate() {
+            for j in 0..rhs.ncols() {
+                m[(g as usize, j)] += rhs[(i, j)];
+            }
+        }
+        for (g, &c) in self.counts.iter().enumerate() {
+            for j in 0..rhs.ncols() {
+                m[(g, j)] /= c;
+            }
+        }
+        m
+    }
+
+    fn solve(&self, rhs: &Mat<f64>) -> Mat<f64> {
+        let mean = self.means(rhs);
+        let s = self.inner.solve(&mean);
+        Mat::from_fn(rhs.nrows(), rhs.ncols(), |i, j| {
+            let g = self.group[i] as usize;
+            s[(g, j)] / self.counts[g] + (rhs[(i, j)] - mean[(g, j)]) / self.eta
+        })
+    }
+
+    /// `r'K⁻¹r = r̄' K_u⁻¹ r̄ + |e|²/η` for `r = P r̄ + e` (`P'P C⁻¹ = I`, and the cross
+    /// terms vanish with `P'e = 0`).
+    fn quad(&self, r: &[f64]) -> f64 {
+        let rm = Mat::from_fn(r.len(), 1, |i, _| r[i]);
+        let mean = self.means(&rm);
+        let s = self.inner.solve(&mean);
+        let inner: f64 = (0..mean.nrows()).map(|g| mean[(g, 0)] * s[(g, 0)]).sum();
+        let resid: f64 = r
+            .iter()
+            .zip(&self.group)
+            .map(|(v, &g)| (v - mean[(g as usize, 0)]).powi(2))
+            .sum();
+        inner + resid / self.eta
+    }
+
+    /// Distinct inputs of the factor.
+    pub(super) fn n_distinct(&self) -> usize {
+        self.counts.len()
+    }
 }
 
 impl Factor {
@@ -58,6 +133,7 @@ impl Factor {
                 out
             }
             Factor::LowRank(lr) => lr.apply_inverse(rhs),
+            Factor::Replicated(r) => r.solve(rhs),
         }
     }
 
@@ -66,6 +142,7 @@ impl Factor {
     pub(super) fn quad(&self, r: &[f64]) -> f64 {
         match self {
             Factor::LowRank(lr) => lr.quad(r),
+            Factor::Replicated(rep) => rep.quad(r),
             _ => {
                 let rm = Mat::from_fn(r.len(), 1, |i, _| r[i]);
                 let q = self.solve(&rm);
@@ -213,5 +290,57 @@ pub(super) fn factor_blocks(
             }
             None => eta = escalate(eta, "Kriging covariance")?,
         }
+    }
+}
+
+/// The distinct rows of `x` (`n × d`, compared bit for bit): each row's group and the
+/// first row of each group, in order of first appearance.
+pub(super) fn distinct_rows(x: &[f64], d: usize) -> (Vec<u32>, Vec<usize>) {
+    let n = x.len() / d.max(1);
+    let mut index: HashMap<Vec<u64>, u32> = HashMap::new();
+    let mut group = Vec::with_capacity(n);
+    let mut first = Vec::new();
+    for i in 0..n {
+        let key: Vec<u64> = x[i * d..(i + 1) * d].iter().map(|v| v.to_bits()).collect();
+        let g = *index.entry(key).or_insert_with(|| {
+            first.push(i);
+            (first.len() - 1) as u32
+        });
+        group.push(g);
+    }
+    (group, first)
+}
+
+/// The exact factor through the distinct inputs ([`Replicated`]) when rows of `x` repeat;
+/// `None` when every row is distinct. `rho_u` is the lower triangle of the correlation
+/// between the distinct rows `first` (as [`distinct_rows`] gives them). The nugget ratio is
+/// floored at [`MIN_NUGGET_RATIO`] (`K` is singular without one where inputs repeat) and
+/// raised as in the dense path until `K_u` factors.
+pub(super) fn factor_replicated(
+    group: Vec<u32>,
+    n_distinct: usize,
+    rho_u: &Mat<f64>,
+    nugget_ratio: f64,
+) -> Result<(Factor, f64)> {
+    let mut counts = vec![0.0; n_distinct];
+    for &g in &group {
+        counts[g as usize] += 1.0;
+    }
+    let mut eta = nugget_ratio.max(MIN_NUGGET_RATIO);
+    loop {
+        let mut k = rho_u.clone();
+        for (g, &c) in counts.iter().enumerate() {
+            k[(g, g)] += eta / c;
+        }
+        if let Some(inner) = try_llt(&k, 0.0) {
+            let rep = Replicated {
+                group,
+                counts,
+                inner,
+                eta,
+            };
+            return Ok((Factor::Replicated(rep), eta));
+        }
+        eta = escalate(eta, "Kriging covariance")?;
     }
 }

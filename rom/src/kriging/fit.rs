@@ -6,8 +6,8 @@ use faer::Mat;
 use rayon::prelude::*;
 
 use super::factor::{
-    correlation_of_rows, escalate, factor_blocks, try_llt, uncorrelated_blocks, Factor,
-    EXACT_MAX_BLOCK,
+    correlation_of_rows, distinct_rows, escalate, factor_blocks, factor_replicated, try_llt,
+    uncorrelated_blocks, Factor, EXACT_MAX_BLOCK,
 };
 use super::loo::{LooShifts, Spectrum};
 use super::low_rank::{self, basis_rows};
@@ -510,6 +510,21 @@ pub(super) fn factor(
         return Ok(f);
     }
     let n = x.len() / dims.max(1);
+    let (group, first) = distinct_rows(x, dims);
+    if first.len() < n {
+        // Repeated inputs: the same exact solve through the distinct ones.
+        let m = first.len();
+        if m > EXACT_MAX_BLOCK {
+            return Err(RomError::InvalidParameter {
+                name: "kriging solver",
+                msg: format!(
+                    "the exact solve of {m} distinct correlated inputs needs a dense {m} × {m} matrix (at most {EXACT_MAX_BLOCK}); use the low-rank solver"
+                ),
+            });
+        }
+        let rho_u = correlation_of_rows(x, dims, variogram, &first, 0.0);
+        return factor_replicated(group, m, &rho_u, nugget_ratio);
+    }
     if n > EXACT_MAX_BLOCK {
         return Err(RomError::InvalidParameter {
             name: "kriging solver",

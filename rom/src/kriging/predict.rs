@@ -160,7 +160,8 @@ impl OrdinaryKriging {
     }
 
     /// How the system is solved, in words: `exact, dense (N)`, `exact, B blocks (largest
-    /// b of N)` or `low-rank, m basis samples of N`.
+    /// b of N)`, `exact, through n distinct inputs of N` or `low-rank, m basis samples of
+    /// N`.
     pub fn solve_summary(&self) -> String {
         match self.factor() {
             Some(Factor::Dense(_)) => format!("exact, dense ({})", self.n_samples()),
@@ -168,6 +169,11 @@ impl OrdinaryKriging {
                 "exact, {} blocks (largest {} of {})",
                 b.len(),
                 b.iter().map(|(r, _)| r.len()).max().unwrap_or(0),
+                self.n_samples()
+            ),
+            Some(Factor::Replicated(r)) => format!(
+                "exact, through {} distinct inputs of {}",
+                r.n_distinct(),
                 self.n_samples()
             ),
             Some(Factor::LowRank(_)) => format!(

@@ -441,17 +441,73 @@ fn uncorrelated_groups_factor_by_blocks_with_the_estimate_and_variance_of_the_fu
     .unwrap();
     assert!(matches!(ok.factor.get(), Some(factor::Factor::Blocks(b)) if b.len() == 3));
     for q in [[250.0, 175.0, 1.3], [100.0, 120.0, 0.4], [45.0, 201.0, 2.9]] {
-        let mut qs = q.to_vec();
-        scaler.apply(&mut qs);
-        let (est, var) = bordered_reference(&xs, 3, &vg, 1e-3, &y, &qs);
-        let (f, v) = ok.predict_with_variance(&q);
-        assert!(
-            (f[0] - est).abs() <= 1e-9 * (1.0 + est.abs()),
-            "{} vs {est}",
-            f[0]
-        );
-        let unit = v[0] / ok.sills()[0];
-        assert!((unit - var).abs() <= 1e-9, "{unit} vs {var}");
+        assert_full_system(&ok, &xs, &vg, 1e-3, &y, &q);
+    }
+}
+
+/// `ok`'s estimate and unit variance at `q` (unscaled) are the full bordered system's to
+/// 1e-9 (scaled training inputs `xs`, correlation `vg`, nugget ratio `eta`, outputs `y`).
+fn assert_full_system(
+    ok: &OrdinaryKriging,
+    xs: &[f64],
+    vg: &variogram::Fitted,
+    eta: f64,
+    y: &[f64],
+    q: &[f64],
+) {
+    let mut qs = q.to_vec();
+    ok.scaler.apply(&mut qs);
+    let (est, var) = bordered_reference(xs, q.len(), vg, eta, y, &qs);
+    let (f, v) = ok.predict_with_variance(q);
+    assert!(
+        (f[0] - est).abs() <= 1e-9 * (1.0 + est.abs()),
+        "{} vs {est}",
+        f[0]
+    );
+    let unit = v[0] / ok.sills()[0];
+    assert!((unit - var).abs() <= 1e-9, "{unit} vs {var}");
+}
+
+#[test]
+fn repeated_inputs_factor_through_the_distinct_ones_with_the_estimate_and_variance_of_the_full_system(
+) {
+    // 30 distinct inputs; every third repeated 1–4 times with its own output (a settled
+    // level's samples), 30 + 40 samples in one correlated block.
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for i in 0..30 {
+        let p = [(i % 6) as f64 / 5.0, (i / 6) as f64 / 4.0];
+        let reps = if i % 3 == 0 { 1 + i % 4 + 1 } else { 1 };
+        for r in 0..reps {
+            x.extend(p);
+            y.push((3.0 * p[0]).sin() + p[1] + 0.05 * (r as f64 - 1.0));
+        }
+    }
+    let n = y.len();
+    assert!(n > 30, "{n} samples");
+    let scaler = InputScaler::fit(&x, 2);
+    let xs = scaled(&x, 2, &scaler);
+    let vg = spherical(vec![3.0, 3.0]);
+    assert_eq!(factor::uncorrelated_blocks(&xs, 2, &vg).len(), 1);
+    let ok = OrdinaryKriging::assemble(KrigingParts {
+        dims: 2,
+        scaler: scaler.clone(),
+        x: xs.clone(),
+        y: vec![y.clone()],
+        train_x: None,
+        variogram: vg.clone(),
+        nugget_ratio: 1e-2,
+        solution: None,
+    })
+    .unwrap();
+    assert!(
+        matches!(ok.factor.get(), Some(factor::Factor::Replicated(r)) if r.n_distinct() == 30),
+        "{}",
+        ok.solve_summary()
+    );
+    // At a repeated training input, between inputs and outside the design.
+    for q in [[0.0, 0.0], [0.6, 0.25], [0.33, 0.61], [1.3, -0.2]] {
+        assert_full_system(&ok, &xs, &vg, 1e-2, &y, &q);
     }
 }
 
