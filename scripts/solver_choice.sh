@@ -98,7 +98,8 @@ print("\n## The transport fields: PBM hold-up against the DEM\n")
 print("`derom fit --inputs history` with the transport fields exact (the default) and with "
       "`--transport-max-exact 0 --rank M` (low-rank transport, M basis samples; the velocity "
       "fields as above at the same M), each model run through `scenarios/settled-levels.toml` "
-      "(constant rpm from empty, 400 s): settled PBM hold-up (particles) against the DEM's "
+      "(constant rpm from empty, 400 s; with `[feed] rate_per_s = 250.0, fraction = 0.5` "
+      "added, since a model file records no feed): settled PBM hold-up (particles) against the DEM's "
       "settled hold-up (`derom dem levels`, mean over the settled segments at that rpm); in "
       "brackets the difference from the DEM in %.\n")
 print("| rpm | DEM | " + " | ".join(("transport exact" if c == "exact" else f"rank {c}") for c in pbm_configs) + " |")
