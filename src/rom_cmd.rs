@@ -247,7 +247,10 @@ pub fn run_fit(a: FitArgs) -> anyhow::Result<()> {
             "model": g.kriging.variogram().model,
             "ranges_scaled": g.kriging.variogram().ranges,
             "nugget_ratio": g.kriging.nugget_ratio(),
+            "solver": g.kriging.solve_summary(),
         })).collect::<Vec<_>>(),
+        "rsd_solver": rom.rsd.as_ref().map(|k| k.solve_summary()),
+        "transport_solvers": rom.transport.as_ref().map(|t| t.kriging.iter().map(|k| k.solve_summary()).collect::<Vec<_>>()),
         "pls": rom.pls.as_ref().map(|(pls, cols)| serde_json::json!({
             "regressors": cols.iter().map(|&(c, a)| format!("t_{}{}", ["x", "y", "z"][c], a + 1)).collect::<Vec<_>>(),
             "weights": (0..pls.weights.ncols()).map(|a| (0..pls.weights.nrows()).map(|j| pls.weights[(j, a)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
