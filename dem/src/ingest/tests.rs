@@ -541,3 +541,20 @@ fn a_campaign_ingested_in_two_parts_keeps_the_exit_records_of_one_ingest() {
         .to_string();
     assert!(e.contains("one campaign part"), "{e}");
 }
+
+#[test]
+fn a_malformed_bed_file_is_an_error_naming_its_line() {
+    let t = tmp("badbed");
+    for (text, what) in [
+        ("# id type entry_s\n1 1 0.5\n2 x 0.5\n", "line 3"),
+        ("5 1\n", "line 1"),
+        ("5 1 inf\n", "not finite"),
+        ("5 1 0.1 7\n", "line 1"),
+    ] {
+        let f = t.0.join("bed.txt");
+        std::fs::write(&f, text).unwrap();
+        let e = read_bed(&f).unwrap_err().to_string();
+        assert!(e.contains(what), "{text:?}: {e}");
+    }
+    assert!(read_bed(&t.0.join("missing.txt")).is_err());
+}
