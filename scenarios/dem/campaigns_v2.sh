@@ -24,7 +24,8 @@ run() {
     if [ -z "${ONLY:-}" ] && [ -n "${SKIP:-}" ] && [ "$SKIP" = "$name" ]; then
         return
     fi
-    if [ -f "$RUNS/$name/campaign.toml" ] && grep -q '"exit code 0' "$RUNS/$name/campaign.toml"; then
+    if [ -f "$RUNS/$name/campaign.toml" ] && grep -q '"exit code 0' "$RUNS/$name/campaign.toml" &&
+        [ ! -f "$RUNS/$name/stopped_at_deadline" ]; then
         echo "$name: done"
         return
     fi
