@@ -237,7 +237,7 @@ pub(super) fn try_llt(rho: &Mat<f64>, eta: f64) -> Option<Llt<f64>> {
 }
 
 /// The next nugget ratio of the jitter escalation after `eta` failed, or the error.
-pub(super) fn escalate(eta: f64, what: &'static str) -> Result<f64> {
+fn escalate(eta: f64, what: &'static str) -> Result<f64> {
     if eta < MAX_JITTER_RATIO {
         Ok((eta * 10.0).max(MIN_NUGGET_RATIO))
     } else {
@@ -248,47 +248,132 @@ pub(super) fn escalate(eta: f64, what: &'static str) -> Result<f64> {
     }
 }
 
-/// The exact factor of `K = ρ + η I` at the scaled inputs `x` (`n × d`) by blocks, when
-/// the correlation splits them into more than one ([`uncorrelated_blocks`]); `None` when it
-/// does not. The nugget ratio is raised tenfold from `nugget_ratio` (floored at
-/// [`MIN_NUGGET_RATIO`] once raised) up to [`MAX_JITTER_RATIO`] until every block factors;
-/// returns the factor and the ratio used.
-pub(super) fn factor_blocks(
-    x: &[f64],
-    d: usize,
-    vg: &Fitted,
-    nugget_ratio: f64,
-) -> Result<Option<(Factor, f64)>> {
+/// The jitter escalation: `f(η)` from `eta` up, raised by [`escalate`] until it gives a
+/// factor; returns the factor and the ratio used.
+pub(super) fn escalating<T>(
+    eta: f64,
+    what: &'static str,
+    mut f: impl FnMut(f64) -> Option<T>,
+) -> Result<(T, f64)> {
+    let mut eta = eta;
+    loop {
+        if let Some(t) = f(eta) {
+            return Ok((t, eta));
+        }
+        eta = escalate(eta, what)?;
+    }
+}
+
+/// The error for a dense exact solve of `n` samples beyond [`EXACT_MAX_BLOCK`]
+/// (`what`: the samples, in words).
+pub(super) fn check_dense_size(n: usize, what: &str) -> Result<()> {
+    if n > EXACT_MAX_BLOCK {
+        return Err(RomError::InvalidParameter {
+            name: "kriging solver",
+            msg: format!(
+                "the exact solve of {n} {what} needs a dense {n} × {n} matrix (at most {EXACT_MAX_BLOCK}); use the low-rank solver"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The correlation part of an exact `K = ρ + η I`, built once and factorised at any nugget
+/// ratio ([`Correlation::factor`]): the groups of one fit share it.
+pub(super) enum Correlation {
+    /// Lower triangles of the diagonal blocks (rows of each block, its correlation).
+    Blocks(Vec<(Vec<u32>, Mat<f64>)>),
+    /// Each sample's distinct input, and the lower triangle of `R_u` between the distinct
+    /// inputs (see [`Replicated`]).
+    Replicated {
+        /// Each sample's distinct input.
+        group: Vec<u32>,
+        /// `R_u`, lower triangle.
+        rho_u: Mat<f64>,
+    },
+    /// The lower triangle of `ρ` over every sample.
+    Dense(Mat<f64>),
+}
+
+/// The block-diagonal correlation of the scaled inputs `x` (`n × d`), when the correlation
+/// splits them into more than one block ([`uncorrelated_blocks`]); `None` when it does not.
+pub(super) fn blocks_of(x: &[f64], d: usize, vg: &Fitted) -> Result<Option<Correlation>> {
     let blocks = uncorrelated_blocks(x, d, vg);
     if blocks.len() < 2 {
         return Ok(None);
     }
-    if let Some(b) = blocks.iter().find(|b| b.len() > EXACT_MAX_BLOCK) {
-        return Err(RomError::InvalidParameter {
-            name: "kriging solver",
-            msg: format!(
-                "the exact solve needs a dense block of {} samples (at most {EXACT_MAX_BLOCK}); use the low-rank solver",
-                b.len()
-            ),
-        });
+    for b in &blocks {
+        check_dense_size(b.len(), "samples of one uncorrelated block")?;
     }
-    let rhos: Vec<Mat<f64>> = blocks
-        .iter()
-        .map(|rows| correlation_of_rows(x, d, vg, rows, 0.0))
-        .collect();
-    let mut eta = nugget_ratio.max(0.0);
-    loop {
-        let factors: Option<Vec<Llt<f64>>> = rhos.iter().map(|r| try_llt(r, eta)).collect();
-        match factors {
-            Some(f) => {
-                let parts = blocks
-                    .into_iter()
-                    .map(|rows| rows.into_iter().map(|r| r as u32).collect())
-                    .zip(f)
-                    .collect();
-                return Ok(Some((Factor::Blocks(parts), eta)));
+    Ok(Some(Correlation::Blocks(
+        blocks
+            .into_iter()
+            .map(|rows| {
+                let rho = correlation_of_rows(x, d, vg, &rows, 0.0);
+                (rows.into_iter().map(|r| r as u32).collect(), rho)
+            })
+            .collect(),
+    )))
+}
+
+/// The correlation through the distinct inputs ([`Replicated`]) when rows of the scaled
+/// inputs `x` (`n × d`) repeat; `None` when every row is distinct.
+pub(super) fn replicated_of(x: &[f64], d: usize, vg: &Fitted) -> Result<Option<Correlation>> {
+    let (group, first) = distinct_rows(x, d);
+    if first.len() == group.len() {
+        return Ok(None);
+    }
+    check_dense_size(first.len(), "distinct correlated inputs")?;
+    let rho_u = correlation_of_rows(x, d, vg, &first, 0.0);
+    Ok(Some(Correlation::Replicated { group, rho_u }))
+}
+
+impl Correlation {
+    /// The exact factor at nugget ratio `nugget_ratio`, raised tenfold (floored at
+    /// [`MIN_NUGGET_RATIO`] once raised; from it where inputs repeat, since `K` is singular
+    /// without a nugget there) up to [`MAX_JITTER_RATIO`] until every factor is finite and
+    /// positive. Returns the factor and the ratio used.
+    pub(super) fn factor(&self, nugget_ratio: f64) -> Result<(Factor, f64)> {
+        let what = "Kriging covariance";
+        match self {
+            Correlation::Dense(rho) => {
+                let (l, eta) = escalating(nugget_ratio.max(0.0), what, |eta| try_llt(rho, eta))?;
+                Ok((Factor::Dense(l), eta))
             }
-            None => eta = escalate(eta, "Kriging covariance")?,
+            Correlation::Blocks(blocks) => {
+                let (factors, eta) = escalating(nugget_ratio.max(0.0), what, |eta| {
+                    blocks
+                        .iter()
+                        .map(|(_, r)| try_llt(r, eta))
+                        .collect::<Option<Vec<Llt<f64>>>>()
+                })?;
+                let parts = blocks
+                    .iter()
+                    .map(|(rows, _)| rows.clone())
+                    .zip(factors)
+                    .collect();
+                Ok((Factor::Blocks(parts), eta))
+            }
+            Correlation::Replicated { group, rho_u } => {
+                let mut counts = vec![0.0; rho_u.nrows()];
+                for &g in group {
+                    counts[g as usize] += 1.0;
+                }
+                let (inner, eta) = escalating(nugget_ratio.max(MIN_NUGGET_RATIO), what, |eta| {
+                    let mut k = rho_u.clone();
+                    for (g, &c) in counts.iter().enumerate() {
+                        k[(g, g)] += eta / c;
+                    }
+                    try_llt(&k, 0.0)
+                })?;
+                let rep = Replicated {
+                    group: group.clone(),
+                    counts,
+                    inner,
+                    eta,
+                };
+                Ok((Factor::Replicated(rep), eta))
+            }
         }
     }
 }
@@ -309,38 +394,4 @@ pub(super) fn distinct_rows(x: &[f64], d: usize) -> (Vec<u32>, Vec<usize>) {
         group.push(g);
     }
     (group, first)
-}
-
-/// The exact factor through the distinct inputs ([`Replicated`]) when rows of `x` repeat;
-/// `None` when every row is distinct. `rho_u` is the lower triangle of the correlation
-/// between the distinct rows `first` (as [`distinct_rows`] gives them). The nugget ratio is
-/// floored at [`MIN_NUGGET_RATIO`] (`K` is singular without one where inputs repeat) and
-/// raised as in the dense path until `K_u` factors.
-pub(super) fn factor_replicated(
-    group: Vec<u32>,
-    n_distinct: usize,
-    rho_u: &Mat<f64>,
-    nugget_ratio: f64,
-) -> Result<(Factor, f64)> {
-    let mut counts = vec![0.0; n_distinct];
-    for &g in &group {
-        counts[g as usize] += 1.0;
-    }
-    let mut eta = nugget_ratio.max(MIN_NUGGET_RATIO);
-    loop {
-        let mut k = rho_u.clone();
-        for (g, &c) in counts.iter().enumerate() {
-            k[(g, g)] += eta / c;
-        }
-        if let Some(inner) = try_llt(&k, 0.0) {
-            let rep = Replicated {
-                group,
-                counts,
-                inner,
-                eta,
-            };
-            return Ok((Factor::Replicated(rep), eta));
-        }
-        eta = escalate(eta, "Kriging covariance")?;
-    }
 }

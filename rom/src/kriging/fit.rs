@@ -6,8 +6,8 @@ use faer::Mat;
 use rayon::prelude::*;
 
 use super::factor::{
-    correlation_of_rows, distinct_rows, escalate, factor_blocks, factor_replicated, try_llt,
-    uncorrelated_blocks, Factor, EXACT_MAX_BLOCK,
+    blocks_of, check_dense_size, correlation_of_rows, replicated_of, uncorrelated_blocks,
+    Correlation, Factor,
 };
 use super::loo::{LooShifts, Spectrum};
 use super::low_rank::{self, basis_rows};
@@ -115,11 +115,17 @@ impl OrdinaryKriging {
             sill: 1.0,
             wsse: 0.0,
         };
-        let build = |ys: &[Vec<f64>], mut vg: Fitted, sills| {
+        // One group's model; `corr`: the exact correlation at `vg`'s ranges when the caller
+        // has it (shared by the groups of one correlation), else worked out here.
+        let build = |ys: &[Vec<f64>], mut vg: Fitted, sills, corr: Option<&Correlation>| {
             if p.zero_nugget {
                 vg.nugget = 0.0;
             }
-            let (x, train_x) = match low_rank_basis(&xs, d, &vg, p.solver) {
+            let basis = match corr {
+                Some(_) => None,
+                None => low_rank_basis(&xs, d, &vg, p.solver),
+            };
+            let (x, train_x) = match basis {
                 None => (xs.clone(), None),
                 Some(rows) => (
                     rows.iter()
@@ -140,6 +146,7 @@ impl OrdinaryKriging {
                     solution: None,
                 },
                 sills,
+                corr,
             )
         };
         let shared = match p.nugget {
@@ -159,7 +166,7 @@ impl OrdinaryKriging {
                         (false, Some(f)) if f.sill > 0.0 => f,
                         _ => flat(nz.is_empty()),
                     };
-                    build(ys, vg, None)
+                    build(ys, vg, None, None)
                 })
                 .collect();
         };
@@ -204,12 +211,18 @@ impl OrdinaryKriging {
             })
             .collect::<Result<_>>()?;
         let Some(rows) = low_rank_basis(&xs, d, &shared, p.solver) else {
+            // Exact: the correlation is built once for every group of it.
+            let corr = if chosen.iter().any(Option::is_some) {
+                Some(correlation(&axes_of(&xs, d), &xs, d, &shared)?)
+            } else {
+                None
+            };
             return groups
                 .par_iter()
                 .zip(chosen)
                 .map(|((ys, _), c)| match c {
-                    None => build(ys, flat(true), None),
-                    Some((vg, sills)) => build(ys, vg, sills),
+                    None => build(ys, flat(true), None, None),
+                    Some((vg, sills)) => build(ys, vg, sills, corr.as_ref()),
                 })
                 .collect();
         };
@@ -236,7 +249,7 @@ impl OrdinaryKriging {
             .iter()
             .zip(chosen)
             .map(|((ys, _), c)| match c {
-                None => build(ys, flat(true), None),
+                None => build(ys, flat(true), None, None),
                 Some((vg, sills)) => {
                     let lr = fits.next().ok_or(RomError::InvalidParameter {
                         name: "kriging outputs",
@@ -292,13 +305,18 @@ impl OrdinaryKriging {
 
     /// Rebuild from saved parts: with a saved solution, without factorising `K`.
     pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
-        Self::assemble_with(parts, None)
+        Self::assemble_with(parts, None, None)
     }
 
     /// [`assemble`](Self::assemble), given the outputs' sills when they were calibrated by
     /// leave-one-out ([`loo::LooCriterion::calibrated_sills`]; otherwise the
-    /// maximum-likelihood sills).
-    fn assemble_with(parts: KrigingParts, calibrated: Option<Vec<f64>>) -> Result<OrdinaryKriging> {
+    /// maximum-likelihood sills), and the exact correlation at the parts' inputs when it is
+    /// at hand ([`correlation`]; otherwise it is built here).
+    fn assemble_with(
+        parts: KrigingParts,
+        calibrated: Option<Vec<f64>>,
+        corr: Option<&Correlation>,
+    ) -> Result<OrdinaryKriging> {
         let KrigingParts {
             dims,
             scaler,
@@ -364,7 +382,10 @@ impl OrdinaryKriging {
             return Ok(Self::from_low_rank(parts, lr, calibrated));
         }
         let axes = axes_of(&x, dims);
-        let (fac, eta) = factor(&axes, &x, dims, &variogram, nugget_ratio)?;
+        let (fac, eta) = match corr {
+            Some(c) => c.factor(nugget_ratio)?,
+            None => factor(&axes, &x, dims, &variogram, nugget_ratio)?,
+        };
         let ones = Mat::from_fn(n, 1, |_, _| 1.0);
         let k1m = fac.solve(&ones);
         let k1: Vec<f64> = (0..n).map(|i| k1m[(i, 0)]).collect();
@@ -494,11 +515,34 @@ fn low_rank_basis(x: &[f64], d: usize, vg: &Fitted, solver: Solver) -> Option<Ve
     (largest > max_exact).then(|| basis_rows(x, d, rank))
 }
 
-/// The exact factor of `K = ρ + η I` at the scaled inputs `x` (`n × dims`, distinct values
-/// `axes`): by blocks where the correlation splits the samples (module `factor`),
-/// otherwise one dense Cholesky factor. The ratio is raised tenfold from `nugget_ratio`
-/// (floored at [`MIN_NUGGET_RATIO`]) up to [`MAX_JITTER_RATIO`] until the factor is finite
-/// and positive. Returns the factor and the ratio used.
+/// The correlation of an exact `K = ρ + η I` at the scaled inputs `x` (`n × dims`,
+/// distinct values `axes`): by blocks where the correlation splits the samples, through the
+/// distinct inputs where samples repeat one (module `factor`), otherwise dense.
+pub(super) fn correlation(
+    axes: &[Axis],
+    x: &[f64],
+    dims: usize,
+    variogram: &Fitted,
+) -> Result<Correlation> {
+    if let Some(c) = blocks_of(x, dims, variogram)? {
+        return Ok(c);
+    }
+    if let Some(c) = replicated_of(x, dims, variogram)? {
+        return Ok(c);
+    }
+    let n = x.len() / dims.max(1);
+    check_dense_size(n, "correlated samples")?;
+    // Per-axis tables where the inputs have few distinct values (the DEM's levels and
+    // sample times), direct evaluation otherwise.
+    let table_work: usize = axes.iter().map(|a| a.values.len().pow(2)).sum();
+    Ok(Correlation::Dense(if table_work <= n * n {
+        correlation_matrix(axes, variogram, n, 0.0)
+    } else {
+        correlation_of_rows(x, dims, variogram, &(0..n).collect::<Vec<_>>(), 0.0)
+    }))
+}
+
+/// The exact factor at `nugget_ratio` ([`correlation`], then [`Correlation::factor`]).
 pub(super) fn factor(
     axes: &[Axis],
     x: &[f64],
@@ -506,46 +550,5 @@ pub(super) fn factor(
     variogram: &Fitted,
     nugget_ratio: f64,
 ) -> Result<(Factor, f64)> {
-    if let Some(f) = factor_blocks(x, dims, variogram, nugget_ratio)? {
-        return Ok(f);
-    }
-    let n = x.len() / dims.max(1);
-    let (group, first) = distinct_rows(x, dims);
-    if first.len() < n {
-        // Repeated inputs: the same exact solve through the distinct ones.
-        let m = first.len();
-        if m > EXACT_MAX_BLOCK {
-            return Err(RomError::InvalidParameter {
-                name: "kriging solver",
-                msg: format!(
-                    "the exact solve of {m} distinct correlated inputs needs a dense {m} × {m} matrix (at most {EXACT_MAX_BLOCK}); use the low-rank solver"
-                ),
-            });
-        }
-        let rho_u = correlation_of_rows(x, dims, variogram, &first, 0.0);
-        return factor_replicated(group, m, &rho_u, nugget_ratio);
-    }
-    if n > EXACT_MAX_BLOCK {
-        return Err(RomError::InvalidParameter {
-            name: "kriging solver",
-            msg: format!(
-                "the exact solve of {n} correlated samples needs a dense {n} × {n} matrix (at most {EXACT_MAX_BLOCK}); use the low-rank solver"
-            ),
-        });
-    }
-    // Per-axis tables where the inputs have few distinct values (the DEM's levels and
-    // sample times), direct evaluation otherwise.
-    let table_work: usize = axes.iter().map(|a| a.values.len().pow(2)).sum();
-    let rho = if table_work <= n * n {
-        correlation_matrix(axes, variogram, n, 0.0)
-    } else {
-        correlation_of_rows(x, dims, variogram, &(0..n).collect::<Vec<_>>(), 0.0)
-    };
-    let mut eta = nugget_ratio.max(0.0);
-    loop {
-        if let Some(l) = try_llt(&rho, eta) {
-            return Ok((Factor::Dense(l), eta));
-        }
-        eta = escalate(eta, "Kriging covariance")?;
-    }
+    correlation(axes, x, dims, variogram)?.factor(nugget_ratio)
 }

@@ -46,7 +46,7 @@ use faer::linalg::triangular_solve::{
 use faer::{Accum, Mat, Par};
 use rayon::prelude::*;
 
-use super::factor::{correlation_of_rows, escalate, rho_between, try_llt};
+use super::factor::{correlation_of_rows, distinct_rows, escalating, rho_between, try_llt};
 use super::variogram::Fitted;
 use super::MIN_NUGGET_RATIO;
 use crate::error::{Result, RomError};
@@ -121,17 +121,10 @@ pub(super) struct LowRankFit {
 /// `K_nm K_mm⁻¹ K_mn = K` and the fit is the exact one.
 pub fn basis_rows(x: &[f64], d: usize, m: usize) -> Vec<usize> {
     let n = x.len() / d.max(1);
-    let mut first: Vec<usize> = Vec::new();
-    let mut count: Vec<usize> = Vec::new();
-    let mut seen: std::collections::HashMap<Vec<u64>, usize> = std::collections::HashMap::new();
-    for i in 0..n {
-        let key: Vec<u64> = x[i * d..(i + 1) * d].iter().map(|v| v.to_bits()).collect();
-        let k = *seen.entry(key).or_insert_with(|| {
-            first.push(i);
-            count.push(0);
-            first.len() - 1
-        });
-        count[k] += 1;
+    let (group, first) = distinct_rows(x, d);
+    let mut count = vec![0usize; first.len()];
+    for &g in &group {
+        count[g as usize] += 1;
     }
     let m = m.clamp(1, n.max(1));
     let stride = first.len().div_ceil(m).max(1);
@@ -150,13 +143,12 @@ fn basis_factor(xb: &[f64], d: usize, vg: &Fitted) -> Result<Llt<f64>> {
     let m = xb.len() / d;
     let rows: Vec<usize> = (0..m).collect();
     let kmm = correlation_of_rows(xb, d, vg, &rows, 0.0);
-    let mut delta = MIN_NUGGET_RATIO;
-    loop {
-        if let Some(l) = try_llt(&kmm, delta) {
-            return Ok(l);
-        }
-        delta = escalate(delta, "low-rank Kriging basis")?;
-    }
+    Ok(
+        escalating(MIN_NUGGET_RATIO, "low-rank Kriging basis", |delta| {
+            try_llt(&kmm, delta)
+        })?
+        .0,
+    )
 }
 
 /// The sums over training chunks: the lower triangle of `V V'`, `V 1` and `V F`.
@@ -224,13 +216,9 @@ fn accumulate(x: &[f64], xb: &[f64], d: usize, vg: &Fitted, lm: &Llt<f64>, ys: &
 
 /// `L_B` at the lowest nugget ratio from `eta` up for which `η I + V V'` factors.
 fn b_factor(vvt: &Mat<f64>, eta: f64) -> Result<(Llt<f64>, f64)> {
-    let mut eta = eta.max(0.0);
-    loop {
-        if let Some(l) = try_llt(vvt, eta) {
-            return Ok((l, eta));
-        }
-        eta = escalate(eta, "low-rank Kriging covariance")?;
-    }
+    escalating(eta.max(0.0), "low-rank Kriging covariance", |eta| {
+        try_llt(vvt, eta)
+    })
 }
 
 /// The factors alone (a loaded model's first variance query), from the training inputs
