@@ -201,6 +201,12 @@ pub struct RtdReport {
     pub peclet_open_open: Option<f64>,
     /// Blade passes in one mean residence time.
     pub blade_passes: f64,
+    /// Median exit age (s); `None` when less than half was recovered.
+    pub p50_s: Option<f64>,
+    /// 95th percentile of the exit age (s); `None` when less than 95 % was recovered.
+    pub p95_s: Option<f64>,
+    /// 99th percentile of the exit age (s); `None` when less than 99 % was recovered.
+    pub p99_s: Option<f64>,
     /// `∫ E dt` over the recorded ages.
     pub e_integral: f64,
 }

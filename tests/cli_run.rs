@@ -75,6 +75,9 @@ fn report_obeys_mass_balance_rtd_normalisation_and_littles_law() {
     // E(t) integrates to the recovered fraction (trapezoid on the record grid).
     let e_int = rtd["e_integral"].as_f64().unwrap();
     assert!((e_int - rec).abs() < 0.01, "∫E = {e_int}, recovered {rec}");
+    // Quantiles of the exit age are ordered.
+    let p = |k: &str| rtd[k].as_f64().unwrap();
+    assert!(p("p50_s") < p("p95_s") && p("p95_s") < p("p99_s"), "{rtd}");
     // Little's law at steady state: τ = H / Q.
     let tau = rtd["mean_residence_time_s"].as_f64().unwrap();
     let h_over_q = r["last_10s_mean"]["holdup_over_outflow_s"]

@@ -8,6 +8,7 @@
 //!   ([`transport`]);
 //! * the streaming ingest of a campaign ([`ingest`]) into a [`Dataset`], and the `.drds`
 //!   format it is stored in ([`dataset`]);
+//! * residence-time statistics of the discharged particles ([`exit_ages`]);
 //! * atomic file output ([`io`]), shared by every writer of the workspace;
 //! * synthetic datasets for tests and benchmarks, named `synthetic-*` ([`synthetic`]; not
 //!   DEM data).
@@ -21,6 +22,7 @@ pub mod binning;
 pub mod dataset;
 pub mod dump;
 pub mod error;
+pub mod exit_ages;
 pub mod geometry;
 pub mod ingest;
 pub mod io;

@@ -156,6 +156,26 @@ impl Rtd {
         f0 + (f1 - f0) * (s - a0) / (a1 - a0)
     }
 
+    /// The age (s) by which a share `p` of the injected tracer has left: the `p`-quantile of
+    /// the exit-age distribution, by linear interpolation of the recorded `F(s)`; `None`
+    /// when less than `p` was recovered by the end of the run or `p ∉ (0, 1)`.
+    pub fn quantile_s(&self, p: f64) -> Option<f64> {
+        if !(p > 0.0 && p < 1.0) {
+            return None;
+        }
+        let k = self.cumulative.iter().position(|&f| f >= p)?;
+        if k == 0 {
+            return Some(self.age_s[0]);
+        }
+        let (a0, a1) = (self.age_s[k - 1], self.age_s[k]);
+        let (f0, f1) = (self.cumulative[k - 1], self.cumulative[k]);
+        Some(if f1 > f0 {
+            a0 + (a1 - a0) * (p - f0) / (f1 - f0)
+        } else {
+            a1
+        })
+    }
+
     /// Variance reduction ratio for white noise constant on intervals of `interval_s`:
     /// `1 / Σ_k p_k²`, `p_k = F((k+1)Δ) − F(kΔ)` over the recorded ages. `None` for a bad
     /// interval or an empty RTD.

@@ -73,6 +73,14 @@ fn a_single_tank_gives_the_exponential() {
     let vrr = rtd.variance_reduction(0.1).unwrap();
     let exact = 1.0 / (0.05f64).tanh();
     assert!((vrr - exact).abs() / exact < 1e-6, "{vrr} vs {exact}");
+    // Quantiles of the exponential, F(s) = 1 − e^{−s}: s_p = −ln(1 − p). The recorded F is
+    // interpolated linearly over 0.1 s, so the error is below (0.1 s)² max|F''| / 8.
+    for p in [0.5, 0.95] {
+        let q = rtd.quantile_s(p).unwrap();
+        let exact = -(1.0 - p).ln();
+        assert!((q - exact).abs() < 2e-3, "p{p}: {q} vs {exact}");
+    }
+    assert!(rtd.quantile_s(1.0).is_none() && rtd.quantile_s(0.0).is_none());
 }
 
 #[test]

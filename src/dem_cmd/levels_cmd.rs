@@ -44,6 +44,9 @@ pub struct Level {
     /// Fewest and most outlet-slice cells holding more than the dataset's RSD threshold
     /// over the last `mean_window_s`.
     pub outlet_cells_above_threshold: (usize, usize),
+    /// Ages of the particles that left over the last `drift_window_s` (full blender; see
+    /// [`dem::exit_ages`]); `None` without exits there.
+    pub exit_ages: Option<dem::exit_ages::LevelAges>,
 }
 
 pub use derom::compare::drift;
@@ -78,6 +81,10 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                 })
                 .collect();
             let d = drift(h, n_drift);
+            let first = &ds.samples[s.start];
+            let change_s = first.t_s - first.t_since_change_s;
+            let t1 = ds.samples[s.end - 1].t_s;
+            let exit_ages = ds.level_ages(s.campaign, change_s, t1, a.drift_window_s);
             Level {
                 campaign: ds.campaigns[s.campaign as usize].name.clone(),
                 rpm: s.rpm,
@@ -89,6 +96,7 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                     cells.iter().copied().min().unwrap_or(0),
                     cells.iter().copied().max().unwrap_or(0),
                 ),
+                exit_ages,
             }
         })
         .collect()
@@ -136,5 +144,36 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
         lv.len(),
         settled.join(", ")
     );
+    if lv.iter().any(|l| l.exit_ages.is_some()) {
+        println!(
+            "\nExit ages of the particles leaving over the last {} s of each settled segment \
+             (A: time from the rpm change to that window; \"≤ A\": the exits younger than A, \
+             which entered at the segment's rpm):\n",
+            a.drift_window_s
+        );
+        println!(
+            "| campaign | rpm | exits | τ (s) | σ²/τ² | p95 (s) | p99 (s) | longest (s) | A (s) | share ≤ A | τ ≤ A (s) | σ²/τ² ≤ A |"
+        );
+        println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+        for l in lv.iter().filter(|l| l.settled) {
+            let Some(e) = &l.exit_ages else { continue };
+            let (tw, sw) = e.within.as_ref().map_or(("–".into(), "–".into()), |w| {
+                (format!("{:.2}", w.mean_s), format!("{:.3}", w.sigma2_theta))
+            });
+            println!(
+                "| {} | {:.2} | {} | {:.2} | {:.3} | {:.2} | {:.2} | {:.1} | {:.1} | {:.3} | {tw} | {sw} |",
+                l.campaign,
+                l.rpm,
+                e.all.n,
+                e.all.mean_s,
+                e.all.sigma2_theta,
+                e.all.p95_s,
+                e.all.p99_s,
+                e.all.max_s,
+                e.limit_s,
+                e.share_within
+            );
+        }
+    }
     Ok(())
 }

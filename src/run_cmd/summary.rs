@@ -90,6 +90,9 @@ pub(super) fn run_summary(
         sigma2_over_tau2: rtd.sigma2_theta,
         peclet_open_open: rtd.peclet,
         blade_passes: rtd.blade_passes,
+        p50_s: rtd.quantile_s(0.5),
+        p95_s: rtd.quantile_s(0.95),
+        p99_s: rtd.quantile_s(0.99),
         e_integral: derom::compare::trapezoid(&rtd.age_s, &rtd.e_per_s),
     });
     let vrr = match (&run.rtd, &feed.fraction) {

@@ -393,6 +393,15 @@ fn outflow_bookkeeping_full_blender() {
         ex,
         [(0.1, 0.15, 1), (0.2, 0.2, 1), (0.1, 0.2, 2), (0.1, 0.35, 1)]
     );
+    // Exit ages over [0.15, 0.3] (exits at 0.15, 0.2, 0.2: ages 0.05, 0, 0.1 s).
+    let la = ds.level_ages(0, 0.0, 0.3, 0.15).unwrap();
+    assert_eq!((la.all.n, la.all.max_s), (3, 0.1));
+    assert!((la.all.mean_s - 0.05).abs() < 1e-12 && (la.share_within - 1.0).abs() < 1e-12);
+    // An rpm change at 0.12 s: only the exit of age 0 is younger than A = 0.03 s.
+    let la = ds.level_ages(0, 0.12, 0.3, 0.15).unwrap();
+    assert!((la.limit_s - 0.03).abs() < 1e-12 && (la.share_within - 1.0 / 3.0).abs() < 1e-12);
+    assert_eq!(la.within.unwrap().n, 1);
+    assert!(ds.level_ages(0, 0.0, 0.5, 0.1).is_none());
     // Particle 2 lingering in frame 0.2 is binned there, and is not a new particle.
     assert_eq!(ds.sample_cells(1).iter().map(|c| c.total()).sum::<u32>(), 4);
     assert_eq!(ds.campaigns[0].feed.as_ref().unwrap().rate_per_s, 250.0);
