@@ -25,8 +25,8 @@
 #   campaign's restart (a settled bed) instead of filling from empty; SCHEDULE.toml is in
 #   the same absolute time, and its steps before the restart's time are skipped. The
 #   manifest records the lineage (restart_from, parent campaign, restart step).
-# With DEADLINE="13:37 UTC" (anything `date -d` reads), LIGGGHTS is stopped at that time if
-# still running; the campaign is then cut at its last complete dump frame: the last frame
+# With DEADLINE="2026-12-18 13:37 UTC" (anything `date -d` reads; a time already past is
+# refused before the run folder is touched), LIGGGHTS is stopped at that time if still running; the campaign is then cut at its last complete dump frame: the last frame
 # file is dropped, outflow rows after the cut are dropped, schedule_cut.toml (the schedule
 # ending at the cut) replaces the schedule in the manifest and the notes say so. With
 # CUT_AT_RESTART=1 as well, the cut is at the newest restart (frames after it are dropped):
@@ -53,6 +53,15 @@ NP=${NP:-1}
 [ -f "$DECK" ] || { echo "no deck $DECK" >&2; exit 2; }
 [ -f "$SCHEDULE_TOML" ] || { echo "no schedule $SCHEDULE_TOML" >&2; exit 2; }
 [ -x "$DEROM" ] || { echo "no $DEROM: run 'nice cargo build --release'" >&2; exit 2; }
+# A deadline already past would stop the part at once (`date -d "00:42 UTC"` is today's).
+if [ -n "${DEADLINE:-}" ]; then
+    DL=$(date -d "$DEADLINE" +%s 2> /dev/null) ||
+        { echo "DEADLINE=\"$DEADLINE\": not a time that date -d reads" >&2; exit 2; }
+    [ "$DL" -gt "$(date +%s)" ] || {
+        echo "DEADLINE=\"$DEADLINE\" is $(date -u -d "@$DL" '+%F %H:%M UTC'), already past (give the date too)" >&2
+        exit 2
+    }
+fi
 DECK_REL=$(realpath --relative-to="$REPO" "$DECK")
 SCHEDULE_ABS=$(realpath "$SCHEDULE_TOML")
 
