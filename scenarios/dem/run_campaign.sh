@@ -26,8 +26,9 @@
 #   the same absolute time, and its steps before the restart's time are skipped. The
 #   manifest records the lineage (restart_from, parent campaign, restart step).
 # With DEADLINE="2026-12-18 13:37 UTC" (anything `date -d` reads; a time already past is
-# refused before the run folder is touched), LIGGGHTS is stopped at that time if still running; the campaign is then cut at its last complete dump frame: the last frame
-# file is dropped, outflow rows after the cut are dropped, schedule_cut.toml (the schedule
+# refused before the run folder is touched), LIGGGHTS is stopped at that time if still
+# running; the campaign is then cut at its last complete dump frame: the last frame file is
+# dropped, outflow rows after the cut are dropped, schedule_cut.toml (the schedule
 # ending at the cut) replaces the schedule in the manifest and the notes say so. With
 # CUT_AT_RESTART=1 as well, the cut is at the newest restart (frames after it are dropped):
 # the part then ends exactly where a resumed part starts (scenarios/dem/checkpoint.sh).
