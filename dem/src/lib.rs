@@ -8,6 +8,7 @@
 //!   ([`transport`]);
 //! * the streaming ingest of a campaign ([`ingest`]) into a [`Dataset`], and the `.drds`
 //!   format it is stored in ([`dataset`]);
+//! * the Markov chain of the measured moves, its hold-up and exit ages ([`chain`]);
 //! * residence-time statistics of the discharged particles ([`exit_ages`]);
 //! * atomic file output ([`io`]), shared by every writer of the workspace;
 //! * synthetic datasets for tests and benchmarks, named `synthetic-*` ([`synthetic`]; not
@@ -19,6 +20,7 @@
 #![deny(clippy::float_cmp)]
 
 pub mod binning;
+pub mod chain;
 pub mod dataset;
 pub mod dump;
 pub mod error;

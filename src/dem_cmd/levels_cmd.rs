@@ -47,6 +47,10 @@ pub struct Level {
     /// Ages of the particles that left over the last `drift_window_s` (full blender; see
     /// [`dem::exit_ages`]); `None` without exits there.
     pub exit_ages: Option<dem::exit_ages::LevelAges>,
+    /// The Markov chain of the measured moves over the same window ([`dem::chain`]; v2
+    /// datasets), with `F` and the conditional moments at the exit ages' limit `A`; `None`
+    /// without transport counts or when the window cannot form a chain.
+    pub chain: Option<dem::chain::ChainAges>,
 }
 
 pub use derom::compare::drift;
@@ -85,6 +89,16 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
             let change_s = first.t_s - first.t_since_change_s;
             let t1 = ds.samples[s.end - 1].t_s;
             let exit_ages = ds.level_ages(s.campaign, change_s, t1, a.drift_window_s);
+            let chain = ds.transport.as_ref().and_then(|tr| {
+                let t0 = (t1 - a.drift_window_s).max(change_s);
+                let w: Vec<&dem::dataset::SampleTransport> = (s.start..s.end)
+                    .filter(|&k| ds.samples[k].t_s > t0)
+                    .filter_map(|k| tr.get(k))
+                    .collect();
+                let c = dem::chain::MoveChain::from_windows(&w).ok()?;
+                let lim = exit_ages.as_ref().map(|e| e.limit_s);
+                Some(c.exit_ages(Default::default(), lim.as_slice()))
+            });
             Level {
                 campaign: ds.campaigns[s.campaign as usize].name.clone(),
                 rpm: s.rpm,
@@ -97,6 +111,7 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                     cells.iter().copied().max().unwrap_or(0),
                 ),
                 exit_ages,
+                chain,
             }
         })
         .collect()
@@ -172,6 +187,39 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
                 e.all.max_s,
                 e.limit_s,
                 e.share_within
+            );
+        }
+    }
+    if lv.iter().any(|l| l.settled && l.chain.is_some()) {
+        println!(
+            "\nThe Markov chain of the measured moves over the same windows (dem::chain), \
+             beside the DEM:\n"
+        );
+        println!(
+            "| campaign | rpm | hold-up: DEM / chain | τ (s): DEM / chain | σ²/τ²: DEM / chain | p95 (s): DEM / chain | p99 (s): DEM / chain | σ²/τ² ≤ A: DEM / chain |"
+        );
+        println!("|---|---|---|---|---|---|---|---|");
+        for l in lv.iter().filter(|l| l.settled) {
+            let (Some(e), Some(c)) = (&l.exit_ages, &l.chain) else {
+                continue;
+            };
+            let w = |x: Option<f64>| x.map_or("–".to_string(), |v| format!("{v:.3}"));
+            println!(
+                "| {} | {:.2} | {:.0} / {:.0} | {:.2} / {:.2} | {:.3} / {:.3} | {:.2} / {:.2} | {:.2} / {:.2} | {} / {} |",
+                l.campaign,
+                l.rpm,
+                l.holdup_mean,
+                c.holdup,
+                e.all.mean_s,
+                c.mean_s,
+                e.all.sigma2_theta,
+                c.sigma2_theta,
+                e.all.p95_s,
+                c.p95_s,
+                e.all.p99_s,
+                c.p99_s,
+                w(e.within.as_ref().map(|x| x.sigma2_theta)),
+                w(c.within.first().copied().flatten().map(|x| x.1)),
             );
         }
     }
