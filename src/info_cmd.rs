@@ -2,7 +2,7 @@
 //!
 //! For a dataset: the file's format version and size, the mesh, samples and the frames
 //! averaged per sample, whether transport counts are present (with the share of moves
-//! between cells not sharing a face), each campaign's provenance (deck, engine, dt, wall
+//! between cells not sharing a face, and whether the stays are recorded by length), each campaign's provenance (deck, engine, dt, wall
 //! time, seed, notes with lineage), and the constant-rpm segments: rpm, duration and
 //! whether the hold-up settled. *Settled* here: over the segment's last
 //! [`SETTLED_WINDOW_S`] the hold-up (total mean count in the mesh) stays within
@@ -180,6 +180,14 @@ pub fn dataset_info(ds: &dem::Dataset, path: &Path, version: u32, size: u64) -> 
                 t.exits,
                 t.entries
             );
+            if let Some((ended, censored)) = t.stays_ended {
+                let _ = writeln!(
+                    o,
+                    "stays by length: recorded; {ended} ended, {censored} of them begun before \
+                     the first frame ({})",
+                    crate::dem_cmd::share(censored, ended)
+                );
+            }
         }
     }
     let _ = writeln!(

@@ -273,6 +273,7 @@ mod tests {
             exits: exits.to_vec(),
             entries: entries.to_vec(),
             moves,
+            stays: None,
         }
     }
 

@@ -28,7 +28,7 @@
 //!               f64 exit time (s), u32 material (1 or 2), u32 campaign index
 //! ```
 //!
-//! # On-disk format, version 2 (written by this build; version 1 is still read)
+//! # On-disk format, version 2
 //! ```text
 //! bytes 0..8    magic  b"DEROMDS\n"
 //! bytes 8..12   format version, u32 little-endian (= 2)
@@ -47,8 +47,16 @@
 //!               n_cells x 16 bytes: f32 source N̄_p, u32 stay, u32 exits, u32 entries,
 //!               n_moves x 12 bytes: u32 from, u32 to, u32 count (sorted by (from, to))
 //! ```
+//!
+//! # On-disk format, version 3 (written by this build; versions 1 and 2 are still read)
+//! As version 2 (format version = 3), plus the optional header key
+//! `"transport_stays": bool` (default false). With it, each sample's transport record
+//! ends with `u32 n_stays` and `n_stays x 12 bytes: u32 cell, u32 bin, u32 count`
+//! (sorted by (cell, bin); [`Stay`]).
+//!
 //! A version-1 file reads as one frame per sample ([`Dataset::averaging`] `None`: the
-//! integer counts are the means) without transport ([`Dataset::transport`] `None`).
+//! integer counts are the means) without transport ([`Dataset::transport`] `None`), a
+//! version-2 file without stays ([`SampleTransport::stays`] `None`).
 //! The sums of cell and move records are bounded by [`MAX_CELL_RECORDS`] each.
 //!
 //! Cells with no particles carry zero mean and variance. Readers never allocate from a
@@ -65,12 +73,14 @@ mod format;
 mod transport;
 
 pub use averaging::{se_fraction, se_mean, Averaging};
-pub use transport::{Move, SampleTransport, TransportSummary};
+pub use transport::{
+    stay_bin, stay_bin_range, Move, SampleTransport, Stay, TransportSummary, CENSORED_BIN,
+};
 
 /// File magic of a dataset.
 pub const MAGIC: &[u8; 8] = b"DEROMDS\n";
 /// The dataset format version this build writes (it reads this and [`MIN_FORMAT_VERSION`]).
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 /// The oldest dataset format version this build reads.
 pub const MIN_FORMAT_VERSION: u32 = 1;
 /// Largest JSON header accepted (bytes); a bigger claim is refused before allocating.
@@ -233,6 +243,9 @@ pub struct Header {
     /// Whether the transport section follows the exits (version 2).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub transport: bool,
+    /// Whether each sample's transport record carries its stays (version 3).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub transport_stays: bool,
 }
 
 /// A binned DEM run (one or more campaigns on one mesh).
@@ -292,6 +305,13 @@ impl Dataset {
     /// Number of samples.
     pub fn n_samples(&self) -> usize {
         self.samples.len()
+    }
+
+    /// Whether the transport counts carry the stays of every sample (format version 3).
+    pub fn stays_recorded(&self) -> bool {
+        self.transport
+            .as_ref()
+            .is_some_and(|t| !t.is_empty() && t.iter().all(|x| x.stays.is_some()))
     }
 
     /// The cells of sample `s`.
@@ -397,6 +417,7 @@ impl Dataset {
             samples: self.samples.clone(),
             frames_per_sample: self.averaging.as_ref().map(|a| a.frames_per_sample.clone()),
             transport: self.transport.is_some(),
+            transport_stays: self.stays_recorded(),
         }
     }
 }

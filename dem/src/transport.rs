@@ -11,6 +11,11 @@
 //! exits one frame later) or that is in no cell at the end; [`IntervalTally`] keeps the two
 //! apart. An *entry* is a particle in a cell at the end that was in none at the start: a
 //! new id (feed, insertion) or one back inside the mesh box.
+//!
+//! A *stay* is a particle's uninterrupted run in one cell; [`FrameCells::carry_runs`] keeps
+//! its length so far from frame to frame, and the interval that ends it (a move or an exit)
+//! counts it by its length in [`crate::dataset::Stay`] bins. A stay under way at the first
+//! frame (no earlier frame to carry from) is censored.
 // Readers of outside data: no panic may be reachable from a file's content.
 #![cfg_attr(
     not(test),
@@ -27,18 +32,23 @@ use std::path::Path;
 
 use field::Mesh;
 
-use crate::dataset::{Move, SampleTransport};
+use crate::dataset::{stay_bin, Move, SampleTransport, Stay, CENSORED_BIN};
 use crate::dump::Particle;
 use crate::error::{DemError, Result};
 
 /// Marks a particle that is in no cell.
 const NO_CELL: u32 = u32::MAX;
+/// Set in a run length whose stay began before the first frame.
+const CENSORED_RUN: u32 = 1 << 31;
 
 /// The cell of every particle of one frame, sorted by id.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct FrameCells {
     /// `(id, cell)`, `cell` = `u32::MAX` for a particle in no cell.
     ids: Vec<(u64, u32)>,
+    /// Per id: frame intervals it has already spent in its cell before this frame, with
+    /// [`CENSORED_RUN`] set while the stay's start is unknown.
+    run: Vec<u32>,
 }
 
 impl FrameCells {
@@ -69,7 +79,29 @@ impl FrameCells {
                 format!("particle id {id} is listed twice"),
             ));
         }
-        Ok(FrameCells { ids })
+        let run = vec![CENSORED_RUN; ids.len()];
+        Ok(FrameCells { ids, run })
+    }
+
+    /// Carry the stays of the previous frame `prev` into this one: a particle in the same
+    /// cell as in `prev` has spent one interval more there; any other starts a stay (0).
+    /// Without this call every stay is censored (the first frame ingested).
+    pub fn carry_runs(&mut self, prev: &FrameCells) {
+        let mut j = 0;
+        for (i, &(id, c)) in self.ids.iter().enumerate() {
+            while prev.ids.get(j).is_some_and(|x| x.0 < id) {
+                j += 1;
+            }
+            let run = match (prev.ids.get(j), prev.run.get(j)) {
+                (Some(&(pid, pc)), Some(&r)) if pid == id && pc == c && c != NO_CELL => {
+                    (r & CENSORED_RUN) | ((r & !CENSORED_RUN) + 1).min(CENSORED_RUN - 1)
+                }
+                _ => 0,
+            };
+            if let Some(x) = self.run.get_mut(i) {
+                *x = run;
+            }
+        }
     }
 }
 
@@ -108,6 +140,7 @@ pub struct WindowTransport {
     exits: Vec<u32>,
     entries: Vec<u32>,
     moves: BTreeMap<(u32, u32), u32>,
+    stays: BTreeMap<(u32, u32), u32>,
     /// How exits and entries came about.
     pub tally: IntervalTally,
 }
@@ -128,6 +161,7 @@ impl WindowTransport {
             exits: vec![0; n_cells],
             entries: vec![0; n_cells],
             moves: BTreeMap::new(),
+            stays: BTreeMap::new(),
             tally: IntervalTally::default(),
         }
     }
@@ -137,22 +171,27 @@ impl WindowTransport {
     pub fn add_interval(&mut self, a: &FrameCells, b: &FrameCells, dt_s: f64) {
         self.duration_s += dt_s;
         self.tally.intervals += 1;
-        let (mut ia, mut ib) = (a.ids.iter().peekable(), b.ids.iter().peekable());
+        let (mut ia, mut ib) = (a.ids.iter().enumerate().peekable(), b.ids.iter().peekable());
         loop {
             let (pa, pb) = (ia.peek().copied(), ib.peek().copied());
+            // The stay so far of the particle taken from `a`.
+            let mut run = 0;
             let (from, to) = match (pa, pb) {
                 (None, None) => break,
-                (Some(x), Some(y)) if x.0 == y.0 => {
+                (Some((k, x)), Some(y)) if x.0 == y.0 => {
                     ia.next();
                     ib.next();
+                    run = a.run.get(k).copied().unwrap_or(CENSORED_RUN);
                     (Some(x.1), Some(y.1))
                 }
-                (Some(x), Some(y)) if x.0 < y.0 => {
+                (Some((k, x)), Some(y)) if x.0 < y.0 => {
                     ia.next();
+                    run = a.run.get(k).copied().unwrap_or(CENSORED_RUN);
                     (Some(x.1), None)
                 }
-                (Some(x), None) => {
+                (Some((k, x)), None) => {
                     ia.next();
+                    run = a.run.get(k).copied().unwrap_or(CENSORED_RUN);
                     (Some(x.1), None)
                 }
                 (_, Some(y)) => {
@@ -164,6 +203,16 @@ impl WindowTransport {
                 (Some(p), to) if p != NO_CELL => {
                     if let Some(s) = self.source.get_mut(p as usize) {
                         *s += 1;
+                    }
+                    if to != Some(p) {
+                        // The stay in `p` ends: its intervals so far and this one.
+                        let bin = if run & CENSORED_RUN != 0 {
+                            CENSORED_BIN
+                        } else {
+                            stay_bin(run + 1)
+                        };
+                        let n = self.stays.entry((p, bin)).or_insert(0);
+                        *n = n.saturating_add(1);
                     }
                     match to {
                         None => {
@@ -219,6 +268,12 @@ impl WindowTransport {
                 .into_iter()
                 .map(|((from, to), count)| Move { from, to, count })
                 .collect(),
+            stays: Some(
+                self.stays
+                    .into_iter()
+                    .map(|((cell, bin), count)| Stay { cell, bin, count })
+                    .collect(),
+            ),
         }
     }
 }
@@ -227,6 +282,54 @@ impl WindowTransport {
 mod tests {
     use super::*;
     use crate::binning::periodic_section_mesh;
+
+    #[test]
+    fn stays_are_counted_by_their_length() {
+        // Particle 1 sits in cell 0 for frames 1-4 and moves to cell 1 at frame 5: a stay of
+        // 4 intervals (bin 4). Particle 2 enters cell 2 at frame 1 and leaves the list at
+        // frame 3: 2 intervals (bin 2). Particle 3 is there from frame 0: censored.
+        let mesh = periodic_section_mesh([4, 1, 1]);
+        let at = |x: f64| p(0, 1, x, 0.0);
+        let frame = |k: usize| {
+            let mut v = Vec::new();
+            let x1 = if k >= 5 { 0.015 } else { 0.005 };
+            if k >= 1 {
+                v.push(Particle { id: 1, ..at(x1) });
+            }
+            if (1..3).contains(&k) {
+                v.push(Particle { id: 2, ..at(0.025) });
+            }
+            if k <= 2 {
+                v.push(Particle { id: 3, ..at(0.035) });
+            } else {
+                v.push(Particle { id: 3, ..at(0.005) });
+            }
+            FrameCells::new(&mesh, &v, Path::new("f"), k as u64).unwrap()
+        };
+        let mut frames: Vec<FrameCells> = Vec::new();
+        let mut w = WindowTransport::new(4);
+        for k in 0..6 {
+            let mut f = frame(k);
+            if let Some(prev) = frames.last() {
+                f.carry_runs(prev);
+                w.add_interval(prev, &f, 0.02);
+            }
+            frames.push(f);
+        }
+        let t = w.finish();
+        let st: Vec<(u32, u32, u32)> = t
+            .stays
+            .as_ref()
+            .unwrap()
+            .iter()
+            .map(|s| (s.cell, s.bin, s.count))
+            .collect();
+        // Cell 0: particle 1 (4 intervals); cell 2: particle 2 (2); cell 3: particle 3
+        // (censored, moved to cell 0 at frame 3).
+        assert_eq!(st, [(0, 4, 1), (2, 2, 1), (3, CENSORED_BIN, 1)]);
+        assert!(t.check(4, 0, Path::new("x")).is_ok());
+        assert_eq!(frames[5].run, [0, 2]);
+    }
 
     fn p(id: u64, ty: u32, x: f64, y: f64) -> Particle {
         Particle {
@@ -289,6 +392,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(r.ids, [(1, 0), (2, 0)]);
+        // No earlier frame: the four stays that ended (two moves, two exits) are censored.
+        let st = t.stays.as_ref().unwrap();
+        assert_eq!(st.iter().map(|s| s.count).sum::<u32>(), 4);
+        assert!(st.iter().all(|s| s.bin == CENSORED_BIN));
         let e = FrameCells::new(
             &mesh,
             &[p(2, 1, 0.0, 0.0), p(2, 1, 0.0, 0.0)],

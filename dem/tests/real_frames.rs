@@ -1,6 +1,6 @@
 //! Three real consecutive frames of the DEM-v2 full-blender campaign (tests/data/dem/full-v2,
 //! 0.02 s apart): every particle is accounted for between frames, and the transport rates
-//! are finite and non-negative.
+//! are finite and non-negative; every stay that ends is counted once.
 
 use std::path::{Path, PathBuf};
 
@@ -32,11 +32,15 @@ fn every_particle_is_accounted_for_between_real_frames() {
         "{:?}",
         fr.iter().map(|f| f.particles.len()).collect::<Vec<_>>()
     );
-    let cells: Vec<FrameCells> = fr
-        .iter()
-        .map(|f| FrameCells::new(&mesh, &f.particles, Path::new("f"), f.timestep).unwrap())
-        .collect();
-    for w in cells.windows(2).zip(fr.windows(2)) {
+    let mut cells: Vec<FrameCells> = Vec::new();
+    for f in &fr {
+        let mut c = FrameCells::new(&mesh, &f.particles, Path::new("f"), f.timestep).unwrap();
+        if let Some(prev) = cells.last() {
+            c.carry_runs(prev);
+        }
+        cells.push(c);
+    }
+    for (k, w) in cells.windows(2).zip(fr.windows(2)).enumerate() {
         let ((a, b), (fa, fb)) = ((&w.0[0], &w.0[1]), (&w.1[0], &w.1[1]));
         let mut t = WindowTransport::new(mesh.n_cells());
         t.add_interval(a, b, 0.02);
@@ -67,6 +71,21 @@ fn every_particle_is_accounted_for_between_real_frames() {
         for m in &s.moves {
             let k = s.rate_per_s(m).unwrap();
             assert!(k.is_finite() && k > 0.0, "{m:?}: {k}");
+        }
+        // Every stay that ended did so by a move or an exit; the first frame's stays began
+        // before it (censored), the second interval's arrivals of the first are not.
+        let ended: u32 = s.stays.as_ref().unwrap().iter().map(|x| x.count).sum();
+        let moved: u32 = s.moves.iter().map(|m| m.count).sum();
+        assert_eq!(ended, moved + s.exits.iter().sum::<u32>());
+        assert!(s.check(mesh.n_cells(), 0, Path::new("x")).is_ok());
+        let censored = s
+            .stays
+            .as_ref()
+            .unwrap()
+            .iter()
+            .filter(|x| x.bin == dem::dataset::CENSORED_BIN);
+        if k == 0 {
+            assert_eq!(censored.map(|x| x.count).sum::<u32>(), ended);
         }
         // A fed, discharging blender: particles enter and leave in 0.02 s.
         let (ent, ex): (u32, u32) = (s.entries.iter().sum(), s.exits.iter().sum());

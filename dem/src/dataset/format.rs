@@ -114,6 +114,14 @@ impl Dataset {
             }
         }
         out.averaging = averaging;
+        // Stays only where every part recorded them.
+        if let Some(t) = &mut transport {
+            if !t.iter().all(|x| x.stays.is_some()) {
+                for x in t.iter_mut() {
+                    x.stays = None;
+                }
+            }
+        }
         out.transport = transport;
         out.validate(Path::new(name))?;
         Ok(out)
@@ -258,6 +266,14 @@ impl Dataset {
             for (s, t) in tr.iter().enumerate() {
                 t.check(n, s, path)?;
             }
+            let with = tr.iter().filter(|t| t.stays.is_some()).count();
+            if with != 0 && with != tr.len() {
+                return Err(DemError::format(
+                    path,
+                    "transport",
+                    format!("stays recorded in {with} of {} samples", tr.len()),
+                ));
+            }
         }
         Ok(())
     }
@@ -300,7 +316,7 @@ impl Dataset {
             gz.write_all(&rec)?;
         }
         if let Some(tr) = &self.transport {
-            transport::write_section(tr, &mut gz)?;
+            transport::write_section(tr, self.stays_recorded(), &mut gz)?;
         }
         gz.finish()?.flush()
     }
@@ -377,6 +393,12 @@ impl Dataset {
                 "frames_per_sample and transport need format version 2".into(),
             ));
         }
+        if h.transport_stays && (version < 3 || !h.transport) {
+            return Err(fmt(
+                "header",
+                "transport_stays needs format version 3 and the transport section".into(),
+            ));
+        }
         let averaged = h.frames_per_sample.is_some();
         let n_rec = h
             .samples
@@ -446,6 +468,7 @@ impl Dataset {
                 &mut gz,
                 h.samples.len(),
                 h.mesh.n_cells(),
+                h.transport_stays,
                 path,
             )?)
         } else {

@@ -104,6 +104,7 @@ fn small_v2() -> Dataset {
                 exits: vec![0; n],
                 entries: vec![0; n],
                 moves: Vec::new(),
+                stays: None,
             };
             if s % 2 == 0 {
                 t.stay[0] = 7;
@@ -134,10 +135,40 @@ fn v2_round_trip_is_exact_and_v1_files_still_read() {
     let ds = small_v2();
     ds.validate(Path::new("v2")).unwrap();
     let b = bytes(&ds);
-    assert_eq!(b[8..12], 2u32.to_le_bytes());
+    assert_eq!(b[8..12], 3u32.to_le_bytes());
     let back = Dataset::read_from(&b[..], Path::new("mem")).unwrap();
     assert_eq!(back, ds);
     assert_eq!(bytes(&back), b);
+    // Without stays the bytes are a version-2 file but for the version number.
+    let mut b2 = b.clone();
+    b2[8..12].copy_from_slice(&2u32.to_le_bytes());
+    assert_eq!(Dataset::read_from(&b2[..], Path::new("v2")).unwrap(), ds);
+    // Stays (version 3): cell 0 ends three stays in the even samples (two moves, one exit).
+    let mut with = ds.clone();
+    for (s, t) in with.transport.as_mut().unwrap().iter_mut().enumerate() {
+        let st = |bin, count| Stay {
+            cell: 0,
+            bin,
+            count,
+        };
+        t.stays = Some(if s % 2 == 0 {
+            vec![st(0, 1), st(CENSORED_BIN, 2)]
+        } else {
+            vec![]
+        });
+    }
+    let b3 = bytes(&with);
+    let back3 = Dataset::read_from(&b3[..], Path::new("v3")).unwrap();
+    assert!(back3.stays_recorded() && back3 == with);
+    let mut b3as2 = b3.clone();
+    b3as2[8..12].copy_from_slice(&2u32.to_le_bytes());
+    let e = Dataset::read_from(&b3as2[..], Path::new("x"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("transport_stays"), "{e}");
+    // Stays in some samples only are refused.
+    with.transport.as_mut().unwrap()[1].stays = None;
+    assert!(with.validate(Path::new("mixed")).is_err());
     assert_eq!(back.frames_in_sample(3), 5);
     let sum = back.transport_summary().unwrap();
     // Cells 0 -> 1 share a face; 0 -> 5 (mesh 2x3x3: (0,1,2)) do not.

@@ -19,6 +19,15 @@
 //! counted by [`TransportSummary::non_neighbour`] (cells not sharing a face; across a
 //! periodic x boundary the end slices are neighbours). Transport is counted over both
 //! materials together.
+//!
+//! **Stays** (format version 3): every stay of a particle in one cell that ends in the
+//! window (by a move or an exit) is counted by its length `L`, the frame intervals whose
+//! start frame found the particle in that cell (`L ≥ 1`), in half-octave bins
+//! `b = ⌊2 log₂ L⌋` ([`stay_bin`], [`stay_bin_range`]). A stay already under way at the
+//! first frame of an ingest (a bed restored from a restart) has no known start and is
+//! counted in [`CENSORED_BIN`]. So, per cell, `Σ_b stays = Σ_q moves_pq + exits_p`; the
+//! lengths are what a cell-level rate cannot tell apart: a few particles staying long
+//! among many passing through.
 use std::io::{Read, Write};
 use std::path::Path;
 
@@ -34,6 +43,58 @@ pub struct Move {
     pub to: u32,
     /// Particles, summed over the window's frame intervals.
     pub count: u32,
+}
+
+/// Stays of one length bin ending in a sample window in cell `cell`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Stay {
+    /// Cell (flat index).
+    pub cell: u32,
+    /// Length bin ([`stay_bin`]), or [`CENSORED_BIN`].
+    pub bin: u32,
+    /// Stays, summed over the window's frame intervals.
+    pub count: u32,
+}
+
+/// The bin of stays that began before the first frame ingested (length unknown).
+pub const CENSORED_BIN: u32 = u32::MAX;
+
+/// Half-octave bin `⌊2 log₂ L⌋` of a stay of `len ≥ 1` frame intervals (0 for 0).
+pub fn stay_bin(len: u32) -> u32 {
+    if len <= 1 {
+        return 0;
+    }
+    // 2 log₂ L = log₂ L²; the integer part of log₂ of an integer is its bit length − 1.
+    let sq = u64::from(len) * u64::from(len);
+    63 - sq.leading_zeros()
+}
+
+/// The lengths `[lo, hi]` (frame intervals) of bin `b`: `L` with `⌊2 log₂ L⌋ = b`, i.e.
+/// `2^b ≤ L² < 2^{b+1}`; `None` when no integer length falls in it (bin 1) or for
+/// [`CENSORED_BIN`].
+pub fn stay_bin_range(b: u32) -> Option<(u32, u32)> {
+    if b >= 63 {
+        return None;
+    }
+    // Smallest L with L² ≥ 2^b, and the largest with L² < 2^{b+1}.
+    let isqrt_ceil = |v: u64| {
+        let mut r = (v as f64).sqrt() as u64;
+        while r * r < v {
+            r += 1;
+        }
+        while r > 0 && (r - 1) * (r - 1) >= v {
+            r -= 1;
+        }
+        r
+    };
+    let lo = isqrt_ceil(1u64 << b).max(1);
+    let hi = isqrt_ceil(1u64 << (b + 1)) - 1;
+    (lo <= hi).then(|| {
+        (
+            lo.min(u64::from(u32::MAX)) as u32,
+            hi.min(u64::from(u32::MAX)) as u32,
+        )
+    })
 }
 
 /// Transport counts of one sample window; per-cell vectors have one entry per mesh cell.
@@ -53,6 +114,9 @@ pub struct SampleTransport {
     pub entries: Vec<u32>,
     /// Moves between distinct cells, sorted by `(from, to)`, counts > 0.
     pub moves: Vec<Move>,
+    /// Stays ending in the window, sorted by `(cell, bin)`, counts > 0; `None` where not
+    /// recorded (format version 2).
+    pub stays: Option<Vec<Stay>>,
 }
 
 impl SampleTransport {
@@ -70,7 +134,8 @@ impl SampleTransport {
         (self.duration_s > 0.0 && n > 0.0).then(|| e / (self.duration_s * n))
     }
 
-    /// Check shapes, ordering and the particle accounting; `s` is the sample index.
+    /// Check shapes, ordering and the particle accounting (stays included); `s` is the
+    /// sample index, `path` names the file in errors.
     #[cfg_attr(
         not(test),
         deny(
@@ -80,7 +145,7 @@ impl SampleTransport {
             clippy::panic
         )
     )]
-    pub(crate) fn check(&self, n_cells: usize, s: usize, path: &Path) -> Result<()> {
+    pub fn check(&self, n_cells: usize, s: usize, path: &Path) -> Result<()> {
         let f = |field: &str| format!("transport[{s}].{field}");
         let bad = |field: &str, msg: String| Err(DemError::format(path, f(field), msg));
         if !(self.duration_s.is_finite() && self.duration_s >= 0.0) {
@@ -129,6 +194,36 @@ impl SampleTransport {
             .zip(&self.stay)
             .zip(&self.exits)
             .zip(&out);
+        if let Some(stays) = &self.stays {
+            let mut ended = vec![0u64; n_cells];
+            let mut prev: Option<(u32, u32)> = None;
+            for (k, st) in stays.iter().enumerate() {
+                if st.count == 0 || st.cell as usize >= n_cells {
+                    return bad(
+                        "stays",
+                        format!("stay {k}: needs count > 0, a cell in the mesh"),
+                    );
+                }
+                if prev.is_some_and(|p| p >= (st.cell, st.bin)) {
+                    return bad("stays", format!("stay {k}: not sorted by (cell, bin)"));
+                }
+                prev = Some((st.cell, st.bin));
+                if let Some(e) = ended.get_mut(st.cell as usize) {
+                    *e += u64::from(st.count);
+                }
+            }
+            for (p, ((e, o), ex)) in ended.iter().zip(&out).zip(&self.exits).enumerate() {
+                if *e != o + u64::from(*ex) {
+                    return bad(
+                        "stays",
+                        format!(
+                            "cell {p}: {e} stays ended, moves out + exits = {}",
+                            o + u64::from(*ex)
+                        ),
+                    );
+                }
+            }
+        }
         for (p, (((src, st), ex), o)) in cells.enumerate() {
             let lhs = (u64::from(*st) + u64::from(*ex) + o) as f64;
             let rhs = f64::from(self.intervals) * f64::from(*src);
@@ -145,8 +240,13 @@ impl SampleTransport {
     }
 }
 
-/// Write the transport section (see the format in [`crate::dataset`]).
-pub(super) fn write_section(tr: &[SampleTransport], w: &mut impl Write) -> std::io::Result<()> {
+/// Write the transport section (see the format in [`crate::dataset`]); `stays`: each
+/// sample's stays follow its moves (format version 3), as a count and 12-byte records.
+pub(super) fn write_section(
+    tr: &[SampleTransport],
+    stays: bool,
+    w: &mut impl Write,
+) -> std::io::Result<()> {
     for t in tr {
         let n_moves = u32::try_from(t.moves.len()).map_err(std::io::Error::other)?;
         w.write_all(&t.duration_s.to_le_bytes())?;
@@ -167,6 +267,17 @@ pub(super) fn write_section(tr: &[SampleTransport], w: &mut impl Write) -> std::
             rec[4..8].copy_from_slice(&m.to.to_le_bytes());
             rec[8..12].copy_from_slice(&m.count.to_le_bytes());
             w.write_all(&rec)?;
+        }
+        if stays {
+            let st = t.stays.as_deref().unwrap_or(&[]);
+            let n = u32::try_from(st.len()).map_err(std::io::Error::other)?;
+            w.write_all(&n.to_le_bytes())?;
+            for x in st {
+                rec[0..4].copy_from_slice(&x.cell.to_le_bytes());
+                rec[4..8].copy_from_slice(&x.bin.to_le_bytes());
+                rec[8..12].copy_from_slice(&x.count.to_le_bytes());
+                w.write_all(&rec)?;
+            }
         }
     }
     Ok(())
@@ -189,6 +300,7 @@ pub(super) fn read_section(
     r: &mut impl Read,
     n_samples: usize,
     n_cells: usize,
+    stays: bool,
     path: &Path,
 ) -> Result<Vec<SampleTransport>> {
     let fmt = |s: usize, msg: String| DemError::format(path, format!("transport[{s}]"), msg);
@@ -239,6 +351,31 @@ pub(super) fn read_section(
             let [from, to, count] = rec.map(u32::from_le_bytes);
             t.moves.push(Move { from, to, count });
         }
+        if stays {
+            let mut n = [0u8; 4];
+            r.read_exact(&mut n)
+                .map_err(|e| fmt(s, format!("stay count: {e}")))?;
+            // At most one record per cell and bin (64 bins and the censored one).
+            let n = u64::from(u32::from_le_bytes(n));
+            if n > (n_cells as u64).saturating_mul(65) {
+                return Err(fmt(s, format!("{n} stay records exceed 65 per cell")));
+            }
+            total_moves += n;
+            if total_moves > limit {
+                return Err(fmt(
+                    s,
+                    format!("more than {limit} move and stay records in all"),
+                ));
+            }
+            let mut v = Vec::new();
+            for k in 0..n {
+                r.read_exact(rec.as_flattened_mut())
+                    .map_err(|e| fmt(s, format!("stay {k} of {n}: {e}")))?;
+                let [cell, bin, count] = rec.map(u32::from_le_bytes);
+                v.push(Stay { cell, bin, count });
+            }
+            t.stays = Some(v);
+        }
         out.push(t);
     }
     Ok(out)
@@ -257,6 +394,9 @@ pub struct TransportSummary {
     pub exits: u64,
     /// Entries into the mesh.
     pub entries: u64,
+    /// Stays ended and, of those, censored ones (begun before the first frame); `None`
+    /// where stays are not recorded.
+    pub stays_ended: Option<(u64, u64)>,
 }
 
 impl TransportSummary {
@@ -291,7 +431,16 @@ impl Dataset {
     pub fn transport_summary(&self) -> Option<TransportSummary> {
         let tr = self.transport.as_ref()?;
         let mut s = TransportSummary::default();
+        let mut ended = self.stays_recorded().then_some((0u64, 0u64));
         for t in tr {
+            if let (Some(e), Some(st)) = (&mut ended, &t.stays) {
+                for x in st {
+                    e.0 += u64::from(x.count);
+                    if x.bin == CENSORED_BIN {
+                        e.1 += u64::from(x.count);
+                    }
+                }
+            }
             s.stays += t.stay.iter().map(|&x| u64::from(x)).sum::<u64>();
             s.exits += t.exits.iter().map(|&x| u64::from(x)).sum::<u64>();
             s.entries += t.entries.iter().map(|&x| u64::from(x)).sum::<u64>();
@@ -302,6 +451,7 @@ impl Dataset {
                 }
             }
         }
+        s.stays_ended = ended;
         Some(s)
     }
 }
@@ -309,6 +459,27 @@ impl Dataset {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stay_bins_are_half_octaves() {
+        // ⌊2 log₂ L⌋: 1 → 0, 2 → 2, 3 → 3, 4 → 4, 5 → 4, 6 → 5, 8 → 6, 11 → 6, 12 → 7.
+        let b: Vec<u32> = [1, 2, 3, 4, 5, 6, 8, 11, 12].map(stay_bin).to_vec();
+        assert_eq!(b, [0, 2, 3, 4, 4, 5, 6, 6, 7]);
+        assert_eq!(stay_bin(u32::MAX), 63);
+        // Every length falls in the range of its bin, and the ranges tile the lengths.
+        for len in 1..5000u32 {
+            let (lo, hi) = stay_bin_range(stay_bin(len)).unwrap();
+            assert!(
+                lo <= len && len <= hi,
+                "{len}: bin {} is [{lo}, {hi}]",
+                stay_bin(len)
+            );
+        }
+        assert_eq!(stay_bin_range(0), Some((1, 1)));
+        assert_eq!(stay_bin_range(1), None);
+        assert_eq!(stay_bin_range(6), Some((8, 11)));
+        assert_eq!(stay_bin_range(CENSORED_BIN), None);
+    }
 
     #[test]
     fn face_neighbours_wrap_periodic_x() {
@@ -342,6 +513,7 @@ mod tests {
             exits: vec![0; 4],
             entries: vec![0; 4],
             moves: vec![],
+            stays: None,
         };
         t.stay[0] = 6;
         t.moves = vec![mv(0, 2), mv(0, 3)];
@@ -366,8 +538,19 @@ mod tests {
                 to: 1,
                 count: 2,
             }],
+            stays: None,
         };
         assert!(t.check(2, 0, Path::new("x")).is_ok());
+        // Stays: three ended in cell 0 (two moves, one exit), none in cell 1.
+        let stay = |cell, bin, count| Stay { cell, bin, count };
+        let mut with = t.clone();
+        with.stays = Some(vec![stay(0, 0, 1), stay(0, 4, 2)]);
+        assert!(with.check(2, 0, Path::new("x")).is_ok());
+        with.stays = Some(vec![stay(0, 0, 1), stay(0, 4, 1)]);
+        let e = with.check(2, 0, Path::new("x")).unwrap_err().to_string();
+        assert!(e.contains("stays") && e.contains("cell 0"), "{e}");
+        with.stays = Some(vec![stay(0, 4, 2), stay(0, 0, 1)]);
+        assert!(with.check(2, 0, Path::new("x")).is_err());
         // 2 / (0.04 s · 5) = 10 /s.
         assert!((t.rate_per_s(&t.moves[0]).unwrap() - 10.0).abs() < 1e-12);
         assert!((t.exit_rate_per_s(0).unwrap() - 5.0).abs() < 1e-12);

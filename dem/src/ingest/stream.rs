@@ -230,7 +230,10 @@ impl<'a> CampaignRun<'a> {
         self.rep.frames_read += 1;
         self.rep.max_particles = self.rep.max_particles.max(f.particles.len() as u64);
         let t = f.timestep as f64 * m.dt_s;
-        let cells_now = FrameCells::new(&ds.mesh, &f.particles, file, f.timestep)?;
+        let mut cells_now = FrameCells::new(&ds.mesh, &f.particles, file, f.timestep)?;
+        if let Some((_, prev)) = &self.prev_cells {
+            cells_now.carry_runs(prev);
+        }
         let prev_cells = self.prev_cells.replace((t, cells_now));
         // Particles of this frame enter unless they already left (LIGGGHTS lists a counted
         // particle until the next neighbour-list build deletes it); then this interval's
