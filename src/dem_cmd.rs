@@ -5,6 +5,7 @@ use clap::Subcommand;
 mod geometry_cmd;
 mod ingest_cmd;
 pub(crate) mod levels_cmd;
+mod stays_cmd;
 
 pub(crate) use ingest_cmd::share;
 
@@ -21,6 +22,8 @@ pub enum DemCmd {
     Merge(MergeArgs),
     /// Hold-up per constant-rpm segment of a dataset, and whether it settled.
     Levels(levels_cmd::LevelsArgs),
+    /// How long particles stay in each cell over a time window (format version 3).
+    Stays(stays_cmd::StaysArgs),
 }
 
 /// Arguments of `derom dem merge`.
@@ -73,5 +76,6 @@ pub fn run(cmd: DemCmd) -> anyhow::Result<()> {
         DemCmd::Ingest(a) => ingest_cmd::run(a),
         DemCmd::Merge(a) => run_merge(a),
         DemCmd::Levels(a) => levels_cmd::run(a),
+        DemCmd::Stays(a) => stays_cmd::run(a),
     }
 }

@@ -26,15 +26,27 @@
 //! [`ChainParams::max_intervals`]); moments are of the recovered distribution and `residual`
 //! says how much is missing.
 //!
-//! The chain is Markov at the cell level: a particle's next move depends on its cell only.
-//! Where the DEM's particles in one cell differ (a few stuck behind the weir among many
-//! flowing), the chain averages them, so its tail is what the cell-level transport can
-//! carry at best.
+//! The chain is Markov at the cell level: a particle's next move depends on its cell only,
+//! and its stay in a cell is geometric. Where the DEM's particles in one cell differ (a few
+//! buried in a heap among many flowing through), the chain averages them, so its tail is
+//! what cell-level rates can carry at best.
+//!
+//! # Semi-Markov: the measured stay lengths
+//! [`SemiMarkov`] keeps the cell-to-cell destinations of the chain but draws each stay's
+//! length from the stays measured in that cell (format version 3: half-octave bins, a
+//! length uniform within its bin), so a cell where most particles pass in a few intervals
+//! and a few stay hundreds keeps both. Its exit ages come from following
+//! [`SemiMarkov::exit_ages`]`(particles, seed)` particles from the measured entries (a
+//! seeded Monte Carlo: the standard error of `τ` is about `σ/√particles`); the hold-up
+//! is Little's law, entries per second times `τ`. The stay's length and the cell it
+//! moves to next are drawn independently, and censored stays are left out.
 
+use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::dataset::SampleTransport;
+use crate::dataset::{stay_bin_range, SampleTransport, CENSORED_BIN};
 use crate::error::{DemError, Result};
+use crate::exit_ages::AgeStats;
 
 /// Iteration limits of [`MoveChain::exit_ages`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -254,6 +266,179 @@ impl MoveChain {
     }
 }
 
+/// Cumulative weights of a discrete distribution, for sampling by bisection.
+#[derive(Debug, Clone, PartialEq)]
+struct Cumulative<T> {
+    values: Vec<T>,
+    cum: Vec<f64>,
+}
+
+impl<T: Copy> Cumulative<T> {
+    fn new(items: impl IntoIterator<Item = (T, f64)>) -> Option<Self> {
+        let (mut values, mut cum) = (Vec::new(), Vec::new());
+        let mut c = 0.0;
+        for (v, w) in items {
+            if w > 0.0 {
+                c += w;
+                values.push(v);
+                cum.push(c);
+            }
+        }
+        (c > 0.0).then_some(Cumulative { values, cum })
+    }
+
+    fn draw(&self, u: f64) -> Option<T> {
+        let x = u * self.cum.last()?;
+        let k = self
+            .cum
+            .partition_point(|&c| c <= x)
+            .min(self.values.len() - 1);
+        self.values.get(k).copied()
+    }
+}
+
+/// Where a particle goes when its stay ends.
+const EXIT: u32 = u32::MAX;
+
+/// The semi-Markov chain of the measured moves and stay lengths (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SemiMarkov {
+    /// Frame interval `Δ` (s).
+    pub interval_s: f64,
+    /// Entries per second into the mesh.
+    pub entries_per_s: f64,
+    entry: Cumulative<u32>,
+    /// Per cell: stay-length bins, and destinations (a cell or [`EXIT`]).
+    stay: Vec<Option<Cumulative<u32>>>,
+    dest: Vec<Option<Cumulative<u32>>>,
+}
+
+/// Exit ages of the semi-Markov chain.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SemiMarkovAges {
+    /// Hold-up by Little's law (particles).
+    pub holdup: f64,
+    /// Statistics of the simulated ages.
+    pub ages: AgeStats,
+    /// The same for the ages `≤` each limit asked for; `None` where none is.
+    pub within: Vec<Option<AgeStats>>,
+    /// Share of the ages `≤` each limit.
+    pub share_within: Vec<f64>,
+    /// Particles that did not leave within the step limit (left out of the statistics).
+    pub unfinished: usize,
+}
+
+impl SemiMarkov {
+    /// Aggregate `windows`, which must carry stays.
+    ///
+    /// # Errors
+    /// [`DemError::InvalidParameter`] as [`MoveChain::from_windows`], and when a window has
+    /// no stays recorded.
+    pub fn from_windows(windows: &[&SampleTransport]) -> Result<SemiMarkov> {
+        let chain = MoveChain::from_windows(windows)?;
+        let n = chain.stay.len();
+        let mut bins = vec![std::collections::BTreeMap::<u32, f64>::new(); n];
+        for w in windows {
+            let stays = w.stays.as_ref().ok_or_else(|| DemError::InvalidParameter {
+                name: "transport window",
+                msg: "no stays recorded (dataset format version 3 has them)".into(),
+            })?;
+            for st in stays {
+                if st.bin != CENSORED_BIN && (st.cell as usize) < n {
+                    if let Some(b) = bins.get_mut(st.cell as usize) {
+                        *b.entry(st.bin).or_default() += f64::from(st.count);
+                    }
+                }
+            }
+        }
+        let mut dest: Vec<Vec<(u32, f64)>> = (0..n)
+            .map(|p| vec![(EXIT, chain.exit.get(p).copied().unwrap_or(0.0))])
+            .collect();
+        for &(f, t, pr) in &chain.moves {
+            if let Some(d) = dest.get_mut(f as usize) {
+                d.push((t, pr));
+            }
+        }
+        let entries_per_interval: f64 = chain.entries.iter().sum();
+        let entry = Cumulative::new(
+            chain
+                .entries
+                .iter()
+                .enumerate()
+                .map(|(p, &e)| (p as u32, e)),
+        )
+        .ok_or_else(|| DemError::InvalidParameter {
+            name: "transport window",
+            msg: "no particle entered in the window".into(),
+        })?;
+        Ok(SemiMarkov {
+            interval_s: chain.interval_s,
+            entries_per_s: entries_per_interval / chain.interval_s,
+            entry,
+            stay: bins.into_iter().map(Cumulative::new).collect(),
+            dest: dest.into_iter().map(Cumulative::new).collect(),
+        })
+    }
+
+    /// Follow `particles` particles (seeded by `seed`) for at most `max_intervals` each;
+    /// statistics of their ages, and within each of `limits_s`.
+    pub fn exit_ages(
+        &self,
+        particles: usize,
+        seed: u64,
+        max_intervals: u64,
+        limits_s: &[f64],
+    ) -> Option<SemiMarkovAges> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut ages = Vec::with_capacity(particles);
+        let mut unfinished = 0;
+        'particle: for _ in 0..particles {
+            let mut c = self.entry.draw(rng.gen())?;
+            let mut t = 0u64;
+            loop {
+                let p = c as usize;
+                // A cell with no stay ended in the window is left in one interval.
+                let len = match self.stay.get(p).and_then(Option::as_ref) {
+                    Some(st) => {
+                        let (lo, hi) = st.draw(rng.gen()).and_then(stay_bin_range)?;
+                        u64::from(rng.gen_range(lo..=hi))
+                    }
+                    None => 1,
+                };
+                t += len;
+                if t > max_intervals {
+                    unfinished += 1;
+                    continue 'particle;
+                }
+                match self.dest.get(p).and_then(Option::as_ref) {
+                    Some(d) => c = d.draw(rng.gen())?,
+                    None => break,
+                }
+                if c == EXIT {
+                    break;
+                }
+            }
+            ages.push(t as f64 * self.interval_s);
+        }
+        let within: Vec<Option<AgeStats>> = limits_s
+            .iter()
+            .map(|&l| AgeStats::within(&ages, l))
+            .collect();
+        let share_within = within
+            .iter()
+            .map(|w| w.as_ref().map_or(0.0, |w| w.n as f64) / ages.len().max(1) as f64)
+            .collect();
+        let stats = AgeStats::of(&mut ages)?;
+        Some(SemiMarkovAges {
+            holdup: self.entries_per_s * stats.mean_s,
+            ages: stats,
+            within,
+            share_within,
+            unfinished,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -317,6 +502,78 @@ mod tests {
         assert!((a.sigma2_theta - 22.0 / 49.0).abs() < 1e-5);
         // 0.5 entries per interval: H = 3.5, of which 2.5 in cell 0.
         assert!((a.holdup - 3.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn semi_markov_with_one_stay_length_is_a_fixed_delay() {
+        // Every stay in cell 0 lasts 8 intervals (bin 6 holds 8..=11: a draw in it), then
+        // the particle leaves: ages 8-11 intervals, uniformly, mean 9.5 Δ.
+        let mut w = window(&[700], &[100], &[100], vec![]);
+        w.stays = Some(vec![crate::dataset::Stay {
+            cell: 0,
+            bin: 6,
+            count: 100,
+        }]);
+        let sm = SemiMarkov::from_windows(&[&w]).unwrap();
+        let a = sm.exit_ages(20_000, 1, 1_000_000, &[0.2]).unwrap();
+        let dt = 0.02;
+        assert!(
+            (a.ages.mean_s - 9.5 * dt).abs() < 0.05 * dt,
+            "{}",
+            a.ages.mean_s
+        );
+        assert!(a.ages.max_s <= 11.0 * dt + 1e-12 && a.ages.p50_s >= 8.0 * dt - 1e-12);
+        // Uniform on {8..11}: variance 1.25 Δ².
+        let var = a.ages.sigma2_theta * a.ages.mean_s.powi(2);
+        assert!((var / (1.25 * dt * dt) - 1.0).abs() < 0.05, "{var}");
+        // One entry per interval (50 /s) times τ.
+        assert!((a.holdup - 50.0 * a.ages.mean_s).abs() < 1e-9);
+        // 0.2 s = 10 intervals: {8, 9, 10} of {8, 9, 10, 11}.
+        assert!((a.share_within[0] - 0.75).abs() < 0.02);
+        // The same seed gives the same ages; no stays recorded is an error.
+        assert_eq!(
+            sm.exit_ages(500, 9, 1_000_000, &[]),
+            sm.exit_ages(500, 9, 1_000_000, &[])
+        );
+        w.stays = None;
+        assert!(SemiMarkov::from_windows(&[&w]).is_err());
+    }
+
+    #[test]
+    fn semi_markov_with_geometric_stays_matches_the_chain() {
+        // Stays of the one-cell chain (exit 0.1 a step) by length: Pr(L = l) = 0.9^{l−1} 0.1,
+        // binned; the semi-Markov ages then have the chain's τ = 0.2 s and σ²/τ² = 0.9
+        // (up to the uniform draw within a bin and the Monte Carlo error).
+        let mut bins = std::collections::BTreeMap::new();
+        for l in 1..400u32 {
+            let p = 0.9f64.powi(l as i32 - 1) * 0.1;
+            *bins.entry(crate::dataset::stay_bin(l)).or_insert(0.0) += p * 1e6;
+        }
+        let mut w = window(&[900], &[100], &[100], vec![]);
+        w.stays = Some(
+            bins.into_iter()
+                .map(|(bin, c): (u32, f64)| crate::dataset::Stay {
+                    cell: 0,
+                    bin,
+                    count: c.round() as u32,
+                })
+                .filter(|s| s.count > 0)
+                .collect(),
+        );
+        let a = SemiMarkov::from_windows(&[&w])
+            .unwrap()
+            .exit_ages(100_000, 3, 1_000_000, &[])
+            .unwrap();
+        assert!(
+            (a.ages.mean_s / 0.2 - 1.0).abs() < 0.03,
+            "{}",
+            a.ages.mean_s
+        );
+        assert!(
+            (a.ages.sigma2_theta / 0.9 - 1.0).abs() < 0.08,
+            "{}",
+            a.ages.sigma2_theta
+        );
     }
 
     #[test]

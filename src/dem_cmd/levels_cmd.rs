@@ -51,7 +51,14 @@ pub struct Level {
     /// datasets), with `F` and the conditional moments at the exit ages' limit `A`; `None`
     /// without transport counts or when the window cannot form a chain.
     pub chain: Option<dem::chain::ChainAges>,
+    /// The semi-Markov chain with the measured stay lengths over the same window
+    /// ([`dem::chain::SemiMarkov`]; format version 3), [`SEMI_MARKOV_PARTICLES`] particles.
+    pub semi_markov: Option<dem::chain::SemiMarkovAges>,
 }
+
+/// Particles followed through the semi-Markov chain (seed 1): the standard error of its
+/// `τ` is about 0.2 % of `σ`.
+pub const SEMI_MARKOV_PARTICLES: usize = 200_000;
 
 pub use derom::compare::drift;
 
@@ -85,33 +92,45 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                 })
                 .collect();
             let d = drift(h, n_drift);
+            let settled = d.is_some_and(|d| d.abs() <= a.tolerance);
             let first = &ds.samples[s.start];
             let change_s = first.t_s - first.t_since_change_s;
             let t1 = ds.samples[s.end - 1].t_s;
             let exit_ages = ds.level_ages(s.campaign, change_s, t1, a.drift_window_s);
-            let chain = ds.transport.as_ref().and_then(|tr| {
-                let t0 = (t1 - a.drift_window_s).max(change_s);
-                let w: Vec<&dem::dataset::SampleTransport> = (s.start..s.end)
-                    .filter(|&k| ds.samples[k].t_s > t0)
-                    .filter_map(|k| tr.get(k))
-                    .collect();
-                let c = dem::chain::MoveChain::from_windows(&w).ok()?;
-                let lim = exit_ages.as_ref().map(|e| e.limit_s);
-                Some(c.exit_ages(Default::default(), lim.as_slice()))
-            });
+            let t0 = (t1 - a.drift_window_s).max(change_s);
+            let window: Vec<&dem::dataset::SampleTransport> = ds
+                .transport
+                .as_ref()
+                .map(|tr| {
+                    (s.start..s.end)
+                        .filter(|&k| ds.samples[k].t_s > t0)
+                        .filter_map(|k| tr.get(k))
+                        .collect()
+                })
+                .unwrap_or_default();
+            let lim = exit_ages.as_ref().map(|e| e.limit_s);
+            let chain = dem::chain::MoveChain::from_windows(&window)
+                .ok()
+                .map(|c| c.exit_ages(Default::default(), lim.as_slice()));
+            // Only for settled segments: it is the costly one (about 0.5 s a level).
+            let semi_markov = settled
+                .then(|| dem::chain::SemiMarkov::from_windows(&window).ok())
+                .flatten()
+                .and_then(|c| c.exit_ages(SEMI_MARKOV_PARTICLES, 1, 10_000_000, lim.as_slice()));
             Level {
                 campaign: ds.campaigns[s.campaign as usize].name.clone(),
                 rpm: s.rpm,
                 duration_s: (s.end - s.start) as f64 * dt,
                 holdup_mean: tail.iter().sum::<f64>() / tail.len().max(1) as f64,
                 drift: d,
-                settled: d.is_some_and(|d| d.abs() <= a.tolerance),
+                settled,
                 outlet_cells_above_threshold: (
                     cells.iter().copied().min().unwrap_or(0),
                     cells.iter().copied().max().unwrap_or(0),
                 ),
                 exit_ages,
                 chain,
+                semi_markov,
             }
         })
         .collect()
@@ -192,34 +211,43 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
     }
     if lv.iter().any(|l| l.settled && l.chain.is_some()) {
         println!(
-            "\nThe Markov chain of the measured moves over the same windows (dem::chain), \
-             beside the DEM:\n"
+            "\nThe chain of the measured moves over the same windows (dem::chain: Markov, and \
+             semi-Markov with the measured stay lengths where the dataset has them), beside \
+             the DEM:\n"
         );
         println!(
-            "| campaign | rpm | hold-up: DEM / chain | τ (s): DEM / chain | σ²/τ²: DEM / chain | p95 (s): DEM / chain | p99 (s): DEM / chain | σ²/τ² ≤ A: DEM / chain |"
+            "| campaign | rpm | hold-up: DEM / Markov / semi | τ (s): DEM / Markov / semi | σ²/τ²: DEM / Markov / semi | p95 (s): DEM / Markov / semi | p99 (s): DEM / Markov / semi | σ²/τ² ≤ A: DEM / Markov / semi |"
         );
         println!("|---|---|---|---|---|---|---|---|");
+        let f = |x: Option<f64>, d: usize| x.map_or("–".to_string(), |v| format!("{v:.d$}"));
         for l in lv.iter().filter(|l| l.settled) {
             let (Some(e), Some(c)) = (&l.exit_ages, &l.chain) else {
                 continue;
             };
-            let w = |x: Option<f64>| x.map_or("–".to_string(), |v| format!("{v:.3}"));
+            let sm = l.semi_markov.as_ref();
+            let smw = sm.and_then(|m| m.within.first().cloned().flatten());
             println!(
-                "| {} | {:.2} | {:.0} / {:.0} | {:.2} / {:.2} | {:.3} / {:.3} | {:.2} / {:.2} | {:.2} / {:.2} | {} / {} |",
+                "| {} | {:.2} | {:.0} / {:.0} / {} | {:.2} / {:.2} / {} | {:.3} / {:.3} / {} | {:.2} / {:.2} / {} | {:.2} / {:.2} / {} | {} / {} / {} |",
                 l.campaign,
                 l.rpm,
                 l.holdup_mean,
                 c.holdup,
+                f(sm.map(|m| m.holdup), 0),
                 e.all.mean_s,
                 c.mean_s,
+                f(sm.map(|m| m.ages.mean_s), 2),
                 e.all.sigma2_theta,
                 c.sigma2_theta,
+                f(sm.map(|m| m.ages.sigma2_theta), 3),
                 e.all.p95_s,
                 c.p95_s,
+                f(sm.map(|m| m.ages.p95_s), 2),
                 e.all.p99_s,
                 c.p99_s,
-                w(e.within.as_ref().map(|x| x.sigma2_theta)),
-                w(c.within.first().copied().flatten().map(|x| x.1)),
+                f(sm.map(|m| m.ages.p99_s), 2),
+                f(e.within.as_ref().map(|x| x.sigma2_theta), 3),
+                f(c.within.first().copied().flatten().map(|x| x.1), 3),
+                f(smw.map(|x| x.sigma2_theta), 3),
             );
         }
     }
