@@ -199,9 +199,8 @@ pub struct Stepper {
     lambda: f64,
     pdiag: Vec<f64>,
     pval: Vec<f64>,
-    /// `P`'s off-diagonal part in a fixed-width layout ([`ELL_WIDTH`] entries a row, padded
-    /// with zeros), when every row fits: columns and values.
-    ell: Option<(Vec<u32>, Vec<f64>)>,
+    /// `P`'s off-diagonal part laid out for the product.
+    hybrid: Option<Hybrid>,
     lu_key: Option<(u64, u64)>,
     lu: Option<Lu<usize, f64>>,
     symbolic: Option<(u64, SymbolicLu<usize>)>,
@@ -217,39 +216,78 @@ pub struct Stepper {
 /// zeros), so the result is bit for bit the same.
 pub const ELL_WIDTH: usize = 6;
 
-/// The fixed-width layout of a compressed-row matrix, `None` if a row has more than
-/// [`ELL_WIDTH`] entries.
-fn ell_layout(row_ptr: &[usize], col: &[u32], val: &[f64]) -> Option<(Vec<u32>, Vec<f64>)> {
-    let n = row_ptr.len().saturating_sub(1);
-    let mut ec = Vec::with_capacity(n * ELL_WIDTH);
-    let mut ev = Vec::with_capacity(n * ELL_WIDTH);
-    for i in 0..n {
-        let r = row_ptr[i]..row_ptr[i + 1];
-        if r.len() > ELL_WIDTH {
-            return None;
-        }
-        let pad = ELL_WIDTH - r.len();
-        ec.extend_from_slice(&col[r.clone()]);
-        ev.extend_from_slice(&val[r]);
-        ec.extend(std::iter::repeat_n(i as u32, pad));
-        ev.extend(std::iter::repeat_n(0.0, pad));
-    }
-    Some((ec, ev))
+/// `P`'s off-diagonal part split for the product: its leading rows that have at most
+/// [`ELL_WIDTH`] entries (the compartments, whose entries are their face neighbours) in the
+/// fixed-width layout, the rest (the outlet bin, with one entry per outlet compartment, and
+/// the moment rows) in compressed rows.
+#[derive(Debug, Clone, PartialEq)]
+struct Hybrid {
+    /// Rows `0..ell_rows` are in the fixed-width layout.
+    ell_rows: usize,
+    ell_col: Vec<u32>,
+    ell_val: Vec<f64>,
 }
 
-/// `out_i = d_i x_i + Σ_k v_ik x_{c_ik}` over the fixed-width layout.
-fn ell_matvec(d: &[f64], col: &[u32], val: &[f64], x: &[f64], out: &mut [f64]) {
-    for (((o, (&di, &xi)), c), v) in out
-        .iter_mut()
-        .zip(d.iter().zip(x))
-        .zip(col.chunks_exact(ELL_WIDTH))
-        .zip(val.chunks_exact(ELL_WIDTH))
-    {
-        let mut y = di * xi;
-        for k in 0..ELL_WIDTH {
-            y += v[k] * x[c[k] as usize];
+impl Hybrid {
+    fn new(row_ptr: &[usize], col: &[u32], val: &[f64]) -> Hybrid {
+        let n = row_ptr.len().saturating_sub(1);
+        let ell_rows = (0..n)
+            .position(|i| row_ptr[i + 1] - row_ptr[i] > ELL_WIDTH)
+            .unwrap_or(n);
+        let mut ell_col = Vec::with_capacity(ell_rows * ELL_WIDTH);
+        let mut ell_val = Vec::with_capacity(ell_rows * ELL_WIDTH);
+        for i in 0..ell_rows {
+            let r = row_ptr[i]..row_ptr[i + 1];
+            let pad = ELL_WIDTH - r.len();
+            ell_col.extend_from_slice(&col[r.clone()]);
+            ell_val.extend_from_slice(&val[r]);
+            ell_col.extend(std::iter::repeat_n(i as u32, pad));
+            ell_val.extend(std::iter::repeat_n(0.0, pad));
         }
-        *o = y;
+        Hybrid {
+            ell_rows,
+            ell_col,
+            ell_val,
+        }
+    }
+
+    /// `out_s = D x_s + P_off x_s` for every species block `s` of the species-major `x`
+    /// (`n` rows each); each species sums the same terms in the same order as the
+    /// compressed-row product.
+    #[allow(clippy::too_many_arguments)]
+    fn matvec(
+        &self,
+        d: &[f64],
+        row_ptr: &[usize],
+        col: &[u32],
+        val: &[f64],
+        n: usize,
+        ns: usize,
+        x: &[f64],
+        out: &mut [f64],
+    ) {
+        for (xs, os) in x.chunks_exact(n).zip(out.chunks_exact_mut(n)).take(ns) {
+            let (head, tail) = os.split_at_mut(self.ell_rows);
+            for (i, ((o, c), v)) in head
+                .iter_mut()
+                .zip(self.ell_col.chunks_exact(ELL_WIDTH))
+                .zip(self.ell_val.chunks_exact(ELL_WIDTH))
+                .enumerate()
+            {
+                let mut y = d[i] * xs[i];
+                for k in 0..ELL_WIDTH {
+                    y += v[k] * xs[c[k] as usize];
+                }
+                *o = y;
+            }
+            for (o, i) in tail.iter_mut().zip(self.ell_rows..n) {
+                let mut y = d[i] * xs[i];
+                for j in row_ptr[i]..row_ptr[i + 1] {
+                    y += val[j] * xs[col[j] as usize];
+                }
+                *o = y;
+            }
+        }
     }
 }
 
@@ -270,7 +308,7 @@ impl Stepper {
             lambda: 0.0,
             pdiag: Vec::new(),
             pval: Vec::new(),
-            ell: None,
+            hybrid: None,
             lu_key: None,
             lu: None,
             symbolic: None,
@@ -342,7 +380,7 @@ impl Stepper {
                 .map(|d| (1.0 + d / lambda_rate).max(0.0))
                 .collect();
             self.pval = val.iter().map(|v| v / lambda_rate).collect();
-            self.ell = ell_layout(gen.csr().0, gen.csr().1, &self.pval);
+            self.hybrid = Some(Hybrid::new(gen.csr().0, gen.csr().1, &self.pval));
             self.uni_key = Some(gen_id);
         }
         let lam = lambda_rate * h;
@@ -379,21 +417,20 @@ impl Stepper {
             }
             // v ← P v + b/Λ
             let (row_ptr, col, _) = gen.csr();
+            if let Some(hy) = &self.hybrid {
+                hy.matvec(
+                    &self.pdiag,
+                    row_ptr,
+                    col,
+                    &self.pval,
+                    n,
+                    ns,
+                    &self.v,
+                    &mut self.w,
+                );
+            }
             for s in 0..ns {
-                let vin = &self.v[s * n..(s + 1) * n];
                 let vout = &mut self.w[s * n..(s + 1) * n];
-                match &self.ell {
-                    Some((ec, ev)) => ell_matvec(&self.pdiag, ec, ev, vin, vout),
-                    None => {
-                        for i in 0..n {
-                            let mut y = self.pdiag[i] * vin[i];
-                            for j in row_ptr[i]..row_ptr[i + 1] {
-                                y += self.pval[j] * vin[col[j] as usize];
-                            }
-                            vout[i] = y;
-                        }
-                    }
-                }
                 for (&i, &b) in src.inlet.iter().zip(&self.feed[s * m..(s + 1) * m]) {
                     vout[i as usize] += b;
                 }
