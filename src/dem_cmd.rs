@@ -20,13 +20,15 @@ pub enum DemCmd {
     Ingest(ingest_cmd::IngestArgs),
     /// Join datasets on the same mesh into one (each campaign keeps its provenance).
     Merge(MergeArgs),
+    /// Join the parts of one campaign (run in parts from restarts) into that campaign.
+    Join(MergeArgs),
     /// Hold-up per constant-rpm segment of a dataset, and whether it settled.
     Levels(levels_cmd::LevelsArgs),
     /// How long particles stay in each cell over a time window (format version 3).
     Stays(stays_cmd::StaysArgs),
 }
 
-/// Arguments of `derom dem merge`.
+/// Arguments of `derom dem merge` and `derom dem join`.
 #[derive(clap::Args)]
 pub struct MergeArgs {
     /// Datasets (`.drds`), in order.
@@ -40,7 +42,7 @@ pub struct MergeArgs {
     pub name: Option<String>,
 }
 
-fn run_merge(a: MergeArgs) -> anyhow::Result<()> {
+fn run_merge(a: MergeArgs, join: bool) -> anyhow::Result<()> {
     use anyhow::Context;
     let parts = a
         .inputs
@@ -56,10 +58,15 @@ fn run_merge(a: MergeArgs) -> anyhow::Result<()> {
             .file_stem()
             .map_or_else(|| "dataset".into(), |s| s.to_string_lossy().into_owned())
     });
-    let ds = dem::Dataset::merge(&name, &parts)?;
+    let ds = if join {
+        dem::Dataset::join_parts(&name, &parts)?
+    } else {
+        dem::Dataset::merge(&name, &parts)?
+    };
     ds.write(&a.output)?;
     println!(
-        "merged {} datasets into {}: {} campaigns, {} samples",
+        "{} {} datasets into {}: {} campaigns, {} samples",
+        if join { "joined" } else { "merged" },
         parts.len(),
         a.output.display(),
         ds.campaigns.len(),
@@ -74,7 +81,8 @@ pub fn run(cmd: DemCmd) -> anyhow::Result<()> {
         DemCmd::Geometry(a) => geometry_cmd::run_geometry(a),
         DemCmd::Schedule(a) => geometry_cmd::run_schedule(a),
         DemCmd::Ingest(a) => ingest_cmd::run(a),
-        DemCmd::Merge(a) => run_merge(a),
+        DemCmd::Merge(a) => run_merge(a, false),
+        DemCmd::Join(a) => run_merge(a, true),
         DemCmd::Levels(a) => levels_cmd::run(a),
         DemCmd::Stays(a) => stays_cmd::run(a),
     }

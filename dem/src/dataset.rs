@@ -70,6 +70,7 @@ use field::{rsd, Mesh, RpmPoint};
 
 mod averaging;
 mod format;
+mod join;
 mod transport;
 
 pub use averaging::{se_fraction, se_mean, Averaging};

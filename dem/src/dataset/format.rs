@@ -1,5 +1,6 @@
 //! The `.drds` reader and writer of a [`Dataset`] (format described in [`crate::dataset`]),
-//! the invariant check every reader and writer applies, and the merge of datasets.
+//! the invariant check every reader and writer applies, and the merge of datasets (the join
+//! of one campaign's parts is in `join.rs`).
 
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
