@@ -18,6 +18,15 @@ use std::path::PathBuf;
 use super::{Dataset, ExitRecord, SampleMeta};
 use crate::error::{DemError, Result};
 
+/// The sample-major rows of `v` (`n` entries a sample) whose `keep` is true.
+fn kept_rows<T: Copy>(v: &[T], n: usize, keep: &[bool]) -> Vec<T> {
+    v.chunks_exact(n)
+        .zip(keep)
+        .filter(|(_, &k)| k)
+        .flat_map(|(c, _)| c.iter().copied())
+        .collect()
+}
+
 impl Dataset {
     /// Join the parts of one campaign (see the module docs), in time order. Each part holds
     /// exactly one campaign, of the same name; they must agree as [`Dataset::merge`] asks,
@@ -91,23 +100,11 @@ impl Dataset {
             v.retain(|_| *it.next().unwrap_or(&true));
         };
         filter(&mut out.samples);
-        let mut cells = Vec::with_capacity(out.cells.len());
-        for (s, chunk) in out.cells.chunks_exact(n).enumerate() {
-            if keep[s] {
-                cells.extend_from_slice(chunk);
-            }
-        }
-        out.cells = cells;
+        out.cells = kept_rows(&out.cells, n, &keep);
         if let Some(a) = &mut out.averaging {
             let mut it = keep.iter();
             a.frames_per_sample.retain(|_| *it.next().unwrap_or(&true));
-            let mut m = Vec::with_capacity(a.mean_count.len());
-            for (s, chunk) in a.mean_count.chunks_exact(n).enumerate() {
-                if keep[s] {
-                    m.extend_from_slice(chunk);
-                }
-            }
-            a.mean_count = m;
+            a.mean_count = kept_rows(&a.mean_count, n, &keep);
         }
         if let Some(t) = &mut out.transport {
             let mut it = keep.iter();
