@@ -54,6 +54,13 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // A closed pipe (`derom dem levels D | head`) ends the program quietly, as it does other
+    // Unix tools, instead of a panic in `println!`: Rust sets SIGPIPE to ignore at start-up.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of one signal before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dem { cmd } => dem_cmd::run(cmd),

@@ -250,12 +250,17 @@ pub(super) fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &
         report["timing_s"]["total"].as_f64().unwrap_or(f64::NAN)
     );
     let f = |v: &Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.4}"));
+    // Times to the microsecond: a campaign's end is a sum of sample intervals.
+    let t = |v: &Value| {
+        v.as_f64()
+            .map_or("?".to_string(), |x| format!("{}", (x * 1e6).round() / 1e6))
+    };
     for r in report["runs"].as_array().into_iter().flatten() {
         out!(o,
             "  {}: hold-up {:.0} particles at {} s (mean of the last 10 s {:.0}); outlet fraction {}; outlet RSD {}; mass balance {:.1e}; min count {:.2e}",
             r["label"].as_str().unwrap_or("?"),
             r["final"]["holdup_particles"].as_f64().unwrap_or(f64::NAN),
-            r["t_end_s"],
+            t(&r["t_end_s"]),
             r["last_10s_mean"]["holdup_particles"].as_f64().unwrap_or(f64::NAN),
             f(&r["last_10s_mean"]["outlet_fraction"]),
             f(&r["last_10s_mean"]["outlet_rsd"]),
@@ -265,9 +270,10 @@ pub(super) fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &
         if r.get("rtd").is_some() {
             out!(
                 o,
-                "    RTD: τ = {} s, σ²/τ² = {}, Pe = {}, {} blade passes, recovered {}",
+                "    RTD: τ = {} s, σ²/τ² = {}, p95 = {} s, Pe = {}, {} blade passes, recovered {}",
                 f(&r["rtd"]["mean_residence_time_s"]),
                 f(&r["rtd"]["sigma2_over_tau2"]),
+                f(&r["rtd"]["p95_s"]),
                 f(&r["rtd"]["peclet_open_open"]),
                 f(&r["rtd"]["blade_passes"]),
                 f(&r["rtd"]["recovered_fraction"]),
