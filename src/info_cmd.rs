@@ -2,12 +2,13 @@
 //!
 //! For a dataset: the file's format version and size, the mesh, samples and the frames
 //! averaged per sample, whether transport counts are present (with the share of moves
-//! between cells not sharing a face, and whether the stays are recorded by length), each campaign's provenance (deck, engine, dt, wall
-//! time, seed, notes with lineage), and the constant-rpm segments: rpm, duration and
-//! whether the hold-up settled. *Settled* here: over the segment's last
-//! [`SETTLED_WINDOW_S`] the hold-up (total mean count in the mesh) stays within
-//! ±[`SETTLED_TOLERANCE`] of its mean over that window; `n/a` for a periodic section,
-//! whose hold-up is fixed. For a model: format version, size, the dataset it was fitted
+//! between cells not sharing a face, and whether the stays are recorded by length), each
+//! campaign's provenance (deck, engine, dt, wall time, seed, notes with lineage), and the
+//! constant-rpm segments: rpm, duration and whether the hold-up settled. *Settled* is the
+//! rule of `derom dem levels`: over the segment's last [`SETTLED_WINDOW_S`] the mean
+//! hold-up (total mean count in the mesh) of the last third differs from that of the first
+//! third by at most [`SETTLED_TOLERANCE`] of it ([`derom::compare::drift`]); `n/a` for a
+//! periodic section, whose hold-up is fixed. For a model: format version, size, the dataset it was fitted
 //! to, the mesh and the training samples.
 
 use std::io::Read;
@@ -33,7 +34,7 @@ pub struct InfoArgs {
 pub enum Settled {
     /// Within the band over the last window.
     Yes,
-    /// Outside it somewhere in the window.
+    /// Drifted by more than the tolerance over the window.
     No,
     /// Shorter than the window.
     TooShort,
@@ -50,15 +51,9 @@ pub fn settled(h: &[f64], dt_s: f64, periodic: bool) -> Settled {
     if h.len() < n {
         return Settled::TooShort;
     }
-    let w = &h[h.len() - n..];
-    let mean = w.iter().sum::<f64>() / n as f64;
-    if mean > 0.0
-        && w.iter()
-            .all(|x| (x - mean).abs() <= SETTLED_TOLERANCE * mean)
-    {
-        Settled::Yes
-    } else {
-        Settled::No
+    match derom::compare::drift(h, n) {
+        Some(d) if d.abs() <= SETTLED_TOLERANCE => Settled::Yes,
+        _ => Settled::No,
     }
 }
 
@@ -234,7 +229,8 @@ pub fn dataset_info(ds: &dem::Dataset, path: &Path, version: u32, size: u64) -> 
     }
     let _ = writeln!(
         o,
-        "segments (settled: hold-up within ±{} % of its mean over the last {} s):",
+        "segments (settled: mean hold-up of the last third of the last {1} s within ±{0} % of \
+         its first third's):",
         SETTLED_TOLERANCE * 100.0,
         SETTLED_WINDOW_S
     );
@@ -274,14 +270,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn settled_within_two_percent_over_the_last_window() {
-        // 0.1 s samples: 150 in the window.
+    fn settled_is_a_drift_of_at_most_two_percent_over_the_last_window() {
+        // 0.1 s samples: 150 in the window, thirds of 50.
         let mut h = vec![100.0; 200];
         assert_eq!(settled(&h, 0.1, false), Settled::Yes);
         assert_eq!(settled(&h, 0.1, true), Settled::NotApplicable);
-        h[199] = 103.0;
+        // Noise that does not drift: alternating ±5 %.
+        for (k, x) in h.iter_mut().enumerate() {
+            *x = if k % 2 == 0 { 105.0 } else { 95.0 };
+        }
+        assert_eq!(settled(&h, 0.1, false), Settled::Yes);
+        // A rise of 3 % over the last third.
+        for x in &mut h[150..] {
+            *x = 103.0;
+        }
         assert_eq!(settled(&h, 0.1, false), Settled::No);
-        h[199] = 101.5;
+        for x in &mut h[150..] {
+            *x = 101.5;
+        }
         assert_eq!(settled(&h, 0.1, false), Settled::Yes);
         assert_eq!(settled(&h[..100], 0.1, false), Settled::TooShort);
     }
