@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Statistics of a stored derom dataset (.drds v1 or v2) quoted in docs/ and data/dem/README.md.
+"""Statistics of a stored derom dataset (.drds v1, v2 or v3) quoted in docs/ and data/dem/README.md.
 
     python3 scripts/dataset_stats.py data/dem/periodic-case1.drds
 
@@ -21,8 +21,8 @@ import numpy as np
 def read(path):
     b = open(path, "rb").read()
     version = struct.unpack("<I", b[8:12])[0]
-    if b[:8] != b"DEROMDS\n" or version not in (1, 2):
-        sys.exit(f"{path}: not a derom dataset of version 1 or 2")
+    if b[:8] != b"DEROMDS\n" or version not in (1, 2, 3):
+        sys.exit(f"{path}: not a derom dataset of version 1, 2 or 3")
     d = gzip.decompress(b[12:])
     n = struct.unpack("<Q", d[:8])[0]
     h = json.loads(d[8 : 8 + n])
@@ -46,6 +46,9 @@ def read(path):
             mv = np.frombuffer(d[off : off + 12 * nm], dtype="<u4").reshape(nm, 3)
             off += 12 * nm
             moves.append(mv)
+            if h.get("transport_stays"):  # version 3: u32 n_stays, then 12-byte records
+                (nst,) = struct.unpack("<I", d[off : off + 4])
+                off += 4 + 12 * nst
         h["_moves"] = moves
     return h, rec
 

@@ -76,7 +76,7 @@ pub fn dem_series(ds: &Dataset, c: usize, rsd_min: f64) -> Vec<DemPoint> {
         .enumerate()
         .map(|(j, &s)| {
             let cells = ds.sample_cells(s);
-            let holdup = cells.iter().map(|c| f64::from(c.total())).sum();
+            let holdup = ds.holdup(s);
             let lo = j.saturating_sub(half);
             let hi = (j + half + 1).min(idx.len());
             let mut cnt = [0u64; 2];

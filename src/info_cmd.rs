@@ -236,15 +236,8 @@ pub fn dataset_info(ds: &dem::Dataset, path: &Path, version: u32, size: u64) -> 
     );
     let _ = writeln!(o, "| campaign | rpm | from rpm | duration (s) | settled |");
     let _ = writeln!(o, "|---|---|---|---|---|");
-    let n_cells = ds.n_cells();
     for seg in ds.segments() {
-        let h: Vec<f64> = (seg.start..seg.end)
-            .map(|s| {
-                (0..n_cells)
-                    .map(|c| ds.mean_count(s, c).iter().sum::<f64>())
-                    .sum()
-            })
-            .collect();
+        let h: Vec<f64> = (seg.start..seg.end).map(|s| ds.holdup(s)).collect();
         let st = match settled(&h, ds.sample_interval_s, m.periodic_x) {
             Settled::Yes => "yes",
             Settled::No => "no",

@@ -151,7 +151,9 @@ pub fn targets(ds: &Dataset, rows: &[usize], cells: &[usize]) -> Vec<Mat<f64>> {
         .map(|f| {
             Mat::from_fn(rows.len(), cells.len(), |i, j| {
                 let c = ds.sample_cells(rows[i])[cells[j]];
-                let n = f64::from(c.total());
+                // The time-averaged count (exact for version-2 samples, not the rounded one).
+                let [a, b] = ds.mean_count(rows[i], cells[j]);
+                let n = a + b;
                 if f == 0 {
                     n
                 } else {
@@ -167,8 +169,9 @@ pub fn modelled_cells(ds: &Dataset, rows: &[usize], min_mean: f64) -> Vec<usize>
     let n = ds.n_cells();
     let mut sum = vec![0.0f64; n];
     for &r in rows {
-        for (c, cell) in ds.sample_cells(r).iter().enumerate() {
-            sum[c] += f64::from(cell.total());
+        for (c, s) in sum.iter_mut().enumerate() {
+            let [a, b] = ds.mean_count(r, c);
+            *s += a + b;
         }
     }
     let k = rows.len().max(1) as f64;

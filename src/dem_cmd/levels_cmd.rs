@@ -67,14 +67,7 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
     let dt = ds.sample_interval_s;
     let n_mean = ((a.mean_window_s / dt).round() as usize).max(1);
     let n_drift = ((a.drift_window_s / dt).round() as usize).max(3);
-    let totals: Vec<f64> = (0..ds.n_samples())
-        .map(|k| {
-            ds.sample_cells(k)
-                .iter()
-                .map(|c| f64::from(c.total()))
-                .sum()
-        })
-        .collect();
+    let totals: Vec<f64> = (0..ds.n_samples()).map(|k| ds.holdup(k)).collect();
     let m = &ds.mesh;
     let outlet = m.nx.saturating_sub(1);
     let thr = ds.rsd_min_particles;

@@ -143,6 +143,19 @@ impl Dataset {
         }
     }
 
+    /// Particles in the mesh in sample `s`: the sum of the cells' time-averaged counts
+    /// ([`Dataset::mean_count`]). The rounded integer counts of a version-2 sample are not
+    /// summed: rounding the many cells that hold a fraction of a particle on average biases
+    /// the total (by −2.4 % at 250 rpm on the full blender). Panics when out of range.
+    pub fn holdup(&self, s: usize) -> f64 {
+        (0..self.n_cells())
+            .map(|c| {
+                let [a, b] = self.mean_count(s, c);
+                a + b
+            })
+            .sum()
+    }
+
     /// Standard error (m/s) of the mean velocity components of cell `c` in sample `s`,
     /// `sqrt(var u / N̄)` with `N̄` the mean count (distinct particles, see the module
     /// doc); `None` for an empty cell.

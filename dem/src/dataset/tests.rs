@@ -170,6 +170,19 @@ fn v2_round_trip_is_exact_and_v1_files_still_read() {
     with.transport.as_mut().unwrap()[1].stays = None;
     assert!(with.validate(Path::new("mixed")).is_err());
     assert_eq!(back.frames_in_sample(3), 5);
+    // The hold-up sums the time-averaged counts, not the rounded ones: in sample 0 the
+    // first cell holds 0.4 of a particle more on average than its integer count, the
+    // second 0.2 less.
+    let rounded: f64 = back
+        .sample_cells(0)
+        .iter()
+        .map(|c| f64::from(c.total()))
+        .sum();
+    assert!(
+        (back.holdup(0) - rounded - 0.2).abs() < 1e-5,
+        "{} {rounded}",
+        back.holdup(0)
+    );
     let sum = back.transport_summary().unwrap();
     // Cells 0 -> 1 share a face; 0 -> 5 (mesh 2x3x3: (0,1,2)) do not.
     assert_eq!((sum.moves, sum.non_neighbour), (16, 8));
