@@ -44,6 +44,11 @@ pub struct Level {
     /// Fewest and most outlet-slice cells holding more than the dataset's RSD threshold
     /// over the last `mean_window_s`.
     pub outlet_cells_above_threshold: (usize, usize),
+    /// Mean over the last `mean_window_s` of the outlet slice's Eq. 8 RSD (cells above the
+    /// dataset's RSD threshold), and of the RSD that binomial counting alone gives those
+    /// cells at their mean fraction (`pbm::report::rsd_eq8_sampled` of a uniform field);
+    /// `None` where no sample has two such cells.
+    pub outlet_rsd: Option<(f64, f64)>,
     /// Ages of the particles that left over the last `drift_window_s` (full blender; see
     /// [`dem::exit_ages`]); `None` without exits there.
     pub exit_ages: Option<dem::exit_ages::LevelAges>,
@@ -84,6 +89,33 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                         .count()
                 })
                 .collect();
+            let per = m.ny * m.nz;
+            let rsd: Vec<(f64, f64)> = (s.end.saturating_sub(n_mean).max(s.start)..s.end)
+                .filter_map(|k| {
+                    let c = ds.sample_cells(k);
+                    let slice = c.get(outlet * per..(outlet + 1) * per)?;
+                    let counts = || {
+                        slice
+                            .iter()
+                            .map(|x| (f64::from(x.count[0]), f64::from(x.count[1])))
+                    };
+                    let dem = pbm::report::rsd_eq8(counts(), f64::from(thr))?;
+                    // The mean fraction of the qualifying cells, given to every cell.
+                    let (n1, n): (f64, f64) = counts()
+                        .filter(|(a, b)| a + b > f64::from(thr))
+                        .fold((0.0, 0.0), |(p, q), (a, b)| (p + a / (a + b), q + 1.0));
+                    let cm = n1 / n;
+                    let uniform = counts().map(|(a, b)| (cm * (a + b), (1.0 - cm) * (a + b)));
+                    Some((dem, pbm::report::rsd_eq8_sampled(uniform, f64::from(thr))?))
+                })
+                .collect();
+            let outlet_rsd = (!rsd.is_empty()).then(|| {
+                let k = rsd.len() as f64;
+                (
+                    rsd.iter().map(|x| x.0).sum::<f64>() / k,
+                    rsd.iter().map(|x| x.1).sum::<f64>() / k,
+                )
+            });
             let d = drift(h, n_drift);
             let settled = d.is_some_and(|d| d.abs() <= a.tolerance);
             let first = &ds.samples[s.start];
@@ -121,6 +153,7 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                     cells.iter().copied().min().unwrap_or(0),
                     cells.iter().copied().max().unwrap_or(0),
                 ),
+                outlet_rsd,
                 exit_ages,
                 chain,
                 semi_markov,
@@ -139,16 +172,16 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "| campaign | rpm | duration (s) | hold-up (mean of last {} s) | drift over last {} s | settled (±{} %) | outlet cells > {} |",
+        "| campaign | rpm | duration (s) | hold-up (mean of last {} s) | drift over last {} s | settled (±{} %) | outlet cells > {} | outlet-slice RSD / binomial alone |",
         a.mean_window_s,
         a.drift_window_s,
         a.tolerance * 100.0,
         ds.rsd_min_particles
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     for l in &lv {
         println!(
-            "| {} | {:.2} | {:.1} | {:.0} | {} | {} | {}–{} |",
+            "| {} | {:.2} | {:.1} | {:.0} | {} | {} | {}–{} | {} |",
             l.campaign,
             l.rpm,
             l.duration_s,
@@ -157,7 +190,9 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
                 .map_or("–".into(), |d| format!("{:+.1} %", d * 100.0)),
             if l.settled { "yes" } else { "no" },
             l.outlet_cells_above_threshold.0,
-            l.outlet_cells_above_threshold.1
+            l.outlet_cells_above_threshold.1,
+            l.outlet_rsd
+                .map_or("–".into(), |(d, b)| format!("{d:.3} / {b:.3}"))
         );
     }
     let settled: Vec<String> = lv
