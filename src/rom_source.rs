@@ -2,8 +2,8 @@
 //! cached.
 //!
 //! The cache (`.derom-cache/` in the working folder, or `$DEROM_CACHE`) holds one model per
-//! key, the SHA-256 of the dataset's bytes, the ROM settings (as JSON) and the model format
-//! version, so a changed dataset or setting refits and an unchanged one loads in about a
+//! key, the SHA-256 of the SHA-256 of the dataset's bytes, the ROM settings (as JSON) and
+//! the model format version, so a changed dataset or setting refits and an unchanged one loads in about a
 //! second. Cache files are written atomically; a corrupt one is refitted and replaced.
 
 use std::path::{Path, PathBuf};
@@ -16,8 +16,8 @@ use sha2::{Digest, Sha256};
 
 use crate::scenario::{Loaded, ScenarioError};
 
-/// Format version of cached models (bump when `Rom`'s meaning changes).
-const CACHE_VERSION: &str = "drom-11";
+/// Format version of cached models (bump when `Rom`'s meaning changes, or the key's form).
+const CACHE_VERSION: &str = "drom-12";
 
 /// A loaded ROM and where it came from.
 pub struct RomSource {
@@ -119,8 +119,12 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             let p = params(sc)?;
             let bytes =
                 std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-            let ds = Dataset::read_from(bytes.as_slice(), &path)
-                .with_context(|| format!("reading dataset {}", path.display()))?;
+            // The cache key's hash of the bytes runs beside the parse (13 ms of 19 MB).
+            let (ds, bytes_hash) = rayon::join(
+                || Dataset::read_from(bytes.as_slice(), &path),
+                || Sha256::digest(&bytes),
+            );
+            let ds = ds.with_context(|| format!("reading dataset {}", path.display()))?;
             let mut fit_params = p.clone();
             fit_params.allow_extrapolation = false;
             let mut excluded = Vec::new();
@@ -144,7 +148,7 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
                     .collect()
             });
             let mut h = Sha256::new();
-            h.update(&bytes);
+            h.update(bytes_hash);
             h.update(serde_json::to_vec(&fit_params)?);
             if !excluded.is_empty() {
                 h.update(format!("exclude {excluded:?}"));
