@@ -1,5 +1,5 @@
-//! `derom info` on datasets, and the one-line errors of `derom info` and of
-//! `derom dem ingest --sample-interval-s`.
+//! `derom info` on datasets, and the one-line errors of `derom info`, of
+//! `derom dem ingest --sample-interval-s`, of `derom dem join` and of `derom dem stays`.
 
 mod common;
 
@@ -58,6 +58,57 @@ fn info_of_an_ingested_dataset_and_bad_arguments() {
     assert!(one_line_exit_2(&o).contains("nope.drds"));
     let o = derom().arg("info").arg(&m).output().unwrap();
     assert!(one_line_exit_2(&o).contains("bad magic"));
+    // Stay lengths of the ingested campaign; one part joins into itself, the same part
+    // twice does not (it does not start after itself).
+    let o = derom()
+        .args([
+            "dem",
+            "stays",
+            "--from-s",
+            "0",
+            "--to-s",
+            "1",
+            "--min-stays",
+            "1",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("| cell (i, j, k) |"));
+    let joined = dir.path().join("joined.drds");
+    let o = derom()
+        .args(["dem", "join"])
+        .arg(&out)
+        .arg("-o")
+        .arg(&joined)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = derom()
+        .args(["dem", "join"])
+        .arg(&out)
+        .arg(&out)
+        .arg("-o")
+        .arg(&joined)
+        .output()
+        .unwrap();
+    assert!(one_line_exit_2(&o).contains("before the previous part ends"));
+    // A window without samples, and a dataset without stays (format 1).
+    let o = derom()
+        .args(["dem", "stays", "--from-s", "50", "--to-s", "60"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(one_line_exit_2(&o).contains("no samples"));
+    let plain = dir.path().join("plain.drds");
+    dataset(&SyntheticSpec::default()).write(&plain).unwrap();
+    let o = derom()
+        .args(["dem", "stays", "--from-s", "0", "--to-s", "60"])
+        .arg(&plain)
+        .output()
+        .unwrap();
+    assert!(one_line_exit_2(&o).contains("no stay lengths recorded"));
 }
 
 #[test]
