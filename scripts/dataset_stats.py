@@ -78,7 +78,10 @@ def main(path):
     for c, name in enumerate(["u_x", "u_y", "u_z"]):
         u = r["u"][:, :, c][:, act].astype(float)
         total = u.var(0).mean()
-        within = np.mean([u[seg == k].var(0).mean() for k in np.unique(seg)])
+        # Pooled within-segment variance, weighted by segment length: total = within +
+        # between, so the share is at most 100 % (an unweighted mean of segment variances
+        # is not, where short transient segments vary most).
+        within = sum((seg == k).sum() * u[seg == k].var(0).mean() for k in np.unique(seg)) / len(seg)
         print(f"{name}: within-segment share of the variance over {act.sum()} active cells: {100 * within / total:.0f} %")
     if h["_moves"] is not None:
         nx, ny, nz = m["nx"], m["ny"], m["nz"]
