@@ -149,6 +149,11 @@ fn bad_scenarios_exit_2_naming_the_key_and_keep_the_earlier_result() {
             format!("t_end_s = 10.0\n[pbm]\nintegrator = \"rk45\"\n{sched}"),
             "pbm.integrator",
         ),
+        (
+            "bad_rate_bound",
+            format!("t_end_s = 10.0\n[pbm]\nmax_rate_per_s = 0.0\n{sched}"),
+            "pbm.max_rate_per_s",
+        ),
     ];
     for (name, body, key) in cases {
         let sc = write_scenario(dir.path(), name, &body);

@@ -125,9 +125,14 @@ impl Loaded {
         if !(d.is_finite() && d >= 0.0) {
             return Err(self.err("pbm.exchange_m2_s", d, "must be finite and >= 0"));
         }
+        if let Some(k) = self.file.pbm.max_rate_per_s {
+            if !(k.is_finite() && k > 0.0) {
+                return Err(self.err("pbm.max_rate_per_s", k, "must be finite and > 0 (1/s)"));
+            }
+        }
         Ok(pbm::flux_closure::FluxClosureParams {
             exchange_m2_s: d,
-            max_rate_per_s: None,
+            max_rate_per_s: self.file.pbm.max_rate_per_s,
         })
     }
 

@@ -204,6 +204,10 @@ pub struct PbmSpec {
     pub closure: Option<pbm::Closure>,
     /// Flux closure: symmetric axial exchange coefficient (m²/s, default 0).
     pub exchange_m2_s: Option<f64>,
+    /// Flux closure: bound on a rate coefficient (1/s, default
+    /// `pbm::flux_closure::MAX_RATE_PER_S`, 100 /s). The uniformization step's work grows
+    /// with the largest exit rate; see `pbm::flux_closure::FluxClosureParams`.
+    pub max_rate_per_s: Option<f64>,
     /// PBM mesh `[nx, ny, nz]` over the field's box (default: the field's own mesh); a
     /// finer mesh reads the field trilinearly interpolated.
     pub mesh: Option<[usize; 3]>,
@@ -245,6 +249,7 @@ impl Default for PbmSpec {
             face_velocity: pbm::flux::FaceVelocity::Upwind,
             closure: None,
             exchange_m2_s: None,
+            max_rate_per_s: None,
             mesh: None,
             housing_radius_m: None,
             initial_per_compartment: [0.0; 2],
