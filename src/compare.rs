@@ -1,6 +1,10 @@
 //! The PBM beside a stored DEM campaign: the DEM series reduced to what the PBM reports,
 //! RMSEs at the DEM's sample times, and the means over the last 10 s of every constant-rpm
 //! window with the DEM's own settledness.
+//!
+//! The comparison reads a dataset's header (campaigns, samples, segments) and, per sample,
+//! only the hold-up and the outlet slice's counts: a [`DemDigest`]. The ROM cache keeps
+//! the digest beside the model, so a cached run compares without decoding the cells.
 
 use dem::Dataset;
 use pbm::Run;
@@ -61,22 +65,113 @@ pub fn rmse(pairs: &[(f64, f64)]) -> Option<Rmse> {
     })
 }
 
+/// What the comparison needs of a dataset's cells, per sample: the hold-up
+/// ([`Dataset::holdup`]) and the two materials' counts of every outlet-slice cell (the last
+/// x slice).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemDigest {
+    /// Particles in the mesh, per sample.
+    pub holdup: Vec<f64>,
+    /// Cells per slice.
+    pub per_slice: usize,
+    /// Outlet-slice counts, `per_slice` a sample.
+    pub slice: Vec<[u32; 2]>,
+}
+
+/// Magic of a digest file.
+const DIGEST_MAGIC: &[u8; 8] = b"DEROMDG\n";
+/// Version of the digest file.
+const DIGEST_VERSION: u32 = 1;
+
+impl DemDigest {
+    /// The digest of a dataset read in full.
+    pub fn of(ds: &Dataset) -> DemDigest {
+        let per = ds.mesh.ny * ds.mesh.nz;
+        let last = ds.mesh.nx.saturating_sub(1);
+        let mut slice = Vec::with_capacity(ds.n_samples() * per);
+        for s in 0..ds.n_samples() {
+            let c = ds.sample_cells(s);
+            slice.extend(c[last * per..(last + 1) * per].iter().map(|x| x.count));
+        }
+        DemDigest {
+            holdup: (0..ds.n_samples()).map(|s| ds.holdup(s)).collect(),
+            per_slice: per,
+            slice,
+        }
+    }
+
+    /// Write atomically: magic, u32 version, u64 samples, u64 cells per slice, the hold-ups
+    /// (f64) and the slice counts (u32 pairs), little-endian.
+    pub fn write(&self, path: &std::path::Path) -> dem::Result<()> {
+        dem::io::write_atomic(path, |w| {
+            w.write_all(DIGEST_MAGIC)?;
+            w.write_all(&DIGEST_VERSION.to_le_bytes())?;
+            w.write_all(&(self.holdup.len() as u64).to_le_bytes())?;
+            w.write_all(&(self.per_slice as u64).to_le_bytes())?;
+            let mut buf = Vec::with_capacity(8 * self.holdup.len() + 8 * self.slice.len());
+            for h in &self.holdup {
+                buf.extend_from_slice(&h.to_le_bytes());
+            }
+            for [a, b] in &self.slice {
+                buf.extend_from_slice(&a.to_le_bytes());
+                buf.extend_from_slice(&b.to_le_bytes());
+            }
+            w.write_all(&buf)
+        })
+    }
+
+    /// Read a digest written by [`DemDigest::write`] for `n_samples` samples of `per_slice`
+    /// cells; `None` when the file is missing, of another version or shape, or short.
+    pub fn read(path: &std::path::Path, n_samples: usize, per_slice: usize) -> Option<DemDigest> {
+        let b = std::fs::read(path).ok()?;
+        let u64_at = |k: usize| Some(u64::from_le_bytes(b.get(k..k + 8)?.try_into().ok()?));
+        if b.get(..8)? != DIGEST_MAGIC || b.get(8..12)? != DIGEST_VERSION.to_le_bytes() {
+            return None;
+        }
+        if u64_at(12)? != n_samples as u64 || u64_at(20)? != per_slice as u64 {
+            return None;
+        }
+        let body = b.get(28..)?;
+        if body.len() != 8 * n_samples + 8 * n_samples * per_slice {
+            return None;
+        }
+        let (h, c) = body.split_at(8 * n_samples);
+        let holdup = h
+            .chunks_exact(8)
+            .map(|x| x.try_into().map(f64::from_le_bytes))
+            .collect::<Result<Vec<f64>, _>>()
+            .ok()?;
+        let slice = c
+            .chunks_exact(8)
+            .map(|x| {
+                let a = u32::from_le_bytes(x.get(..4)?.try_into().ok()?);
+                let b = u32::from_le_bytes(x.get(4..)?.try_into().ok()?);
+                Some([a, b])
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(DemDigest {
+            holdup,
+            per_slice,
+            slice,
+        })
+    }
+}
+
 /// The DEM series of campaign `c`: hold-up in the mesh, outflow as a 21-sample centred mean
 /// of the counts (a few particles per 0.1 s sample), its composition, and the outlet-slice
-/// Eq. 8 RSD over cells with more than `rsd_min` particles.
-pub fn dem_series(ds: &Dataset, c: usize, rsd_min: f64) -> Vec<DemPoint> {
+/// Eq. 8 RSD over cells with more than `rsd_min` particles. `ds` needs only its header;
+/// `dg` is its digest.
+pub fn dem_series(ds: &Dataset, dg: &DemDigest, c: usize, rsd_min: f64) -> Vec<DemPoint> {
     let idx: Vec<usize> = (0..ds.n_samples())
         .filter(|&s| ds.samples[s].campaign as usize == c)
         .collect();
-    let last_slice = ds.mesh.nx - 1;
-    let per = ds.mesh.ny * ds.mesh.nz;
+    let per = dg.per_slice;
     let half = 10usize;
     let dt = ds.sample_interval_s;
     idx.iter()
         .enumerate()
         .map(|(j, &s)| {
-            let cells = ds.sample_cells(s);
-            let holdup = ds.holdup(s);
+            let holdup = dg.holdup.get(s).copied().unwrap_or(f64::NAN);
             let lo = j.saturating_sub(half);
             let hi = (j + half + 1).min(idx.len());
             let mut cnt = [0u64; 2];
@@ -90,16 +185,14 @@ pub fn dem_series(ds: &Dataset, c: usize, rsd_min: f64) -> Vec<DemPoint> {
             }
             let n = (hi - lo) as f64;
             let tot = (cnt[0] + cnt[1]) as f64;
-            let slice = &cells[last_slice * per..(last_slice + 1) * per];
+            let slice = dg.slice.get(s * per..(s + 1) * per).unwrap_or(&[]);
             DemPoint {
                 t_s: ds.samples[s].t_s,
                 holdup,
                 flow_per_s: any.then(|| tot / (n * dt)),
                 outlet_fraction: (tot > 0.0).then(|| cnt[0] as f64 / tot),
                 slice_rsd: pbm::report::rsd_eq8(
-                    slice
-                        .iter()
-                        .map(|c| (f64::from(c.count[0]), f64::from(c.count[1]))),
+                    slice.iter().map(|c| (f64::from(c[0]), f64::from(c[1]))),
                     rsd_min,
                 ),
             }
@@ -110,9 +203,16 @@ pub fn dem_series(ds: &Dataset, c: usize, rsd_min: f64) -> Vec<DemPoint> {
 /// The PBM against the stored DEM campaign `c` at the DEM's sample times: hold-up, outlet
 /// flow, outlet composition and the outlet-slice Eq. 8 RSD (mean-field and with counting
 /// noise), and per constant-rpm window the means over its last 10 s with the DEM's drift
-/// over its last 15 s (settled: within ±2 %, as `derom dem levels`).
-pub fn compare_with_dem(ds: &Dataset, c: usize, run: &Run, rsd_min: f64) -> DemComparison {
-    let dem = dem_series(ds, c, rsd_min);
+/// over its last 15 s (settled: within ±2 %, as `derom dem levels`). `ds` needs only its
+/// header; `dg` is its digest.
+pub fn compare_with_dem(
+    ds: &Dataset,
+    dg: &DemDigest,
+    c: usize,
+    run: &Run,
+    rsd_min: f64,
+) -> DemComparison {
+    let dem = dem_series(ds, dg, c, rsd_min);
     let at = |t: f64| -> Option<&pbm::Record> {
         let k = run.records.partition_point(|r| r.t_s < t - 1e-9);
         run.records.get(k)
@@ -210,6 +310,32 @@ mod tests {
         let d = drift(&ramp, 15).unwrap();
         assert!((d - 10.0 / 18.0).abs() < 1e-12, "{d}");
         assert!(drift(&ramp, 2).is_none() && drift(&ramp[..5], 15).is_none());
+    }
+
+    #[test]
+    fn a_digest_round_trips_and_a_wrong_one_is_not_read() {
+        let ds = dem::synthetic::dataset(&dem::synthetic::SyntheticSpec {
+            mesh: (3, 2, 2),
+            samples_per_level: 4,
+            levels: vec![50.0, 90.0],
+            ..Default::default()
+        });
+        let dg = DemDigest::of(&ds);
+        assert_eq!((dg.per_slice, dg.slice.len()), (4, 4 * ds.n_samples()));
+        assert!((dg.holdup[3] - ds.holdup(3)).abs() < 1e-12);
+        // The slice is the last x slice: cells 8..12 of each sample.
+        assert_eq!(dg.slice[4], ds.sample_cells(1)[8].count);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.dem");
+        dg.write(&p).unwrap();
+        assert_eq!(DemDigest::read(&p, ds.n_samples(), 4), Some(dg.clone()));
+        assert!(DemDigest::read(&p, ds.n_samples() + 1, 4).is_none());
+        assert!(DemDigest::read(&p, ds.n_samples(), 5).is_none());
+        let mut b = std::fs::read(&p).unwrap();
+        b.pop();
+        std::fs::write(&p, &b).unwrap();
+        assert!(DemDigest::read(&p, ds.n_samples(), 4).is_none());
+        assert!(DemDigest::read(&dir.path().join("none"), 1, 1).is_none());
     }
 
     #[test]

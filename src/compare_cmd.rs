@@ -324,7 +324,8 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         };
         let mut f = rom.predictor();
         let run = pbm::simulate(&mut f, &p, &scen)?;
-        let dem = derom::compare::dem_series(&ds, c, p.reports.rsd_min_particles);
+        let digest = derom::compare::DemDigest::of(&ds);
+        let dem = derom::compare::dem_series(&ds, &digest, c, p.reports.rsd_min_particles);
         let t_dem: Vec<f64> = dem.iter().map(|d| d.t_s).collect();
         let h_dem: Vec<f64> = dem.iter().map(|d| d.holdup).collect();
         let t_pbm: Vec<f64> = run.records.iter().map(|r| r.t_s).collect();
@@ -362,6 +363,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         )?;
         Some(derom::compare::compare_with_dem(
             &ds,
+            &digest,
             c,
             &run,
             p.reports.rsd_min_particles,

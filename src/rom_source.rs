@@ -2,7 +2,8 @@
 //! cached.
 //!
 //! The cache (`.derom-cache/` in the working folder, or `$DEROM_CACHE`) holds one model per
-//! key, the SHA-256 of the SHA-256 of the dataset's bytes, the ROM settings (as JSON) and
+//! key (`.drom`), with the dataset's digest for the DEM comparison beside it (`.dem`,
+//! [`DemDigest`]; on a hit with both, only the dataset's header is decoded), the SHA-256 of the SHA-256 of the dataset's bytes, the ROM settings (as JSON) and
 //! the model format version, so a changed dataset or setting refits and an unchanged one loads in about a
 //! second. Cache files are written atomically; a corrupt one is refitted and replaced.
 
@@ -11,6 +12,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use dem::Dataset;
+use derom::compare::DemDigest;
 use rom::model::{InputSet, Rom, RomParams};
 use sha2::{Digest, Sha256};
 
@@ -23,8 +25,11 @@ const CACHE_VERSION: &str = "drom-12";
 pub struct RomSource {
     /// The model.
     pub rom: Rom,
-    /// The dataset, when the scenario named one.
+    /// The dataset, when the scenario named one: on a cache hit its header only
+    /// ([`Dataset::read_header_from`]: campaigns and samples, no cells).
     pub dataset: Option<Dataset>,
+    /// The dataset's digest for the DEM comparison ([`DemDigest`]).
+    pub digest: Option<DemDigest>,
     /// Dataset or model path.
     pub path: PathBuf,
     /// Seconds spent fitting (0 when loaded).
@@ -108,6 +113,7 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             Ok(RomSource {
                 rom,
                 dataset: None,
+                digest: None,
                 path,
                 fit_s: 0.0,
                 load_s: t0.elapsed().as_secs_f64(),
@@ -119,12 +125,11 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             let p = params(sc)?;
             let bytes =
                 std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-            // The cache key's hash of the bytes runs beside the parse (13 ms of 19 MB).
-            let (ds, bytes_hash) = rayon::join(
-                || Dataset::read_from(bytes.as_slice(), &path),
-                || Sha256::digest(&bytes),
-            );
-            let ds = ds.with_context(|| format!("reading dataset {}", path.display()))?;
+            let bytes_hash = Sha256::digest(&bytes);
+            // The header first: the campaigns name the exclusions and the cache file.
+            let head = Dataset::read_header_from(bytes.as_slice(), &path)
+                .with_context(|| format!("reading dataset {}", path.display()))?;
+            let ds = &head;
             let mut fit_params = p.clone();
             fit_params.allow_extrapolation = false;
             let mut excluded = Vec::new();
@@ -156,27 +161,49 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             h.update(CACHE_VERSION);
             let key: String = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
             let file = cache_dir().join(format!("{}-{}.drom", ds.name, &key[..16]));
-            let (mut rom, fit_s, cached) = match load_cached(&file) {
-                Some(rom) => (rom, 0.0, true),
+            let digest_file = file.with_extension("dem");
+            let per = ds.mesh.ny * ds.mesh.nz;
+            // A cache hit with its digest decodes no cells: the header and the digest are
+            // all that the run and its DEM comparison read.
+            let hit = load_cached(&file).and_then(|rom| {
+                DemDigest::read(&digest_file, ds.n_samples(), per).map(|d| (rom, d))
+            });
+            let (mut rom, digest, dataset, fit_s, cached) = match hit {
+                Some((rom, d)) => (rom, d, head, 0.0, true),
                 None => {
-                    let t = Instant::now();
-                    let rom = fit_params
-                        .fit(&ds, rows.as_deref())
-                        .with_context(|| format!("fitting the ROM to {}", path.display()))?;
-                    let fit_s = t.elapsed().as_secs_f64();
+                    let full = Dataset::read_from(bytes.as_slice(), &path)
+                        .with_context(|| format!("reading dataset {}", path.display()))?;
+                    let digest = DemDigest::of(&full);
+                    let (rom, fit_s, cached) = match load_cached(&file) {
+                        Some(rom) => (rom, 0.0, true),
+                        None => {
+                            let t = Instant::now();
+                            let rom =
+                                fit_params.fit(&full, rows.as_deref()).with_context(|| {
+                                    format!("fitting the ROM to {}", path.display())
+                                })?;
+                            (rom, t.elapsed().as_secs_f64(), false)
+                        }
+                    };
                     if let Err(e) = std::fs::create_dir_all(cache_dir())
                         .map_err(anyhow::Error::from)
-                        .and_then(|()| rom.save(&file).map_err(anyhow::Error::from))
+                        .and_then(|()| {
+                            if !cached {
+                                rom.save(&file)?;
+                            }
+                            digest.write(&digest_file).map_err(anyhow::Error::from)
+                        })
                     {
                         eprintln!("derom: warning: ROM not cached ({e:#})");
                     }
-                    (rom, fit_s, false)
+                    (rom, digest, full, fit_s, cached)
                 }
             };
             rom.params.allow_extrapolation = r.allow_extrapolation;
             Ok(RomSource {
                 rom,
-                dataset: Some(ds),
+                dataset: Some(dataset),
+                digest: Some(digest),
                 path,
                 fit_s,
                 load_s: t0.elapsed().as_secs_f64(),

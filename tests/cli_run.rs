@@ -34,9 +34,13 @@ fn write_scenario(dir: &Path, name: &str, body: &str) -> PathBuf {
 }
 
 fn run_in(dir: &Path, scenario: &Path, out: &Path) -> std::process::Output {
+    run_with_cache(dir, scenario, out, &repo().join("target/derom-test-cache"))
+}
+
+fn run_with_cache(dir: &Path, scenario: &Path, out: &Path, cache: &Path) -> std::process::Output {
     derom()
         .current_dir(dir)
-        .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
+        .env("DEROM_CACHE", cache)
         .args(["run", "--json", "--no-plots"])
         .arg(scenario)
         .arg("-o")
@@ -483,4 +487,53 @@ fn vtk_frames_before_a_tracer_pulse_hold_the_run_s_own_state() {
         (frame_holdup - h).abs() <= 1e-9 * h.max(1.0),
         "{frame_holdup} vs {h}"
     );
+}
+
+#[test]
+fn a_cached_run_compares_from_the_digest_as_from_the_full_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let sc = write_scenario(
+        dir.path(),
+        "cmp",
+        "dem_schedule = \"full-w08-e\"\n[reports]\ncompare_dem = true\n",
+    );
+    let run = |cache: &Path, out: &str| -> serde_json::Value {
+        let o = run_with_cache(dir.path(), &sc, &dir.path().join(out), cache);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v["runs"][0]["compare_dem"].clone()
+    };
+    // The shared cache (fitted once for all tests) then holds the model and its digest.
+    let shared = repo().join("target/derom-test-cache");
+    let a = run(&shared, "a");
+    assert!(
+        a["windows"].as_array().is_some_and(|w| !w.is_empty()),
+        "{a}"
+    );
+    // A cache with the model only: the run decodes the dataset and writes the digest.
+    let private = dir.path().join("cache");
+    std::fs::create_dir_all(&private).unwrap();
+    let ext = |p: &Path, e: &str| p.extension().is_some_and(|x| x == e);
+    for f in std::fs::read_dir(&shared).unwrap().flatten() {
+        if ext(&f.path(), "drom") {
+            std::fs::copy(f.path(), private.join(f.file_name())).unwrap();
+        }
+    }
+    let b = run(&private, "b");
+    let digests: Vec<PathBuf> = std::fs::read_dir(&private)
+        .unwrap()
+        .flatten()
+        .map(|f| f.path())
+        .filter(|p| ext(p, "dem"))
+        .collect();
+    assert_eq!(digests.len(), 1, "{digests:?}");
+    // With the digest, the cached run reads the dataset's header only; the same numbers.
+    let c = run(&private, "c");
+    // A corrupt digest is not read: the dataset is decoded again and the digest rewritten.
+    std::fs::write(&digests[0], b"not a digest").unwrap();
+    let d = run(&private, "d");
+    assert!(std::fs::metadata(&digests[0]).unwrap().len() > 1000);
+    assert_eq!(a, b);
+    assert_eq!(b, c);
+    assert_eq!(c, d);
 }

@@ -187,9 +187,10 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             append_rtd_csv(&mut rtd_csv, &r.label, rtd);
         }
         if rq.compare_dem {
-            if let (Some(ds), Some(c)) = (ds, campaign) {
+            if let (Some(ds), Some(dg), Some(c)) = (ds, src.digest.as_ref(), campaign) {
                 rep.compare_dem = Some(derom::compare::compare_with_dem(
                     ds,
+                    dg,
                     c,
                     &run,
                     params.reports.rsd_min_particles,

@@ -329,6 +329,20 @@ impl Dataset {
     }
 
     /// Read and validate a dataset from any reader; `path` names it in errors.
+    pub fn read_from(r: impl Read, path: &Path) -> Result<Dataset> {
+        Self::read_impl(r, path, false)
+    }
+
+    /// The header of a dataset file only: mesh, thresholds, campaigns and samples, with
+    /// no cells, exits, frame averaging or transport (the records are not decoded). For
+    /// what needs only those (a cached ROM's campaign schedule, feed and particle size, and
+    /// the DEM comparison with a digest of the cells kept elsewhere); anything that
+    /// reads cells needs [`Dataset::read_from`]. The header is checked as there, and every
+    /// sample's campaign index against the campaigns.
+    pub fn read_header_from(r: impl Read, path: &Path) -> Result<Dataset> {
+        Self::read_impl(r, path, true)
+    }
+
     #[cfg_attr(
         not(test),
         deny(
@@ -338,7 +352,7 @@ impl Dataset {
             clippy::panic
         )
     )]
-    pub fn read_from(mut r: impl Read, path: &Path) -> Result<Dataset> {
+    fn read_impl(mut r: impl Read, path: &Path, header_only: bool) -> Result<Dataset> {
         let fmt = |field: &str, msg: String| DemError::format(path, field, msg);
         let mut magic = [0u8; 8];
         let mut version = [0u8; 4];
@@ -399,6 +413,19 @@ impl Dataset {
                 "header",
                 "transport_stays needs format version 3 and the transport section".into(),
             ));
+        }
+        if header_only {
+            if let Some(k) = h
+                .samples
+                .iter()
+                .position(|x| x.campaign as usize >= h.campaigns.len())
+            {
+                return Err(fmt(
+                    "samples",
+                    format!("sample {k}: campaign index out of range"),
+                ));
+            }
+            return Ok(header_dataset(h).0);
         }
         let averaged = h.frames_per_sample.is_some();
         let n_rec = h
@@ -481,25 +508,35 @@ impl Dataset {
             Ok(_) => return Err(fmt("end", "trailing bytes after the last record".into())),
             Err(e) => return Err(fmt("end", e.to_string())),
         }
-        let ds = Dataset {
-            name: h.name,
-            mesh: h.mesh,
-            sample_interval_s: h.sample_interval_s,
-            rsd_min_particles: h.rsd_min_particles,
-            mask_min_particles: h.mask_min_particles,
-            campaigns: h.campaigns,
-            samples: h.samples,
-            cells,
-            exits,
-            averaging: h.frames_per_sample.map(|f| Averaging {
-                frames_per_sample: f,
-                mean_count,
-            }),
-            transport,
-        };
+        let (mut ds, frames) = header_dataset(h);
+        ds.cells = cells;
+        ds.exits = exits;
+        ds.averaging = frames.map(|f| Averaging {
+            frames_per_sample: f,
+            mean_count,
+        });
+        ds.transport = transport;
         ds.validate(path)?;
         Ok(ds)
     }
+}
+
+/// The dataset of a header, with no records yet, and the header's frames per sample.
+fn header_dataset(h: Header) -> (Dataset, Option<Vec<u32>>) {
+    let ds = Dataset {
+        name: h.name,
+        mesh: h.mesh,
+        sample_interval_s: h.sample_interval_s,
+        rsd_min_particles: h.rsd_min_particles,
+        mask_min_particles: h.mask_min_particles,
+        campaigns: h.campaigns,
+        samples: h.samples,
+        cells: Vec::new(),
+        exits: Vec::new(),
+        averaging: None,
+        transport: None,
+    };
+    (ds, h.frames_per_sample)
 }
 
 /// The little-endian f64 whose low four bytes are `lo` and high four bytes `hi`.

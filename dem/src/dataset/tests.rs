@@ -139,6 +139,13 @@ fn v2_round_trip_is_exact_and_v1_files_still_read() {
     let back = Dataset::read_from(&b[..], Path::new("mem")).unwrap();
     assert_eq!(back, ds);
     assert_eq!(bytes(&back), b);
+    // The header alone: campaigns and samples, no records.
+    let head = Dataset::read_header_from(&b[..], Path::new("mem")).unwrap();
+    assert_eq!(
+        (head.samples.clone(), head.campaigns.clone()),
+        (ds.samples.clone(), ds.campaigns.clone())
+    );
+    assert!(head.cells.is_empty() && head.exits.is_empty() && head.transport.is_none());
     // Without stays the bytes are a version-2 file but for the version number.
     let mut b2 = b.clone();
     b2[8..12].copy_from_slice(&2u32.to_le_bytes());
