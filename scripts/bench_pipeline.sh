@@ -39,7 +39,7 @@ cols = [(s, d) for s in scen for d in sides]
 print("| part | " + " | ".join(f"{s} ({runs[(s, d)]['t_end_s']:.0f} s){', ' + d if len(sides) > 1 else ''}" for s, d in cols) + " |")
 print("|---|" + "---|" * len(cols))
 rows = [
-    ("load: dataset read, cached model", lambda r: ms(r["model_load_s"])),
+    ("load: dataset (its header only on a cache hit), cached model", lambda r: ms(r["model_load_s"])),
     ("of which the model file", lambda r: ms(r.get("model_file_load_s"))),
     ("first field + transport prediction of a loaded model", lambda r: ms(r.get("first_prediction_s"))),
     ("one field prediction", lambda r: us(r["field_prediction_s"])),
