@@ -70,13 +70,18 @@ pub fn outflow(data: &[u8]) {
     let _ = dem::outflow::read_outflow_from(&name("outflow"), Box::new(Cursor::new(data.to_vec())));
 }
 
-/// A dataset file (`.drds`); see the module notes for the mode byte. A dataset that reads
-/// back is queried as the ROM fit and the reports query it.
+/// A dataset file (`.drds`); see the module notes for the mode byte. Its header is read
+/// alone too (as a cached run reads it). A dataset that reads back is queried as the ROM
+/// fit and the reports query it, and the DEM comparison's digest is taken of it.
 pub fn dataset(data: &[u8]) {
     let bytes = container(data, dem::dataset::MAGIC, dem::dataset::FORMAT_VERSION);
+    if let Ok(head) = dem::Dataset::read_header_from(Cursor::new(&bytes), &name("dataset")) {
+        let _ = head.segments();
+    }
     let Ok(ds) = dem::Dataset::read_from(Cursor::new(bytes), &name("dataset")) else {
         return;
     };
+    let _ = crate::compare::DemDigest::of(&ds);
     let _ = ds.segments();
     let _ = ds.segment_of_sample();
     let _ = ds.rsd_series(ds.rsd_min_particles);
