@@ -8,8 +8,8 @@
 //! rule of `derom dem levels`: over the segment's last [`SETTLED_WINDOW_S`] the mean
 //! hold-up (total mean count in the mesh) of the last third differs from that of the first
 //! third by at most [`SETTLED_TOLERANCE`] of it ([`derom::compare::drift`]); `n/a` for a
-//! periodic section, whose hold-up is fixed. For a model: format version, size, the dataset it was fitted
-//! to, the mesh and the training samples.
+//! periodic section, whose hold-up is fixed. For a model: format version, size, the dataset
+//! it was fitted to, the mesh and the training samples.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};

@@ -2,10 +2,12 @@
 //! cached.
 //!
 //! The cache (`.derom-cache/` in the working folder, or `$DEROM_CACHE`) holds one model per
-//! key (`.drom`), with the dataset's digest for the DEM comparison beside it (`.dem`,
-//! [`DemDigest`]; on a hit with both, only the dataset's header is decoded), the SHA-256 of the SHA-256 of the dataset's bytes, the ROM settings (as JSON) and
-//! the model format version, so a changed dataset or setting refits and an unchanged one loads in about a
-//! second. Cache files are written atomically; a corrupt one is refitted and replaced.
+//! key (`.drom`), and beside it the dataset's digest for the DEM comparison (`.dem`,
+//! [`DemDigest`]). The key is the SHA-256 of the dataset's SHA-256, the ROM settings (as
+//! JSON) and the cache format version, so a changed dataset or setting refits. On a hit
+//! with both files only the dataset's header is decoded. Cache files are written
+//! atomically; a corrupt model is refitted and replaced, a missing or corrupt digest
+//! rewritten from the dataset.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -165,16 +167,17 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             let per = ds.mesh.ny * ds.mesh.nz;
             // A cache hit with its digest decodes no cells: the header and the digest are
             // all that the run and its DEM comparison read.
-            let hit = load_cached(&file).and_then(|rom| {
-                DemDigest::read(&digest_file, ds.n_samples(), per).map(|d| (rom, d))
-            });
-            let (mut rom, digest, dataset, fit_s, cached) = match hit {
-                Some((rom, d)) => (rom, d, head, 0.0, true),
-                None => {
+            let cached_rom = load_cached(&file);
+            let cached_digest = cached_rom
+                .as_ref()
+                .and_then(|_| DemDigest::read(&digest_file, ds.n_samples(), per));
+            let (mut rom, digest, dataset, fit_s, cached) = match (cached_rom, cached_digest) {
+                (Some(rom), Some(d)) => (rom, d, head, 0.0, true),
+                (cached_rom, _) => {
                     let full = Dataset::read_from(bytes.as_slice(), &path)
                         .with_context(|| format!("reading dataset {}", path.display()))?;
                     let digest = DemDigest::of(&full);
-                    let (rom, fit_s, cached) = match load_cached(&file) {
+                    let (rom, fit_s, cached) = match cached_rom {
                         Some(rom) => (rom, 0.0, true),
                         None => {
                             let t = Instant::now();

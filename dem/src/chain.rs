@@ -335,7 +335,15 @@ impl SemiMarkov {
     /// [`DemError::InvalidParameter`] as [`MoveChain::from_windows`], and when a window has
     /// no stays recorded.
     pub fn from_windows(windows: &[&SampleTransport]) -> Result<SemiMarkov> {
-        let chain = MoveChain::from_windows(windows)?;
+        Self::from_chain(&MoveChain::from_windows(windows)?, windows)
+    }
+
+    /// The same from `chain`, the [`MoveChain`] of the same `windows` (its destinations and
+    /// entries), and the windows' stays.
+    ///
+    /// # Errors
+    /// As [`SemiMarkov::from_windows`].
+    pub fn from_chain(chain: &MoveChain, windows: &[&SampleTransport]) -> Result<SemiMarkov> {
         let n = chain.stay.len();
         let mut bins = vec![std::collections::BTreeMap::<u32, f64>::new(); n];
         for w in windows {

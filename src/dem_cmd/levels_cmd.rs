@@ -134,13 +134,15 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                 })
                 .unwrap_or_default();
             let lim = exit_ages.as_ref().map(|e| e.limit_s);
-            let chain = dem::chain::MoveChain::from_windows(&window)
-                .ok()
+            let moves = dem::chain::MoveChain::from_windows(&window).ok();
+            let chain = moves
+                .as_ref()
                 .map(|c| c.exit_ages(Default::default(), lim.as_slice()));
             // Only for settled segments: it is the costly one (about 0.5 s a level).
-            let semi_markov = settled
-                .then(|| dem::chain::SemiMarkov::from_windows(&window).ok())
-                .flatten()
+            let semi_markov = moves
+                .as_ref()
+                .filter(|_| settled)
+                .and_then(|c| dem::chain::SemiMarkov::from_chain(c, &window).ok())
                 .and_then(|c| c.exit_ages(SEMI_MARKOV_PARTICLES, 1, 10_000_000, lim.as_slice()));
             Level {
                 campaign: ds.campaigns[s.campaign as usize].name.clone(),
