@@ -52,6 +52,28 @@ pub struct RomOptions {
     /// exactly, whatever `--max-exact` says.
     #[arg(long, default_value_t = rom::transport::TRANSPORT_MAX_EXACT)]
     pub transport_max_exact: usize,
+    /// How the transport fields are scaled before PCA: `holdup` (the hold-up Kriged on
+    /// its own, the fields divided by it) or `absolute`.
+    #[arg(long, value_enum, default_value = "holdup")]
+    pub transport_scale: TransportScaleArg,
+}
+
+/// `--transport-scale` (see `rom::transport::TransportScale`).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TransportScaleArg {
+    /// `ln(H + 1)` Kriged on its own, the fields divided by `H + 1`.
+    Holdup,
+    /// `N` and `J` as they are.
+    Absolute,
+}
+
+impl From<TransportScaleArg> for rom::transport::TransportScale {
+    fn from(a: TransportScaleArg) -> Self {
+        match a {
+            TransportScaleArg::Holdup => rom::transport::TransportScale::Holdup,
+            TransportScaleArg::Absolute => rom::transport::TransportScale::Absolute,
+        }
+    }
 }
 
 /// `--solver` (see `rom::kriging::Solver`).
@@ -176,6 +198,7 @@ impl RomOptions {
             },
             transport: rom::transport::TransportParams {
                 max_exact: self.transport_max_exact,
+                scale: self.transport_scale.into(),
                 ..rom::transport::TransportParams::default()
             },
             ..RomParams::default()

@@ -21,7 +21,7 @@ use sha2::{Digest, Sha256};
 use crate::scenario::{Loaded, ScenarioError};
 
 /// Format version of cached models (bump when `Rom`'s meaning changes, or the key's form).
-const CACHE_VERSION: &str = "drom-12";
+const CACHE_VERSION: &str = "drom-13";
 
 /// A loaded ROM and where it came from.
 pub struct RomSource {
@@ -83,6 +83,9 @@ pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
             return Err(sc.err("rom.active_fraction", f, "must lie in (0, 1]"));
         }
         p.active_fraction = f;
+    }
+    if let Some(scale) = r.transport_scale {
+        p.transport.scale = scale;
     }
     p.allow_extrapolation = r.allow_extrapolation;
     Ok(p)

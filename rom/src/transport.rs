@@ -20,6 +20,23 @@
 //! every score (Eqs. 1–5), the four fields sharing one correlation model (each score its own
 //! sill and nugget under the leave-one-out rule).
 //!
+//! # Scale: the hold-up Kriged on its own
+//! With [`TransportScale::Holdup`] (the default) the fields are split into a magnitude and
+//! a shape. Per sample, with `H = Σ_c N_c` over the modelled cells and `g = H + 1`
+//! (particles; the `+ 1` keeps an empty blender finite):
+//!
+//! ```text
+//! ln g            one scalar Kriging surface (its own sill and nugget)
+//! N_c / g, J_a,c / g   PCA and Kriging as above
+//! N_c = g · (N_c / g)^,   J_a,c = g · (J_a,c / g)^       (the prediction)
+//! ```
+//!
+//! The hold-up, which is what the PBM's steady state reproduces, is then Kriged directly
+//! with errors relative to itself, instead of emerging from the PCA truncation (95 % of a
+//! count field's variance is dominated by the low-rpm levels' thousands of particles, and
+//! the 5 % left out is hundreds of particles at a level holding 700). `g > 0` by
+//! construction. [`TransportScale::Absolute`] Krigs `N` and `J` as they are.
+//!
 //! # Inputs: the history relaxed toward the settled state
 //! The transport fields are Kriged from
 //!
@@ -74,6 +91,17 @@ pub const FIELD_NAMES: [&str; N_FIELDS] = ["N", "J_x", "J_y", "J_z"];
 /// [`KrigingParams::solver`]: crate::kriging::KrigingParams::solver
 pub const TRANSPORT_MAX_EXACT: usize = 10_000;
 
+/// How the transport fields are scaled before PCA (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TransportScale {
+    /// `N` and `J` as they are (the form of models written before the choice existed).
+    #[default]
+    Absolute,
+    /// `ln(H + 1)` Kriged on its own, the fields divided by `H + 1`.
+    Holdup,
+}
+
 /// Settings of the transport fields.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TransportParams {
@@ -88,6 +116,10 @@ pub struct TransportParams {
     /// whatever the Kriging solver's own `max_exact` (see [`TRANSPORT_MAX_EXACT`]).
     #[serde(default = "default_max_exact")]
     pub max_exact: usize,
+    /// How the fields are scaled (absent in settings written before the choice existed:
+    /// absolute).
+    #[serde(default)]
+    pub scale: TransportScale,
 }
 
 fn default_tau() -> f64 {
@@ -114,6 +146,7 @@ impl Default for TransportParams {
             min_mean_count: 0.2,
             settling_tau_s: default_tau(),
             max_exact: TRANSPORT_MAX_EXACT,
+            scale: TransportScale::Holdup,
         }
     }
 }
@@ -125,8 +158,11 @@ pub struct TransportRom {
     pub cells: Vec<usize>,
     /// PCA per field (`N`, `J_x`, `J_y`, `J_z`).
     pub pca: Vec<Pca>,
-    /// One Kriging model per field (its scores as outputs), sharing one correlation.
+    /// One Kriging model per field (its scores as outputs), sharing one correlation; with
+    /// [`TransportScale::Holdup`] a fifth, of `ln(H + 1)`.
     pub kriging: Vec<OrdinaryKriging>,
+    /// How the fields are scaled.
+    pub scale: TransportScale,
     /// Mean feed rate of the training campaigns (particles/s; 0 without feed): the flow the
     /// fluxes were measured under.
     pub feed_rate_per_s: f64,
@@ -143,6 +179,8 @@ pub struct TransportParts {
     kriging: Vec<KrigingParts>,
     feed_rate_per_s: f64,
     settling_tau_s: f64,
+    #[serde(default)]
+    scale: TransportScale,
 }
 
 /// Per-sample transport targets of the given cells: `N` and `J` (rows × cells each).
@@ -205,7 +243,21 @@ impl TransportRom {
                 ),
             });
         }
-        let raw = targets(ds, rows, &cells);
+        let mut raw = targets(ds, rows, &cells);
+        if tp.scale == TransportScale::Holdup {
+            let g: Vec<f64> = (0..rows.len())
+                .map(|i| (0..cells.len()).map(|j| raw[0][(i, j)]).sum::<f64>() + 1.0)
+                .collect();
+            for m in &mut raw {
+                for (i, gi) in g.iter().enumerate() {
+                    for j in 0..m.ncols() {
+                        m[(i, j)] /= gi;
+                    }
+                }
+            }
+            raw.push(Mat::from_fn(rows.len(), 1, |i, _| g[i].ln()));
+        }
+        let n_groups = raw.len();
         let loo_smoothing = match (savgol, kriging.nugget) {
             (Some(sg), NuggetRule::LeaveOneOut) if !kriging.zero_nugget => Some(sg),
             _ => None,
@@ -214,28 +266,31 @@ impl TransportRom {
         if let Some(sg) = savgol {
             smooth_within_segments(ds, rows, &mut z, sg)?;
         }
-        let pca: Vec<Pca> = z
+        let pca: Vec<Pca> = z[..N_FIELDS]
             .par_iter()
             .map(|m| pca.fit(m.as_ref()))
             .collect::<Result<_>>()?;
-        let scores: Vec<Mat<f64>> = pca
+        // The scores of each field; `ln g` is its own single score.
+        let mut scores: Vec<Mat<f64>> = pca
             .iter()
             .zip(&z)
             .map(|(pc, m)| pc.transform(m.as_ref()))
             .collect::<Result<_>>()?;
+        scores.extend(z[N_FIELDS..].iter().cloned());
         let shifts: Vec<Option<LooShifts>> = match loo_smoothing {
             Some(sg) => {
-                let t: Vec<Mat<f64>> = pca
+                let mut t: Vec<Mat<f64>> = pca
                     .iter()
                     .zip(&raw)
                     .map(|(pc, m)| pc.transform(m.as_ref()))
                     .collect::<Result<_>>()?;
+                t.extend(raw[N_FIELDS..].iter().cloned());
                 loo_smoothing_shifts(ds, rows, sg, &t)?
                     .into_iter()
                     .map(Some)
                     .collect()
             }
-            None => vec![None; N_FIELDS],
+            None => vec![None; n_groups],
         };
         if !(tp.settling_tau_s.is_finite() && tp.settling_tau_s > 0.0) {
             return Err(RomError::InvalidParameter {
@@ -286,6 +341,7 @@ impl TransportRom {
             cells,
             pca,
             kriging,
+            scale: tp.scale,
             feed_rate_per_s,
             settling_tau_s: tp.settling_tau_s,
         })
@@ -316,12 +372,20 @@ impl TransportRom {
         let nc = n_out.len();
         n_out.fill(0.0);
         j_out.fill(0.0);
+        let g = match self.scale {
+            TransportScale::Absolute => 1.0,
+            TransportScale::Holdup => {
+                let mut lng = [0.0];
+                self.kriging[N_FIELDS].predict_into(&x, &mut scratch.ws, &mut lng);
+                lng[0].exp()
+            }
+        };
         for (f, (k, pc)) in self.kriging.iter().zip(&self.pca).enumerate() {
             let s = &mut scratch.scores[f];
             k.predict_into(&x, &mut scratch.ws, s);
             pc.reconstruct_into(s, &mut scratch.cells);
             for (j, &cell) in self.cells.iter().enumerate() {
-                let v = scratch.cells[j];
+                let v = g * scratch.cells[j];
                 if f == 0 {
                     n_out[cell] = v;
                 } else {
@@ -352,6 +416,7 @@ impl TransportRom {
             kriging: self.kriging.iter().map(OrdinaryKriging::parts).collect(),
             feed_rate_per_s: self.feed_rate_per_s,
             settling_tau_s: self.settling_tau_s,
+            scale: self.scale,
         }
     }
 
@@ -362,8 +427,14 @@ impl TransportRom {
             name: "model transport",
             msg,
         };
-        if parts.pca.len() != N_FIELDS || parts.kriging.len() != N_FIELDS {
-            return Err(bad(format!("need {N_FIELDS} fields")));
+        let n_kriging = match parts.scale {
+            TransportScale::Absolute => N_FIELDS,
+            TransportScale::Holdup => N_FIELDS + 1,
+        };
+        if parts.pca.len() != N_FIELDS || parts.kriging.len() != n_kriging {
+            return Err(bad(format!(
+                "need {N_FIELDS} fields and {n_kriging} Kriging models"
+            )));
         }
         if parts.cells.windows(2).any(|w| w[0] >= w[1])
             || parts.cells.last().is_some_and(|&c| c >= n_cells)
@@ -378,6 +449,11 @@ impl TransportRom {
             .into_iter()
             .map(OrdinaryKriging::assemble)
             .collect::<Result<_>>()?;
+        if let Some(h) = kriging.get(N_FIELDS) {
+            if h.n_outputs() != 1 || h.dims() != dims {
+                return Err(bad("the hold-up Kriging needs one output".into()));
+            }
+        }
         for (k, pc) in kriging.iter().zip(&parts.pca) {
             pc.check().map_err(bad)?;
             if pc.n_vars() != parts.cells.len() {
@@ -394,6 +470,7 @@ impl TransportRom {
             cells: parts.cells,
             pca: parts.pca,
             kriging,
+            scale: parts.scale,
             feed_rate_per_s: parts.feed_rate_per_s,
             settling_tau_s: parts.settling_tau_s,
         })
@@ -429,6 +506,112 @@ mod tests {
             &mut o,
         );
         o
+    }
+
+    /// A synthetic dataset (not DEM data) whose counts follow a closed form: every cell
+    /// holds `H(rpm) · s_c(rpm)` particles (rounded), with the hold-up `H` spanning
+    /// 620–7,100 particles over 40–250 rpm like the full blender's, and a shape `s_c` that
+    /// tilts along x with rpm.
+    fn holdup_dataset() -> (Dataset, impl Fn(f64) -> f64) {
+        let spec = dem::synthetic::SyntheticSpec {
+            mesh: (4, 4, 4),
+            samples_per_level: 20,
+            ..Default::default()
+        };
+        let mut ds = dem::synthetic::dataset(&spec);
+        let holdup = |rpm: f64| 600.0 + 9_000.0 * (-rpm / 40.0).exp();
+        let n_cells = ds.n_cells();
+        let weights: Vec<Vec<f64>> = ds
+            .samples
+            .iter()
+            .map(|m| {
+                (0..n_cells)
+                    .map(|c| {
+                        let (ix, _, iz) = ds.mesh.coords(c);
+                        1.0 + (ix as f64 / 3.0 - 0.5) * (m.rpm / 250.0) + 0.5 * iz as f64
+                    })
+                    .collect()
+            })
+            .collect();
+        for (s, w) in weights.iter().enumerate() {
+            let h = holdup(ds.samples[s].rpm);
+            let total: f64 = w.iter().sum();
+            for (c, wc) in w.iter().enumerate() {
+                let n = (h * wc / total).round() as u32;
+                ds.cells[s * n_cells + c].count = [n / 2, n - n / 2];
+            }
+        }
+        (ds, holdup)
+    }
+
+    fn fit_scaled(ds: &Dataset, scale: TransportScale) -> TransportRom {
+        let rows: Vec<usize> = (0..ds.samples.len()).collect();
+        let tp = TransportParams {
+            scale,
+            ..TransportParams::default()
+        };
+        TransportRom::fit(
+            ds,
+            &rows,
+            &tp,
+            None,
+            &PcaParams::variance(0.95),
+            &KrigingParams::default(),
+        )
+        .unwrap()
+    }
+
+    fn predicted_holdup(rom: &TransportRom, q: &Query, n_cells: usize) -> f64 {
+        let mut scratch = rom.scratch();
+        let mut n = vec![0.0; n_cells];
+        let mut j = vec![0.0; 3 * n_cells];
+        rom.predict_into(q, &mut scratch, &mut n, &mut j);
+        n.iter().sum()
+    }
+
+    #[test]
+    fn the_holdup_scale_predicts_the_holdup_at_every_level_within_one_percent() {
+        let (ds, holdup) = holdup_dataset();
+        let rom = fit_scaled(&ds, TransportScale::Holdup);
+        assert_eq!(rom.kriging.len(), N_FIELDS + 1);
+        // At each level's last sample: the closed-form hold-up, to the rounding of the
+        // counts (at most half a particle per cell) and the Kriging's smoothing.
+        let mut worst: f64 = 0.0;
+        for m in ds.samples.iter().skip(19).step_by(20) {
+            let q = Query {
+                prev_rpm: m.prev_rpm,
+                rpm: m.rpm,
+                t_since_change_s: m.t_since_change_s,
+            };
+            let h = predicted_holdup(&rom, &q, ds.n_cells());
+            worst = worst.max((h / holdup(m.rpm) - 1.0).abs());
+        }
+        assert!(worst < 0.01, "worst relative hold-up error {worst}");
+    }
+
+    #[test]
+    fn a_model_without_the_scale_reads_as_absolute_and_round_trips() {
+        let (ds, _) = holdup_dataset();
+        let q = Query {
+            prev_rpm: 120.0,
+            rpm: 44.0,
+            t_since_change_s: 1.0,
+        };
+        for scale in [TransportScale::Holdup, TransportScale::Absolute] {
+            let rom = fit_scaled(&ds, scale);
+            let h = predicted_holdup(&rom, &q, ds.n_cells());
+            let back = TransportRom::assemble(rom.parts(), ds.n_cells(), 3).unwrap();
+            assert_eq!(back.scale, scale);
+            assert_eq!(predicted_holdup(&back, &q, ds.n_cells()), h);
+        }
+        // The settings of a model written before the scale existed.
+        let old: TransportParams =
+            serde_json::from_str(r#"{"enabled":true,"min_mean_count":0.2}"#).unwrap();
+        assert_eq!(old.scale, TransportScale::Absolute);
+        // A hold-up-scaled model missing its hold-up surface is refused.
+        let mut parts = fit_scaled(&ds, TransportScale::Holdup).parts();
+        parts.kriging.pop();
+        assert!(TransportRom::assemble(parts, ds.n_cells(), 3).is_err());
     }
 
     #[test]

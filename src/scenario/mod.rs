@@ -149,6 +149,9 @@ pub struct RomSpec {
     pub imputation: rom::model::Imputation,
     /// Retained variance per velocity component (default 0.95).
     pub variance: Option<f64>,
+    /// How the transport fields are scaled: `holdup` (default) or `absolute`
+    /// (`rom::transport::TransportScale`).
+    pub transport_scale: Option<rom::transport::TransportScale>,
     /// Savitzky–Golay `[window, order]`; `[]` turns smoothing off (default `[7, 2]`).
     pub savgol: Option<Vec<usize>>,
     /// Fraction of training samples in which a cell must hold ≥ 10 particles to be active

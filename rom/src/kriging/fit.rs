@@ -6,8 +6,8 @@ use faer::Mat;
 use rayon::prelude::*;
 
 use super::factor::{
-    blocks_of, check_dense_size, correlation_of_rows, replicated_of, uncorrelated_blocks,
-    Correlation, Factor,
+    blocks_of, check_dense_size, correlation_of_rows, distinct_rows, replicated_of,
+    uncorrelated_blocks, Correlation, Factor,
 };
 use super::loo::{LooShifts, Spectrum};
 use super::low_rank::{self, basis_rows};
@@ -499,6 +499,11 @@ fn correlation_matrix(axes: &[Axis], variogram: &Fitted, n: usize, eta: f64) -> 
 
 /// The rows of a low-rank basis for the scaled inputs `x` (`n × d`) under `solver`, or
 /// `None` for the exact solve (see [`Solver`]).
+///
+/// The exact solve is kept while the largest dense factor that [`correlation`] would build
+/// has at most `max_exact` rows: the largest uncorrelated block where the correlation
+/// splits the samples, otherwise the distinct inputs (samples that repeat an input share
+/// one row of the factor, module `factor`).
 fn low_rank_basis(x: &[f64], d: usize, vg: &Fitted, solver: Solver) -> Option<Vec<usize>> {
     let Solver::Auto { max_exact, rank } = solver else {
         return None;
@@ -507,11 +512,12 @@ fn low_rank_basis(x: &[f64], d: usize, vg: &Fitted, solver: Solver) -> Option<Ve
     if n <= max_exact || rank >= n {
         return None;
     }
-    let largest = uncorrelated_blocks(x, d, vg)
-        .iter()
-        .map(Vec::len)
-        .max()
-        .unwrap_or(0);
+    let blocks = uncorrelated_blocks(x, d, vg);
+    let largest = if blocks.len() >= 2 {
+        blocks.iter().map(Vec::len).max().unwrap_or(0)
+    } else {
+        distinct_rows(x, d).1.len()
+    };
     (largest > max_exact).then(|| basis_rows(x, d, rank))
 }
 

@@ -148,7 +148,8 @@ pub enum Solver {
     /// The exact solve (Eqs. 1–5): Cholesky factor of the whole `K`, `N³ / 3` flops and
     /// `8 N²` bytes for a dense block (at most [`EXACT_MAX_BLOCK`] samples).
     Exact,
-    /// The exact solve while no dense block exceeds `max_exact` samples; beyond it the
+    /// The exact solve while no dense factor exceeds `max_exact` rows (an uncorrelated
+    /// block's samples, or the distinct inputs where samples repeat them); beyond it the
     /// low-rank (DTC) approximation with `rank` basis samples (module `low_rank`): `2 N m²`
     /// flops and `O(m²)` memory, prediction over `m` samples.
     Auto {
