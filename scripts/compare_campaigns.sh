@@ -2,12 +2,16 @@
 # The PBM over every stored full-blender DEM campaign's own schedule and feed, DEM beside
 # PBM per constant-rpm window (means over each window's last 10 s).
 #
-#   [LOCO=1] [INPUTS=history|paper] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
+#   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
+#       bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
 # checks the closure on the ROM's own data), or with LOCO=1 on all but the campaign
-# compared (leave-one-campaign-out: one fit per campaign). Prints a Markdown table and, per
-# campaign, the hold-up RMSE over the whole run relative to the DEM mean.
+# compared (leave-one-campaign-out: one fit per campaign). CAMPAIGNS: the campaigns
+# compared (default: every campaign of the dataset); FIT_EXCLUDE: campaigns left out of
+# every fit (a dataset merged from several, compared on a campaign no fit has seen).
+# Prints a Markdown table and, per campaign, the hold-up RMSE over the whole run relative
+# to the DEM mean.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CLOSURE=${1:-flux}
@@ -16,7 +20,7 @@ DEROM=${DEROM:-target/release/derom}
 [ -x "$DEROM" ] || cargo build --release --quiet
 TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
-CAMPAIGNS=$("$DEROM" info "$DATA" | sed -n 's/^campaign [0-9]* "\(.*\)": .*/\1/p')
+CAMPAIGNS=${CAMPAIGNS:-$("$DEROM" info "$DATA" | sed -n 's/^campaign [0-9]* "\(.*\)": .*/\1/p')}
 [ -n "$CAMPAIGNS" ] || { echo "no campaigns found in $DATA" >&2; exit 2; }
 echo "| campaign | rpm | window (s) | DEM hold-up | PBM hold-up | error | DEM settled | DEM outlet RSD | PBM sampled RSD | PBM mean-field RSD |"
 echo "|---|---|---|---|---|---|---|---|---|---|"
@@ -28,7 +32,9 @@ dem_schedule = "$c"
 dataset = "$(realpath "$DATA")"
 active_fraction = 0.3
 inputs = "${INPUTS:-history}"
-$( [ "${LOCO:-0}" = 1 ] && printf "exclude_campaigns = [\"%s\"]\nallow_extrapolation = true" "$c" )
+$( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
+   [ -n "${EX// /}" ] && printf 'exclude_campaigns = [%s]\nallow_extrapolation = true' \
+       "$(for e in $EX; do printf '"%s", ' "$e"; done | sed 's/, $//')" )
 [pbm]
 closure = "$CLOSURE"
 [reports]

@@ -76,12 +76,14 @@ pub struct DemDigest {
     pub per_slice: usize,
     /// Outlet-slice counts, `per_slice` a sample.
     pub slice: Vec<[u32; 2]>,
+    /// Dump frames averaged into each sample (1 for version-1 data).
+    pub frames: Vec<u32>,
 }
 
 /// Magic of a digest file.
 const DIGEST_MAGIC: &[u8; 8] = b"DEROMDG\n";
 /// Version of the digest file.
-const DIGEST_VERSION: u32 = 1;
+const DIGEST_VERSION: u32 = 2;
 
 impl DemDigest {
     /// The digest of a dataset read in full.
@@ -97,11 +99,36 @@ impl DemDigest {
             holdup: (0..ds.n_samples()).map(|s| ds.holdup(s)).collect(),
             per_slice: per,
             slice,
+            frames: match &ds.averaging {
+                Some(a) => a.frames_per_sample.clone(),
+                None => vec![1; ds.n_samples()],
+            },
+        }
+    }
+
+    /// How the samples of campaign `c` of `ds` were taken: the most common number of
+    /// frames a sample averages and their spacing, the sample interval over it (s).
+    pub fn sample_frames(&self, ds: &Dataset, c: usize) -> pbm::report::SampleFrames {
+        let mut count = std::collections::BTreeMap::new();
+        for (s, m) in ds.samples.iter().enumerate() {
+            if m.campaign as usize == c {
+                *count
+                    .entry(self.frames.get(s).copied().unwrap_or(1))
+                    .or_insert(0usize) += 1;
+            }
+        }
+        let frames = count
+            .iter()
+            .max_by_key(|(f, n)| (**n, **f))
+            .map_or(1, |(f, _)| (*f).max(1));
+        pbm::report::SampleFrames {
+            frames,
+            interval_s: ds.sample_interval_s / f64::from(frames),
         }
     }
 
     /// Write atomically: magic, u32 version, u64 samples, u64 cells per slice, the hold-ups
-    /// (f64) and the slice counts (u32 pairs), little-endian.
+    /// (f64), the slice counts (u32 pairs) and the frames per sample (u32), little-endian.
     pub fn write(&self, path: &std::path::Path) -> dem::Result<()> {
         dem::io::write_atomic(path, |w| {
             w.write_all(DIGEST_MAGIC)?;
@@ -115,6 +142,9 @@ impl DemDigest {
             for [a, b] in &self.slice {
                 buf.extend_from_slice(&a.to_le_bytes());
                 buf.extend_from_slice(&b.to_le_bytes());
+            }
+            for f in &self.frames {
+                buf.extend_from_slice(&f.to_le_bytes());
             }
             w.write_all(&buf)
         })
@@ -132,10 +162,11 @@ impl DemDigest {
             return None;
         }
         let body = b.get(28..)?;
-        if body.len() != 8 * n_samples + 8 * n_samples * per_slice {
+        if body.len() != 8 * n_samples + 8 * n_samples * per_slice + 4 * n_samples {
             return None;
         }
-        let (h, c) = body.split_at(8 * n_samples);
+        let (h, rest) = body.split_at(8 * n_samples);
+        let (c, f) = rest.split_at(8 * n_samples * per_slice);
         let holdup = h
             .chunks_exact(8)
             .map(|x| x.try_into().map(f64::from_le_bytes))
@@ -149,10 +180,16 @@ impl DemDigest {
                 Some([a, b])
             })
             .collect::<Option<Vec<_>>>()?;
+        let frames = f
+            .chunks_exact(4)
+            .map(|x| x.try_into().map(u32::from_le_bytes))
+            .collect::<Result<Vec<u32>, _>>()
+            .ok()?;
         Some(DemDigest {
             holdup,
             per_slice,
             slice,
+            frames,
         })
     }
 }
@@ -320,8 +357,19 @@ mod tests {
             levels: vec![50.0, 90.0],
             ..Default::default()
         });
-        let dg = DemDigest::of(&ds);
+        let mut dg = DemDigest::of(&ds);
         assert_eq!((dg.per_slice, dg.slice.len()), (4, 4 * ds.n_samples()));
+        // Version-1 data: one frame a sample, spaced by the sample interval.
+        assert_eq!(dg.frames, vec![1; ds.n_samples()]);
+        let sf = dg.sample_frames(&ds, 0);
+        assert_eq!(sf.frames, 1);
+        assert!((sf.interval_s - ds.sample_interval_s).abs() < 1e-15);
+        // Five frames a sample (the first short): five frames 0.02 s apart.
+        dg.frames = vec![5; ds.n_samples()];
+        dg.frames[0] = 2;
+        let sf = dg.sample_frames(&ds, 0);
+        assert_eq!(sf.frames, 5);
+        assert!((sf.interval_s - ds.sample_interval_s / 5.0).abs() < 1e-15);
         assert!((dg.holdup[3] - ds.holdup(3)).abs() < 1e-12);
         // The slice is the last x slice: cells 8..12 of each sample.
         assert_eq!(dg.slice[4], ds.sample_cells(1)[8].count);

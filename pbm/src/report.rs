@@ -46,6 +46,19 @@ pub struct ReportRequest {
     pub rsd_window_s: Option<f64>,
     /// Carry a tracer and compute the RTD.
     pub tracer: Option<TracerPulse>,
+    /// How the sampled outlet RSD's samples are taken ([`Record::outlet_rsd_sampled`]):
+    /// `None` for one snapshot, as a single DEM frame.
+    pub sample_frames: Option<SampleFrames>,
+}
+
+/// A sample that averages `frames` snapshots `interval_s` apart (a DEM-v2 sample: the
+/// dump frames of one 0.1 s window).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SampleFrames {
+    /// Snapshots averaged (≥ 1).
+    pub frames: u32,
+    /// Their spacing (s).
+    pub interval_s: f64,
 }
 
 impl Default for ReportRequest {
@@ -55,6 +68,7 @@ impl Default for ReportRequest {
             rsd_min_particles: f64::from(field::DEFAULT_RSD_MIN_PARTICLES),
             rsd_window_s: None,
             tracer: None,
+            sample_frames: None,
         }
     }
 }
@@ -80,7 +94,9 @@ pub struct Record {
     pub outlet_rsd: Option<f64>,
     /// Expected Eq. 8 RSD of the outlet slice as a particle sample would measure it (when
     /// asked): the mean-field cell fractions plus each cell's binomial counting variance
-    /// `C(1 − C)/N` ([`rsd_eq8_sampled`]), comparable with the DEM's binned RSD.
+    /// `C(1 − C)/N` ([`rsd_eq8_sampled`]), times the [`frame_average_factor`] of the
+    /// request's [`ReportRequest::sample_frames`] where samples average several snapshots;
+    /// comparable with the DEM's binned RSD.
     pub outlet_rsd_sampled: Option<f64>,
     /// RSD of the outlet fraction over the trailing window (when asked).
     pub outlet_window_rsd: Option<f64>,
@@ -113,10 +129,20 @@ pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> O
 /// their mean (the expectation of the sample variance is `σ_C²` plus the mean counting
 /// variance, for independent cells; `C̄` is unbiased). `None` with fewer than two cells.
 pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
-    let v: Vec<(f64, f64)> = cells
-        .filter_map(|(a, b)| {
+    rsd_eq8_sampled_averaged(cells.map(|(a, b)| (a, b, 1.0)), min_particles)
+}
+
+/// [`rsd_eq8_sampled`] for samples that average several snapshots: each cell `(n1, n2, φ)`
+/// contributes the counting variance `φ C (1 − C)/N`, with `φ` its
+/// [`frame_average_factor`] (1 for one snapshot).
+pub fn rsd_eq8_sampled_averaged(
+    cells: impl Iterator<Item = (f64, f64, f64)>,
+    min_particles: f64,
+) -> Option<f64> {
+    let v: Vec<(f64, f64, f64)> = cells
+        .filter_map(|(a, b, phi)| {
             let t = a + b;
-            (t > min_particles && t > 0.0).then(|| (a / t, t))
+            (t > min_particles && t > 0.0).then(|| (a / t, t, phi))
         })
         .collect();
     if v.len() < 2 {
@@ -125,8 +151,43 @@ pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f
     let m = v.len() as f64;
     let mean = v.iter().map(|p| p.0).sum::<f64>() / m;
     let var = v.iter().map(|p| (p.0 - mean).powi(2)).sum::<f64>() / (m - 1.0);
-    let counting = v.iter().map(|&(c, t)| c * (1.0 - c) / t).sum::<f64>() / m;
+    let counting = v
+        .iter()
+        .map(|&(c, t, phi)| phi * c * (1.0 - c) / t)
+        .sum::<f64>()
+        / m;
     (mean > 0.0).then(|| (var + counting).sqrt() / mean)
+}
+
+/// The counting variance of a fraction averaged over `F` snapshots `Δ` apart, relative to
+/// one snapshot's `C(1 − C)/N`, in a compartment whose particles each leave at the rate
+/// `k` (1/s; the generator's `−A_ii`):
+///
+/// ```text
+/// φ = (1/F²) Σ_{i,j} r^{|i−j|} = (1/F²) [ F + 2 Σ_{m=1}^{F−1} (F − m) r^m ],   r = e^{−kΔ}
+/// ```
+///
+/// In the PBM a particle stays in its compartment for an exponential time of rate `k`,
+/// independently of the others, so the material-`m` count is a Poisson occupancy whose
+/// autocovariance is `N̄_m e^{−k s}`; linearising `C = N̄_1/(N̄_1 + N̄_2)` in the frame
+/// averages gives `Var C̄ = φ C(1 − C)/N`. `φ = 1` for one snapshot or `k = 0`, and falls
+/// to `1/F` as `kΔ → ∞` (independent snapshots). Non-finite or negative `k` counts as 0.
+pub fn frame_average_factor(frames: u32, interval_s: f64, exit_rate_per_s: f64) -> f64 {
+    let f = frames.max(1);
+    let k = if exit_rate_per_s.is_finite() {
+        exit_rate_per_s.max(0.0)
+    } else {
+        0.0
+    };
+    let r = (-k * interval_s.max(0.0)).exp();
+    let ff = f64::from(f);
+    let mut sum = ff;
+    let mut rm = 1.0;
+    for m in 1..f {
+        rm *= r;
+        sum += 2.0 * f64::from(f - m) * rm;
+    }
+    sum / (ff * ff)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -160,10 +221,15 @@ pub(crate) fn record(
         )
     });
     let outlet_rsd_sampled = rq.outlet_rsd.then(|| {
-        rsd_eq8_sampled(
-            comp.outlet()
-                .iter()
-                .map(|&i| (state[i as usize], state[nr + i as usize])),
+        let diag = gen.diag();
+        rsd_eq8_sampled_averaged(
+            comp.outlet().iter().map(|&i| {
+                let i = i as usize;
+                let phi = rq.sample_frames.map_or(1.0, |sf| {
+                    frame_average_factor(sf.frames, sf.interval_s, -diag[i])
+                });
+                (state[i], state[nr + i], phi)
+            }),
             rq.rsd_min_particles,
         )
     });
@@ -281,6 +347,90 @@ mod tests {
         // Counting noise dominates the mean-field spread here.
         let mean_field = rsd_eq8(cells.iter().map(|&(c, t)| (c * t, (1.0 - c) * t)), 30.0).unwrap();
         assert!(expected > 2.0 * mean_field);
+    }
+
+    #[test]
+    fn the_frame_average_factor_has_its_closed_forms() {
+        let r = (-20.0f64 * 0.02).exp();
+        assert_eq!(frame_average_factor(1, 0.02, 20.0), 1.0);
+        assert!((frame_average_factor(2, 0.02, 20.0) - (1.0 + r) / 2.0).abs() < 1e-15);
+        let f3 = (3.0 + 2.0 * (2.0 * r + r * r)) / 9.0;
+        assert!((frame_average_factor(3, 0.02, 20.0) - f3).abs() < 1e-15);
+        assert!((frame_average_factor(5, 0.02, 0.0) - 1.0).abs() < 1e-15);
+        assert!((frame_average_factor(5, 0.02, 1e9) - 0.2).abs() < 1e-15);
+        assert_eq!(
+            frame_average_factor(5, 0.02, f64::NAN),
+            frame_average_factor(5, 0.02, 0.0)
+        );
+        let phis: Vec<f64> = [0.0, 1.0, 10.0, 100.0]
+            .iter()
+            .map(|&k| frame_average_factor(5, 0.02, k))
+            .collect();
+        assert!(phis.windows(2).all(|w| w[1] < w[0]));
+    }
+
+    #[test]
+    fn the_frame_average_factor_matches_a_simulated_compartment() {
+        // An M/M/∞ compartment, as the PBM's: particles arrive at rate k N̄, are material 1
+        // with probability C and stay an exponential time of rate k. Sample F frames Δ
+        // apart, take C̄ = Σ n_1 / Σ n over the frames, and compare its variance over many
+        // windows with φ C (1 − C)/N̄.
+        let (n_mean, c, k, dt, frames) = (40.0f64, 0.5f64, 20.0f64, 0.02f64, 5u32);
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let span = f64::from(frames - 1) * dt;
+        let windows = 20_000;
+        let (mut sum, mut sum2) = (0.0, 0.0);
+        for _ in 0..windows {
+            // (material 1?, arrival, departure) of every particle seen in the window.
+            let mut parts: Vec<(bool, f64, f64)> = Vec::new();
+            // Present at t = 0: Poisson(N̄), residual stays exponential (memoryless).
+            let (mut p, limit) = (1.0, (-n_mean).exp());
+            loop {
+                p *= uniform();
+                if p < limit {
+                    break;
+                }
+                parts.push((uniform() < c, 0.0, -uniform().ln() / k));
+            }
+            let mut t = -uniform().ln() / (k * n_mean);
+            while t <= span {
+                parts.push((uniform() < c, t, t - uniform().ln() / k));
+                t += -uniform().ln() / (k * n_mean);
+            }
+            let (mut n1, mut n) = (0.0, 0.0);
+            for f in 0..frames {
+                let tf = f64::from(f) * dt;
+                for &(m1, a, d) in &parts {
+                    if a <= tf && tf < d {
+                        n += 1.0;
+                        if m1 {
+                            n1 += 1.0;
+                        }
+                    }
+                }
+            }
+            let cbar = n1 / n;
+            sum += cbar;
+            sum2 += cbar * cbar;
+        }
+        let mean = sum / f64::from(windows);
+        let var = sum2 / f64::from(windows) - mean * mean;
+        let phi = frame_average_factor(frames, dt, k);
+        let expected = phi * c * (1.0 - c) / n_mean;
+        // 20,000 windows: the variance is known to ~1 %; the linearisation in 1/N̄ adds
+        // ~1/N̄ = 2.5 %.
+        assert!(
+            (var / expected - 1.0).abs() < 0.06,
+            "simulated {var}, expected {expected} (φ = {phi})"
+        );
+        // Far from both one snapshot (φ = 1) and independent frames (φ = 1/F).
+        assert!(phi < 0.75 && phi > 0.4, "{phi}");
     }
 
     #[test]

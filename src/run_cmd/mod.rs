@@ -464,6 +464,12 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
                 t_s: r.pulse_t_s,
                 particles: r.particles,
             }),
+            // Compared with a DEM campaign: its outlet RSD is read off samples that
+            // average the campaign's dump frames, and the sampled RSD follows suit.
+            sample_frames: match (rq.compare_dem, ds, src.digest.as_ref(), campaign) {
+                (true, Some(ds), Some(dg), Some(c)) => Some(dg.sample_frames(ds, c)),
+                _ => None,
+            },
         },
         feed_inlets: sc.inlets()?,
         capacity: sc.capacity(ds.and_then(particle_diameter))?,
