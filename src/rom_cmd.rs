@@ -48,10 +48,13 @@ pub struct RomOptions {
     /// Basis samples of the `auto` solver's low-rank approximation.
     #[arg(long, default_value_t = rom::kriging::AUTO_RANK)]
     pub rank: usize,
-    /// Largest dense block of the transport fields (what the PBM integrates) solved
-    /// exactly, whatever `--max-exact` says.
+    /// Largest dense factor of the transport fields (what the PBM integrates) solved
+    /// exactly under `--solver auto` (the larger of this and `--max-exact`).
     #[arg(long, default_value_t = rom::transport::TRANSPORT_MAX_EXACT)]
     pub transport_max_exact: usize,
+    /// Basis samples of the transport fields' low-rank approximation.
+    #[arg(long, default_value_t = rom::transport::TRANSPORT_RANK)]
+    pub transport_rank: usize,
     /// How the transport fields are scaled before PCA: `holdup` (the hold-up Kriged on
     /// its own, the fields divided by it) or `absolute`.
     #[arg(long, value_enum, default_value = "holdup")]
@@ -198,6 +201,7 @@ impl RomOptions {
             },
             transport: rom::transport::TransportParams {
                 max_exact: self.transport_max_exact,
+                rank: self.transport_rank,
                 scale: self.transport_scale.into(),
                 ..rom::transport::TransportParams::default()
             },

@@ -254,6 +254,7 @@ fn measure(
         max_exact: a.max_exact,
         rank: a.rank,
         transport_max_exact: rom::transport::TRANSPORT_MAX_EXACT,
+        transport_rank: rom::transport::TRANSPORT_RANK,
         transport_scale: crate::rom_cmd::TransportScaleArg::Holdup,
     };
     let t0 = Instant::now();

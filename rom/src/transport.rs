@@ -68,7 +68,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Result, RomError};
 use crate::kriging::loo::LooShifts;
 use crate::kriging::KrigingParams;
-use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
+use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Solver, Workspace};
 use crate::pca::{Pca, PcaParams};
 use crate::savgol::SavGol;
 use crate::smoothing::{loo_smoothing_shifts, smooth_within_segments};
@@ -80,16 +80,24 @@ pub const N_FIELDS: usize = 4;
 /// Names of the transport fields, in order.
 pub const FIELD_NAMES: [&str; N_FIELDS] = ["N", "J_x", "J_y", "J_z"];
 
-/// Default of [`TransportParams::max_exact`]: the transport fields are solved exactly up to
-/// this many samples per dense block, whatever [`KrigingParams::solver`]'s own `max_exact`
-/// (`Solver::Auto` beyond it, at its `rank`). The PBM integrates these fields for hundreds of seconds, so the small bias
-/// of the low-rank approximation accumulates in the hold-up: on the stored full blender
-/// (8,009 samples) the settled hold-up at 239 rpm was 693 particles exact, 757 with a
-/// 1,000-sample basis and 720 with 2,000, against the DEM's 679
-/// (`scripts/solver_choice.sh`, `docs/solver-choice.md`).
+/// Default of [`TransportParams::max_exact`]: under `Solver::Auto` the transport fields are
+/// solved exactly while no dense factor exceeds this many rows (or the solver's own
+/// `max_exact`, whichever is larger), and low-rank with [`TransportParams::rank`] basis
+/// samples beyond.
 ///
-/// [`KrigingParams::solver`]: crate::kriging::KrigingParams::solver
-pub const TRANSPORT_MAX_EXACT: usize = 10_000;
+/// The PBM integrates these fields for hundreds of seconds, so a low-rank bias accumulates
+/// in the hold-up. With the fields as they are ([`TransportScale::Absolute`]) it did: on the
+/// stored full blender the settled hold-up at 239 rpm was 693 particles exact and 757 with
+/// a 1,000-sample basis, against the DEM's 679, and the exact solve was the default (up to
+/// 10,000). With the hold-up scale the two agree: mean absolute difference from the DEM
+/// over the eight settled levels 2.5 % exact, 2.7 % with 1,000 basis samples, largest
+/// 5.9 % for both (`scripts/solver_choice.sh`, `docs/solver-choice.md`), at a third of the
+/// fit time (3.2 s against 8.7 s).
+pub const TRANSPORT_MAX_EXACT: usize = 2_000;
+
+/// Default of [`TransportParams::rank`]: 1,000 basis samples. At 700 (the velocity fields'
+/// rank) the settled hold-up at 239 rpm falls to −6.3 % of the DEM (−0.1 % exact).
+pub const TRANSPORT_RANK: usize = 1_000;
 
 /// How the transport fields are scaled before PCA (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -116,6 +124,10 @@ pub struct TransportParams {
     /// whatever the Kriging solver's own `max_exact` (see [`TRANSPORT_MAX_EXACT`]).
     #[serde(default = "default_max_exact")]
     pub max_exact: usize,
+    /// Basis samples of the transport fields' low-rank approximation (see
+    /// [`TRANSPORT_RANK`]).
+    #[serde(default = "default_rank")]
+    pub rank: usize,
     /// How the fields are scaled (absent in settings written before the choice existed:
     /// absolute).
     #[serde(default)]
@@ -128,6 +140,10 @@ fn default_tau() -> f64 {
 
 fn default_max_exact() -> usize {
     TRANSPORT_MAX_EXACT
+}
+
+fn default_rank() -> usize {
+    TRANSPORT_RANK
 }
 
 /// The transport inputs of `q` into `out` (length 3; see the module docs).
@@ -146,6 +162,7 @@ impl Default for TransportParams {
             min_mean_count: 0.2,
             settling_tau_s: default_tau(),
             max_exact: TRANSPORT_MAX_EXACT,
+            rank: TRANSPORT_RANK,
             scale: TransportScale::Holdup,
         }
     }
@@ -323,7 +340,13 @@ impl TransportRom {
             .map(|(y, s)| (y.as_slice(), s.as_ref()))
             .collect();
         let kp = KrigingParams {
-            solver: kriging.solver.exact_up_to(tp.max_exact),
+            solver: match kriging.solver {
+                Solver::Exact => Solver::Exact,
+                Solver::Auto { max_exact, .. } => Solver::Auto {
+                    max_exact: max_exact.max(tp.max_exact),
+                    rank: tp.rank,
+                },
+            },
             ..kriging.clone()
         };
         let kriging = OrdinaryKriging::fit_groups(&x, d, &parts, &kp)?;

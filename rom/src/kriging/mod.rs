@@ -164,8 +164,10 @@ pub enum Solver {
 /// 0.1 s on one core.
 pub const AUTO_MAX_EXACT: usize = 2_000;
 /// Default of [`Solver::Auto`]'s `rank`, chosen by 10-fold cross-validation on the full
-/// blender against the exact solve (`docs/method.md`).
-pub const AUTO_RANK: usize = 1_000;
+/// blender against the exact solve (`docs/method.md`, `docs/solver-choice.md`): at 700
+/// basis samples every PMSE lies within 0.5 points of the exact solve's (the largest, u_y,
+/// +0.49) and the 10-fold CV takes 8.2 s against 11.5 s at 1,000 and 46 s exact.
+pub const AUTO_RANK: usize = 700;
 
 impl Solver {
     /// What model files written before the choice existed used.
