@@ -8,9 +8,9 @@
 #
 # RANKS="400 700 1000 1500" sets the ranks; the JSON of each run is kept under
 # out/solver-choice/. DOC_ONLY=1 rewrites the page from the JSON already there.
-# Then the transport fields (what the PBM integrates): `derom fit --transport-rank M` (the
-# default low-rank transport at M basis samples) at PBM_RANKS="700 1000 2000" against the
-# exact solve (`--transport-max-exact 100000`), the velocity fields at the default rank,
+# Then the transport fields (what the PBM integrates): `derom fit --transport-max-exact 0
+# --transport-rank M` (low-rank transport at M basis samples) at PBM_RANKS="700 1000 2000"
+# against the default (transport exact), the velocity fields at the default rank,
 # each model run through scenarios/settled-levels.toml, hold-up per level beside
 # the DEM's settled hold-up (`derom dem levels`). CONDITIONS="..." describes the load for
 # the page (default "nothing else running").
@@ -41,7 +41,7 @@ pbm_configs=(exact "${pbm_ranks[@]}")
 if [ "${DOC_ONLY:-0}" != 1 ]; then
     "$BIN" dem levels "$DS" --json > "$OUT/levels.json"
     for c in "${pbm_configs[@]}"; do
-        if [ "$c" = exact ]; then args=(--transport-max-exact 100000); else args=(--transport-rank "$c"); fi
+        if [ "$c" = exact ]; then args=(); else args=(--transport-max-exact 0 --transport-rank "$c"); fi
         t0=$(date +%s.%N)
         "$BIN" fit "$DS" --inputs history "${args[@]}" -o "$OUT/pbm-$c.drom" > /dev/null
         t1=$(date +%s.%N)
@@ -71,9 +71,9 @@ print(f"Measured by `scripts/solver_choice.sh` ({datetime.date.today()}, commit 
       "with `--solver exact` and with `--solver auto --rank M` (exact up to 2,000 samples per "
       "dense block, the low-rank DTC approximation with M basis samples beyond; the basis is "
       "every ⌈n/M⌉-th of the n distinct inputs plus every input carrying ⌈N/M⌉ samples or "
-      "more). The transport fields are fitted in every column here (low-rank with the "
-      "default `--transport-rank 1000`; exact under `--solver exact`), so the fit times "
-      "include them; the folds of `validate` fit no transport fields. PMSE in % about the mean "
+      "more). The transport fields are solved exactly in every column here (the default, "
+      "`--transport-max-exact 10000`), so the fit times include them; the folds of "
+      "`validate` fit no transport fields. PMSE in % about the mean "
       "(`rom/src/cv.rs`); Δ = PMSE − exact PMSE, in points. Times are wall seconds on this "
       f"2-core machine, release build, {os.environ.get('CONDITIONS', 'nothing else running')}.\n")
 head = "| quantity | " + " | ".join(("exact" if c == "exact" else f"rank {c}") for c in configs) + " |"
@@ -93,9 +93,9 @@ print("| fit command, wall s | " + " | ".join(f"{rows[c][2]['fit_wall_s']:.2f}" 
 levels = json.load(open(f"{out}/levels.json"))
 hold = {c: [l.split() for l in open(f"{out}/pbm-{c}.holdup")] for c in pbm_configs}
 print("\n## The transport fields: PBM hold-up against the DEM\n")
-print("`derom fit --inputs history` with the transport fields exact (`--transport-max-exact "
-      "100000`) and low-rank (`--transport-rank M`, M basis samples; the default is 1,000), the "
-      "velocity fields at the default rank, each model run through `scenarios/settled-levels.toml` "
+print("`derom fit --inputs history` with the transport fields exact (the default) and "
+      "low-rank (`--transport-max-exact 0 --transport-rank M`, M basis samples), the velocity "
+      "fields at the default rank, each model run through `scenarios/settled-levels.toml` "
       "(constant rpm from empty, 400 s; with `[feed] rate_per_s = 250.0, fraction = 0.5` "
       "added, since a model file records no feed): settled PBM hold-up (particles) against the DEM's "
       "settled hold-up (`derom dem levels`, mean over the settled segments at that rpm); in "

@@ -54,6 +54,24 @@
 //! in `t` (where ordinary Kriging would revert to the mean of all counts, a hold-up far from
 //! any level's).
 //!
+//! ## The settling time grows with the residence time
+//! With [`TransportParams::settle_by_residence`] (the default) `τ_s` depends on the rpm:
+//!
+//! ```text
+//! τ_s(rpm) = max( settling_tau_s,  H∞(rpm) / F )
+//! ```
+//!
+//! with `H∞(rpm)` the settled hold-up the ROM itself predicts at `(rpm, 0, 0)` and `F` the
+//! training campaigns' feed rate (particles/s): `H∞/F` is the level's mean residence time,
+//! and a hold-up relaxes to its new level on that time scale. At 250 rpm (τ ≈ 2.7 s) the
+//! floor of 10 s holds; at 133 rpm (τ ≈ 18 s) a state counts as settled after 54 s, at
+//! 89 rpm (τ ≈ 43 s) after 130 s. A fixed 30 s put the DEM's unsettled low-rpm samples at
+//! the settled point. The fit is two passes: the first with `τ_s = settling_tau_s` gives
+//! `H∞` at every distinct training rpm (the settled point does not depend on `τ_s`), the
+//! second fits every surface on the inputs relaxed with the resulting table, which the model
+//! keeps (linear in rpm between its points, constant beyond). Only with
+//! [`TransportScale::Holdup`] and a feed (`H∞` is its surface).
+//!
 //! Modelled cells: every cell whose mean count over the training samples is at least
 //! [`TransportParams::min_mean_count`] (0.2 particles by default: a cell that holds a handful
 //! of particles at some levels and none at others is kept; one that is essentially never
@@ -86,17 +104,17 @@ pub const FIELD_NAMES: [&str; N_FIELDS] = ["N", "J_x", "J_y", "J_z"];
 /// samples beyond.
 ///
 /// The PBM integrates these fields for hundreds of seconds, so a low-rank bias accumulates
-/// in the hold-up. With the fields as they are ([`TransportScale::Absolute`]) it did: on the
-/// stored full blender the settled hold-up at 239 rpm was 693 particles exact and 757 with
-/// a 1,000-sample basis, against the DEM's 679, and the exact solve was the default (up to
-/// 10,000). With the hold-up scale the two agree: mean absolute difference from the DEM
-/// over the eight settled levels 2.5 % exact, 2.7 % with 1,000 basis samples, largest
-/// 5.9 % for both (`scripts/solver_choice.sh`, `docs/solver-choice.md`), at a third of the
-/// fit time (3.2 s against 8.7 s).
-pub const TRANSPORT_MAX_EXACT: usize = 2_000;
+/// in the hold-up. On the stored full blender (5,413 distinct transport inputs) with the
+/// hold-up scale, 1,000 basis samples give the settled levels as well as the exact solve
+/// (mean absolute difference from the DEM 2.7 % against 2.5 %, `docs/solver-choice.md`)
+/// but not the transients: whole-run RMSE of `full-w08-a` 17.0 % of the DEM mean against
+/// 8.7 % in-sample, and `full-w08-j` at 250 rpm −46.3 % against +6.6 % left out of the fit
+/// (`scripts/compare_campaigns.sh`, `docs/benchmarks.md`). So the exact solve stays.
+pub const TRANSPORT_MAX_EXACT: usize = 10_000;
 
-/// Default of [`TransportParams::rank`]: 1,000 basis samples. At 700 (the velocity fields'
-/// rank) the settled hold-up at 239 rpm falls to −6.3 % of the DEM (−0.1 % exact).
+/// Default of [`TransportParams::rank`], where the transport fields go low-rank: 1,000 basis
+/// samples. At 700 (the velocity fields' rank) the settled hold-up at 239 rpm falls to
+/// −6.3 % of the DEM (−0.1 % exact).
 pub const TRANSPORT_RANK: usize = 1_000;
 
 /// How the transport fields are scaled before PCA (see the module docs).
@@ -132,6 +150,10 @@ pub struct TransportParams {
     /// absolute).
     #[serde(default)]
     pub scale: TransportScale,
+    /// Let the settling time grow with the residence time (see the module docs; absent in
+    /// settings written before the choice existed: no).
+    #[serde(default)]
+    pub settle_by_residence: bool,
 }
 
 fn default_tau() -> f64 {
@@ -164,6 +186,7 @@ impl Default for TransportParams {
             max_exact: TRANSPORT_MAX_EXACT,
             rank: TRANSPORT_RANK,
             scale: TransportScale::Holdup,
+            settle_by_residence: true,
         }
     }
 }
@@ -183,8 +206,11 @@ pub struct TransportRom {
     /// Mean feed rate of the training campaigns (particles/s; 0 without feed): the flow the
     /// fluxes were measured under.
     pub feed_rate_per_s: f64,
-    /// Relaxation time of the inputs (s).
+    /// Relaxation time of the inputs (s): the floor of [`Self::settling`].
     pub settling_tau_s: f64,
+    /// `(rpm, τ_s)` points, rpm ascending, when the settling time follows the residence time
+    /// (empty: `settling_tau_s` at every rpm).
+    pub settling: Vec<[f64; 2]>,
 }
 
 /// On-disk form of [`TransportRom`].
@@ -198,6 +224,25 @@ pub struct TransportParts {
     settling_tau_s: f64,
     #[serde(default)]
     scale: TransportScale,
+    #[serde(default)]
+    settling: Vec<[f64; 2]>,
+}
+
+/// `τ_s` at `rpm` from the `(rpm, τ_s)` points (linear between them, constant beyond), or
+/// `floor` without points.
+fn settling_at(points: &[[f64; 2]], floor: f64, rpm: f64) -> f64 {
+    let (Some(first), Some(last)) = (points.first(), points.last()) else {
+        return floor;
+    };
+    if rpm <= first[0] {
+        return first[1];
+    }
+    if rpm >= last[0] {
+        return last[1];
+    }
+    let k = points.partition_point(|p| p[0] <= rpm);
+    let ([r0, t0], [r1, t1]) = (points[k - 1], points[k]);
+    t0 + (t1 - t0) * (rpm - r0) / (r1 - r0)
 }
 
 /// Per-sample transport targets of the given cells: `N` and `J` (rows × cells each).
@@ -316,16 +361,20 @@ impl TransportRom {
             });
         }
         let d = 3;
-        let mut x = vec![0.0; rows.len() * d];
-        for (k, &r) in rows.iter().enumerate() {
-            let s = &ds.samples[r];
-            let q = field::Query {
-                prev_rpm: s.prev_rpm,
-                rpm: s.rpm,
-                t_since_change_s: s.t_since_change_s,
-            };
-            relaxed_inputs(&q, tp.settling_tau_s, &mut x[k * d..(k + 1) * d]);
-        }
+        let inputs = |settling: &[[f64; 2]]| -> Vec<f64> {
+            let mut x = vec![0.0; rows.len() * d];
+            for (k, &r) in rows.iter().enumerate() {
+                let s = &ds.samples[r];
+                let q = field::Query {
+                    prev_rpm: s.prev_rpm,
+                    rpm: s.rpm,
+                    t_since_change_s: s.t_since_change_s,
+                };
+                let tau = settling_at(settling, tp.settling_tau_s, q.rpm);
+                relaxed_inputs(&q, tau, &mut x[k * d..(k + 1) * d]);
+            }
+            x
+        };
         let ys: Vec<Vec<Vec<f64>>> = scores
             .iter()
             .map(|t| {
@@ -349,7 +398,6 @@ impl TransportRom {
             },
             ..kriging.clone()
         };
-        let kriging = OrdinaryKriging::fit_groups(&x, d, &parts, &kp)?;
         let feeds: Vec<f64> = ds
             .campaigns
             .iter()
@@ -360,6 +408,22 @@ impl TransportRom {
         } else {
             feeds.iter().sum::<f64>() / feeds.len() as f64
         };
+        let mut kriging = OrdinaryKriging::fit_groups(&inputs(&[]), d, &parts, &kp)?;
+        let mut settling = Vec::new();
+        if tp.settle_by_residence && tp.scale == TransportScale::Holdup && feed_rate_per_s > 0.0 {
+            // Pass 1 gave the settled hold-up at every distinct training rpm.
+            let mut rpms: Vec<f64> = rows.iter().map(|&r| ds.samples[r].rpm).collect();
+            rpms.sort_by(f64::total_cmp);
+            rpms.dedup();
+            let mut ws = Workspace::default();
+            let mut lng = [0.0];
+            for rpm in rpms {
+                kriging[N_FIELDS].predict_into(&[rpm, 0.0, 0.0], &mut ws, &mut lng);
+                let holdup = (lng[0].exp() - 1.0).max(0.0);
+                settling.push([rpm, tp.settling_tau_s.max(holdup / feed_rate_per_s)]);
+            }
+            kriging = OrdinaryKriging::fit_groups(&inputs(&settling), d, &parts, &kp)?;
+        }
         Ok(TransportRom {
             cells,
             pca,
@@ -367,7 +431,22 @@ impl TransportRom {
             scale: tp.scale,
             feed_rate_per_s,
             settling_tau_s: tp.settling_tau_s,
+            settling,
         })
+    }
+
+    /// The inputs' relaxation time at `rpm` (s; see the module docs).
+    pub fn settling_tau_s_at(&self, rpm: f64) -> f64 {
+        settling_at(&self.settling, self.settling_tau_s, rpm)
+    }
+
+    /// The longest relaxation time at any rpm (s): past `3×` this after a change the
+    /// inputs are settled whatever the rpm.
+    pub fn max_settling_tau_s(&self) -> f64 {
+        self.settling
+            .iter()
+            .map(|p| p[1])
+            .fold(self.settling_tau_s, f64::max)
     }
 
     /// Whether `cell` is modelled.
@@ -391,7 +470,7 @@ impl TransportRom {
         j_out: &mut [f64],
     ) {
         let mut x = [0.0; 3];
-        relaxed_inputs(q, self.settling_tau_s, &mut x);
+        relaxed_inputs(q, self.settling_tau_s_at(q.rpm), &mut x);
         let nc = n_out.len();
         n_out.fill(0.0);
         j_out.fill(0.0);
@@ -440,6 +519,7 @@ impl TransportRom {
             feed_rate_per_s: self.feed_rate_per_s,
             settling_tau_s: self.settling_tau_s,
             scale: self.scale,
+            settling: self.settling.clone(),
         }
     }
 
@@ -489,6 +569,16 @@ impl TransportRom {
         if !(parts.settling_tau_s.is_finite() && parts.settling_tau_s > 0.0) {
             return Err(bad("settling_tau_s must be finite and > 0".into()));
         }
+        if parts
+            .settling
+            .iter()
+            .any(|p| !(p[0].is_finite() && p[1].is_finite() && p[1] > 0.0))
+            || parts.settling.windows(2).any(|w| w[0][0] >= w[1][0])
+        {
+            return Err(bad(
+                "settling points must be finite, τ_s > 0, rpm ascending".into(),
+            ));
+        }
         Ok(TransportRom {
             cells: parts.cells,
             pca: parts.pca,
@@ -496,6 +586,7 @@ impl TransportRom {
             scale: parts.scale,
             feed_rate_per_s: parts.feed_rate_per_s,
             settling_tau_s: parts.settling_tau_s,
+            settling: parts.settling,
         })
     }
 }
@@ -536,9 +627,17 @@ mod tests {
     /// 620–7,100 particles over 40–250 rpm like the full blender's, and a shape `s_c` that
     /// tilts along x with rpm.
     fn holdup_dataset() -> (Dataset, impl Fn(f64) -> f64) {
+        holdup_dataset_with(dem::synthetic::SyntheticSpec::default().levels, 20)
+    }
+
+    fn holdup_dataset_with(
+        levels: Vec<f64>,
+        samples_per_level: usize,
+    ) -> (Dataset, impl Fn(f64) -> f64) {
         let spec = dem::synthetic::SyntheticSpec {
             mesh: (4, 4, 4),
-            samples_per_level: 20,
+            levels,
+            samples_per_level,
             ..Default::default()
         };
         let mut ds = dem::synthetic::dataset(&spec);
@@ -634,6 +733,68 @@ mod tests {
         // A hold-up-scaled model missing its hold-up surface is refused.
         let mut parts = fit_scaled(&ds, TransportScale::Holdup).parts();
         parts.kriging.pop();
+        assert!(TransportRom::assemble(parts, ds.n_cells(), 3).is_err());
+    }
+
+    #[test]
+    fn settling_points_interpolate_linearly_and_hold_beyond() {
+        let pts = [[50.0, 40.0], [150.0, 20.0], [250.0, 10.0]];
+        assert_eq!(settling_at(&[], 10.0, 120.0), 10.0);
+        assert_eq!(settling_at(&pts, 10.0, 40.0), 40.0);
+        assert_eq!(settling_at(&pts, 10.0, 300.0), 10.0);
+        assert!((settling_at(&pts, 10.0, 100.0) - 30.0).abs() < 1e-12);
+        assert!((settling_at(&pts, 10.0, 200.0) - 15.0).abs() < 1e-12);
+        assert_eq!(settling_at(&pts, 10.0, 150.0), 20.0);
+    }
+
+    #[test]
+    fn the_settling_time_follows_the_predicted_residence_time() {
+        // Three levels of 40 s: each holds its settled counts from the start, and its
+        // last 10 s lie at the settled point (rpm, 0, 0) in the first pass (3 τ_s = 30 s).
+        let (mut ds, holdup) = holdup_dataset_with(vec![250.0, 40.0, 150.0], 400);
+        let feed = 250.0;
+        ds.campaigns[0].feed = Some(dem::dataset::Feed {
+            rate_per_s: feed,
+            material1_fraction: 0.5,
+        });
+        let rom = fit_scaled(&ds, TransportScale::Holdup);
+        // One point per distinct training rpm; τ_s = max(10 s, H∞/F), H∞ the hold-up
+        // surface at (rpm, 0, 0), here the closed form.
+        assert_eq!(rom.settling.len(), 3);
+        assert!(rom.settling.windows(2).all(|w| w[0][0] < w[1][0]));
+        assert!(rom.settling.iter().all(|p| p[1] >= 10.0));
+        let at = |rpm: f64| rom.settling_tau_s_at(rpm);
+        assert_eq!(at(250.0), 10.0); // H = 600: 2.4 s, under the floor
+        let expected = holdup(40.0) / feed; // 15.6 s
+        assert!(
+            (at(40.0) / expected - 1.0).abs() < 0.05,
+            "{} against {expected}",
+            at(40.0)
+        );
+        assert_eq!(rom.max_settling_tau_s(), at(40.0));
+        // Kept by the model file.
+        let back = TransportRom::assemble(rom.parts(), ds.n_cells(), 3).unwrap();
+        assert_eq!(back.settling, rom.settling);
+        // Off: one τ_s everywhere, no points.
+        let rows: Vec<usize> = (0..ds.samples.len()).collect();
+        let tp = TransportParams {
+            settle_by_residence: false,
+            ..TransportParams::default()
+        };
+        let fixed = TransportRom::fit(
+            &ds,
+            &rows,
+            &tp,
+            None,
+            &PcaParams::variance(0.95),
+            &KrigingParams::default(),
+        )
+        .unwrap();
+        assert!(fixed.settling.is_empty());
+        assert_eq!(fixed.max_settling_tau_s(), 10.0);
+        // Points out of order are refused.
+        let mut parts = rom.parts();
+        parts.settling.reverse();
         assert!(TransportRom::assemble(parts, ds.n_cells(), 3).is_err());
     }
 

@@ -276,7 +276,10 @@ impl VelocityField for Predictor<'_> {
 
     fn transport_settled_s(&self) -> Option<f64> {
         // The relaxed inputs are exactly `(rpm, 0, 0)` from 3 τ_s on (`transport` docs).
-        self.rom.transport.as_ref().map(|t| 3.0 * t.settling_tau_s)
+        self.rom
+            .transport
+            .as_ref()
+            .map(|t| 3.0 * t.max_settling_tau_s())
     }
 
     fn transport_feed_rate(&self) -> f64 {
