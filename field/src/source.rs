@@ -57,11 +57,12 @@ pub trait VelocityField {
     }
 
     /// Time since a change (s) from which the transport fields stay exactly constant at
-    /// constant rpm (`None`: not known to settle before [`settling_horizon_s`]). A consumer
-    /// may reuse the last transport evaluation past it.
+    /// the constant `rpm` (`None`: not known to settle before [`settling_horizon_s`]). A
+    /// consumer may reuse the last transport evaluation past it.
     ///
     /// [`settling_horizon_s`]: VelocityField::settling_horizon_s
-    fn transport_settled_s(&self) -> Option<f64> {
+    fn transport_settled_s(&self, rpm: f64) -> Option<f64> {
+        let _ = rpm;
         None
     }
 

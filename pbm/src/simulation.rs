@@ -203,8 +203,6 @@ pub struct Simulation<'a> {
     piece: usize,
     k: usize,
     horizon: f64,
-    /// Time since the change past which the last evaluation is reused.
-    reuse_after: f64,
     flux_mode: bool,
     fu: Vec<f64>,
     cu: Vec<f64>,
@@ -305,10 +303,6 @@ impl<'a> Simulation<'a> {
         let horizon = field.settling_horizon_s();
 
         let flux_mode = params.closure == Closure::Flux;
-        let reuse_after = match field.transport_settled_s() {
-            Some(t) if flux_mode && t.is_finite() => horizon.min(t.max(0.0)),
-            _ => horizon,
-        };
         if flux_mode && !field.has_transport() {
             return Err(PbmError::InvalidParameter {
                 name: "closure",
@@ -373,7 +367,6 @@ impl<'a> Simulation<'a> {
             piece: 0,
             k: 0,
             horizon,
-            reuse_after,
             flux_mode,
             fu: vec![0.0; 3 * nf],
             cu: vec![0.0; 3 * n],
@@ -564,7 +557,11 @@ impl<'a> Simulation<'a> {
         let tm = t0 + 0.5 * h;
         let sc = self.scenario;
         let (q, in_ramp) = sc.schedule.query_at(tm);
-        let horizon = self.reuse_after;
+        // Past this time since the change the last evaluation is reused.
+        let horizon = match self.field.transport_settled_s(q.rpm) {
+            Some(t) if self.flux_mode && t.is_finite() => self.horizon.min(t.max(0.0)),
+            _ => self.horizon,
+        };
         let reuse = !in_ramp
             && q.t_since_change_s - 0.5 * h >= horizon
             && self.last_eval.is_some_and(|l| {

@@ -333,7 +333,7 @@ impl VelocityField for Counting {
     fn transport_feed_rate(&self) -> f64 {
         self.inner.transport_feed_rate()
     }
-    fn transport_settled_s(&self) -> Option<f64> {
+    fn transport_settled_s(&self, _rpm: f64) -> Option<f64> {
         self.settled_from.filter(|_| self.announce)
     }
     fn transport_into(

@@ -66,10 +66,11 @@
 //! and a hold-up relaxes to its new level on that time scale. At 250 rpm (τ ≈ 2.7 s) the
 //! floor of 10 s holds; at 133 rpm (τ ≈ 18 s) a state counts as settled after 54 s, at
 //! 89 rpm (τ ≈ 43 s) after 130 s. A fixed 30 s put the DEM's unsettled low-rpm samples at
-//! the settled point. The fit is two passes: the first with `τ_s = settling_tau_s` gives
-//! `H∞` at every distinct training rpm (the settled point does not depend on `τ_s`), the
-//! second fits every surface on the inputs relaxed with the resulting table, which the model
-//! keeps (linear in rpm between its points, constant beyond). Only with
+//! the settled point. The fit is two passes: the first Krigs the hold-up surface alone with
+//! `τ_s = settling_tau_s` (low-rank beyond the solver's own exact limit) and reads `H∞` at
+//! every distinct training rpm (the settled point does not depend on `τ_s`); the second fits
+//! every surface on the inputs relaxed with the resulting table, which the model keeps
+//! (linear in rpm between its points, constant beyond). Only with
 //! [`TransportScale::Holdup`] and a feed (`H∞` is its surface).
 //!
 //! Modelled cells: every cell whose mean count over the training samples is at least
@@ -408,22 +409,34 @@ impl TransportRom {
         } else {
             feeds.iter().sum::<f64>() / feeds.len() as f64
         };
-        let mut kriging = OrdinaryKriging::fit_groups(&inputs(&[]), d, &parts, &kp)?;
         let mut settling = Vec::new();
         if tp.settle_by_residence && tp.scale == TransportScale::Holdup && feed_rate_per_s > 0.0 {
-            // Pass 1 gave the settled hold-up at every distinct training rpm.
+            // Pass 1: the hold-up surface alone, on the inputs relaxed with the fixed τ_s
+            // and low-rank beyond the solver's own `max_exact` (it sets only the time scale
+            // of the relaxation), read at the settled point of every distinct training rpm.
+            let first = KrigingParams {
+                solver: match kriging.solver {
+                    Solver::Exact => Solver::Exact,
+                    Solver::Auto { max_exact, .. } => Solver::Auto {
+                        max_exact,
+                        rank: tp.rank,
+                    },
+                },
+                ..kriging.clone()
+            };
+            let h = OrdinaryKriging::fit_groups(&inputs(&[]), d, &parts[N_FIELDS..], &first)?;
             let mut rpms: Vec<f64> = rows.iter().map(|&r| ds.samples[r].rpm).collect();
             rpms.sort_by(f64::total_cmp);
             rpms.dedup();
             let mut ws = Workspace::default();
             let mut lng = [0.0];
             for rpm in rpms {
-                kriging[N_FIELDS].predict_into(&[rpm, 0.0, 0.0], &mut ws, &mut lng);
+                h[0].predict_into(&[rpm, 0.0, 0.0], &mut ws, &mut lng);
                 let holdup = (lng[0].exp() - 1.0).max(0.0);
                 settling.push([rpm, tp.settling_tau_s.max(holdup / feed_rate_per_s)]);
             }
-            kriging = OrdinaryKriging::fit_groups(&inputs(&settling), d, &parts, &kp)?;
         }
+        let kriging = OrdinaryKriging::fit_groups(&inputs(&settling), d, &parts, &kp)?;
         Ok(TransportRom {
             cells,
             pca,

@@ -274,12 +274,13 @@ impl VelocityField for Predictor<'_> {
             .is_some_and(|t| t.is_modelled(cell))
     }
 
-    fn transport_settled_s(&self) -> Option<f64> {
-        // The relaxed inputs are exactly `(rpm, 0, 0)` from 3 τ_s on (`transport` docs).
+    fn transport_settled_s(&self, rpm: f64) -> Option<f64> {
+        // The relaxed inputs are exactly `(rpm, 0, 0)` from 3 τ_s(rpm) on (`transport`
+        // docs).
         self.rom
             .transport
             .as_ref()
-            .map(|t| 3.0 * t.max_settling_tau_s())
+            .map(|t| 3.0 * t.settling_tau_s_at(rpm))
     }
 
     fn transport_feed_rate(&self) -> f64 {
