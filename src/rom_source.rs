@@ -21,7 +21,7 @@ use sha2::{Digest, Sha256};
 use crate::scenario::{Loaded, ScenarioError};
 
 /// Format version of cached models (bump when `Rom`'s meaning changes, or the key's form).
-const CACHE_VERSION: &str = "drom-13";
+const CACHE_VERSION: &str = "drom-14";
 
 /// A loaded ROM and where it came from.
 pub struct RomSource {
