@@ -3,13 +3,15 @@
 # PBM per constant-rpm window (means over each window's last 10 s).
 #
 #   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
-#       bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
+#       [TRANSPORT_MAX_EXACT=N] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
 # checks the closure on the ROM's own data), or with LOCO=1 on all but the campaign
 # compared (leave-one-campaign-out: one fit per campaign). CAMPAIGNS: the campaigns
 # compared (default: every campaign of the dataset); FIT_EXCLUDE: campaigns left out of
-# every fit (a dataset merged from several, compared on a campaign no fit has seen).
+# every fit (a dataset merged from several, compared on a campaign no fit has seen);
+# TRANSPORT_MAX_EXACT: the scenarios' `rom.transport_max_exact` (a merged dataset may hold
+# more distinct transport inputs than the default 10,000 solved exactly).
 # Prints a Markdown table and, per campaign, the hold-up RMSE over the whole run relative
 # to the DEM mean.
 set -euo pipefail
@@ -32,6 +34,7 @@ dem_schedule = "$c"
 dataset = "$(realpath "$DATA")"
 active_fraction = 0.3
 inputs = "${INPUTS:-history}"
+$( [ -n "${TRANSPORT_MAX_EXACT:-}" ] && echo "transport_max_exact = $TRANSPORT_MAX_EXACT" )
 $( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
    [ -n "${EX// /}" ] && printf 'exclude_campaigns = [%s]\nallow_extrapolation = true' \
        "$(for e in $EX; do printf '"%s", ' "$e"; done | sed 's/, $//')" )

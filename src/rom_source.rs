@@ -87,6 +87,9 @@ pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
     if let Some(scale) = r.transport_scale {
         p.transport.scale = scale;
     }
+    if let Some(n) = r.transport_max_exact {
+        p.transport.max_exact = n;
+    }
     p.allow_extrapolation = r.allow_extrapolation;
     Ok(p)
 }

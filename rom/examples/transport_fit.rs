@@ -1,5 +1,6 @@
 //! Fit the transport fields of a dataset and print their size and fit time:
-//! `cargo run --release -p rom --example transport_fit -- data/dem/full-blender.drds [STRIDE]`.
+//! `[TRANSPORT_MAX_EXACT=N] cargo run --release -p rom --example transport_fit --
+//! data/dem/full-blender.drds [STRIDE] [PREV:RPM:T ...]`.
 use std::time::Instant;
 
 use dem::Dataset;
@@ -13,7 +14,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ds = Dataset::read(std::path::Path::new(&path))?;
     let stride: usize = std::env::args().nth(2).map_or(Ok(1), |s| s.parse())?;
     let rows: Vec<usize> = (0..ds.n_samples()).step_by(stride.max(1)).collect();
-    let p = RomParams::default();
+    let mut p = RomParams::default();
+    // TRANSPORT_MAX_EXACT=N: the transport fields' exact limit (default 10,000).
+    if let Ok(v) = std::env::var("TRANSPORT_MAX_EXACT") {
+        p.transport.max_exact = v.parse()?;
+    }
     let t0 = Instant::now();
     let t = TransportRom::fit(
         &ds,

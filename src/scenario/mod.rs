@@ -152,6 +152,9 @@ pub struct RomSpec {
     /// How the transport fields are scaled: `holdup` (default) or `absolute`
     /// (`rom::transport::TransportScale`).
     pub transport_scale: Option<rom::transport::TransportScale>,
+    /// Largest dense factor of the transport fields solved exactly (default 10,000, as
+    /// `derom fit --transport-max-exact`).
+    pub transport_max_exact: Option<usize>,
     /// Savitzky–Golay `[window, order]`; `[]` turns smoothing off (default `[7, 2]`).
     pub savgol: Option<Vec<usize>>,
     /// Fraction of training samples in which a cell must hold ≥ 10 particles to be active
