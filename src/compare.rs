@@ -292,17 +292,20 @@ pub fn compare_with_dem(
         if pairs.is_empty() {
             continue;
         }
-        let rsd_pairs: Vec<(f64, f64, f64)> = span
+        // The sampled RSD beside the DEM's over the samples where both exist; the
+        // mean-field RSD (which needs two mean-field cells over the threshold) over those
+        // of them where it exists too.
+        let rsd_pairs: Vec<(Option<f64>, f64, f64)> = span
             .iter()
             .filter_map(|p| {
                 let r = at(p.t_s)?;
-                Some((r.outlet_rsd?, r.outlet_rsd_sampled?, p.slice_rsd?))
+                Some((r.outlet_rsd, r.outlet_rsd_sampled?, p.slice_rsd?))
             })
             .collect();
-        let mean3 = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
-            (!rsd_pairs.is_empty())
-                .then(|| rsd_pairs.iter().map(f).sum::<f64>() / rsd_pairs.len() as f64)
-        };
+        let mean_of = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        let mean_field = mean_of(rsd_pairs.iter().filter_map(|p| p.0).collect());
+        let sampled = mean_of(rsd_pairs.iter().map(|p| p.1).collect());
+        let dem_rsd = mean_of(rsd_pairs.iter().map(|p| p.2).collect());
         let k = pairs.len() as f64;
         let pbm_h = pairs.iter().map(|p| p.0).sum::<f64>() / k;
         let dem_h = pairs.iter().map(|p| p.1).sum::<f64>() / k;
@@ -316,9 +319,9 @@ pub fn compare_with_dem(
             rel_error: (pbm_h - dem_h) / dem_h.max(f64::MIN_POSITIVE),
             dem_drift_15s: drift,
             dem_settled: drift.is_some_and(|d| d.abs() <= 0.02),
-            pbm_outlet_rsd: mean3(&|p| p.0),
-            pbm_outlet_rsd_sampled: mean3(&|p| p.1),
-            dem_outlet_slice_rsd: mean3(&|p| p.2),
+            pbm_outlet_rsd: mean_field,
+            pbm_outlet_rsd_sampled: sampled,
+            dem_outlet_slice_rsd: dem_rsd,
         });
     }
     DemComparison {

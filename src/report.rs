@@ -258,11 +258,14 @@ pub struct DemWindow {
     pub dem_drift_15s: Option<f64>,
     /// Whether the drift is within ±2 %.
     pub dem_settled: bool,
-    /// PBM mean-field outlet RSD.
+    /// PBM mean-field outlet RSD, over the window's last 10 s where it and the two below
+    /// exist (it needs two mean-field compartments over the Eq. 8 threshold).
     pub pbm_outlet_rsd: Option<f64>,
-    /// PBM outlet RSD with counting noise.
+    /// PBM expected RSD of the sampled outlet (counting noise, frame averaging and the
+    /// threshold's selection: `pbm::report::rsd_eq8_sampled_thresholded`), over the
+    /// window's last 10 s where it and the DEM's exist.
     pub pbm_outlet_rsd_sampled: Option<f64>,
-    /// DEM outlet-slice RSD.
+    /// DEM outlet-slice RSD, over the same samples as the sampled RSD.
     pub dem_outlet_slice_rsd: Option<f64>,
 }
 

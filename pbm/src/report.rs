@@ -94,9 +94,10 @@ pub struct Record {
     pub outlet_rsd: Option<f64>,
     /// Expected Eq. 8 RSD of the outlet slice as a particle sample would measure it (when
     /// asked): the mean-field cell fractions plus each cell's binomial counting variance
-    /// `C(1 − C)/N` ([`rsd_eq8_sampled`]), times the [`frame_average_factor`] of the
-    /// request's [`ReportRequest::sample_frames`] where samples average several snapshots;
-    /// comparable with the DEM's binned RSD.
+    /// `C(1 − C)/N`, times the [`frame_average_factor`] of the request's
+    /// [`ReportRequest::sample_frames`] where samples average several snapshots, each cell
+    /// weighted by its probability of passing the Eq. 8 count threshold
+    /// ([`rsd_eq8_sampled_thresholded`]); comparable with the DEM's binned RSD.
     pub outlet_rsd_sampled: Option<f64>,
     /// RSD of the outlet fraction over the trailing window (when asked).
     pub outlet_window_rsd: Option<f64>,
@@ -157,6 +158,81 @@ pub fn rsd_eq8_sampled_averaged(
         .sum::<f64>()
         / m;
     (mean > 0.0).then(|| (var + counting).sqrt() / mean)
+}
+
+/// Expected Eq. 8 RSD of a sampled outlet slice in which, as in the DEM, a cell enters
+/// only in the samples where its own sampled count exceeds `min_particles`. Each cell is
+/// `(n1, n2, φ)`: mean-field counts and the [`frame_average_factor`] of its samples.
+///
+/// A cell's sampled count is taken as normal with mean `N = n1 + n2` and variance `φ N`
+/// (the Poisson occupancy of the PBM's compartments, averaged over the sample's frames).
+/// With `t = min_particles + ½` (a count above `min_particles` is one of at least
+/// `⌊min_particles⌋ + 1`), `α = (t − N)/√(φN)`:
+///
+/// ```text
+/// π    = P(count > min_particles) = ½ erfc(α/√2)              inclusion probability
+/// N⁺   = N + √(φN) λ(α),   λ(α) = ϕ(α)/(1 − Φ(α))             mean count when included
+/// C̄    = Σ π C / Σ π
+/// RSD  = sqrt( [ Σ π (C − C̄)² + Σ π φ C(1 − C)/N⁺ ] / Σ π ) / C̄
+/// ```
+///
+/// the inclusion-weighted form of [`rsd_eq8_sampled_averaged`] (which it equals when every
+/// `π = 1`). `None` when the probability that at least two cells enter a sample,
+/// `1 − Π(1 − π) − Σ π Π_{j≠i}(1 − π_j)`, is under 1 % (the DEM then has no RSD either),
+/// or when the mean fraction is zero. Accurate to a few percent where counts are above ~10
+/// (the normal tail of a Poisson count).
+pub fn rsd_eq8_sampled_thresholded(
+    cells: impl Iterator<Item = (f64, f64, f64)>,
+    min_particles: f64,
+) -> Option<f64> {
+    let t = min_particles + 0.5;
+    let mut w = 0.0;
+    let mut wc = 0.0;
+    // Poisson-binomial: P(no cell), P(exactly one cell).
+    let (mut p0, mut p1) = (1.0f64, 0.0f64);
+    let v: Vec<(f64, f64, f64, f64)> = cells
+        .filter_map(|(a, b, phi)| {
+            let n = a + b;
+            if !(n > 0.0 && n.is_finite()) {
+                return None;
+            }
+            let c = a / n;
+            let sd = (phi.max(0.0) * n).sqrt();
+            let (pi, n_plus) = if sd > 0.0 {
+                let alpha = (t - n) / sd;
+                let pi = 0.5 * libm::erfc(alpha / std::f64::consts::SQRT_2);
+                let pdf = (-0.5 * alpha * alpha).exp() / (2.0 * std::f64::consts::PI).sqrt();
+                let mills = if pi > 1e-300 {
+                    pdf / pi
+                } else {
+                    alpha.max(0.0)
+                };
+                (pi, (n + sd * mills).max(t))
+            } else {
+                (if n > min_particles { 1.0 } else { 0.0 }, n)
+            };
+            p1 = p1 * (1.0 - pi) + p0 * pi;
+            p0 *= 1.0 - pi;
+            w += pi;
+            wc += pi * c;
+            Some((c, pi, phi, n_plus))
+        })
+        .collect();
+    if 1.0 - p0 - p1 < 0.01 || w <= 0.0 {
+        return None;
+    }
+    let mean = wc / w;
+    let spread = v
+        .iter()
+        .map(|&(c, pi, _, _)| pi * (c - mean).powi(2))
+        .sum::<f64>()
+        / w;
+    let counting = v
+        .iter()
+        .map(|&(c, pi, phi, np)| pi * phi * c * (1.0 - c) / np)
+        .sum::<f64>()
+        / w;
+    (mean > 0.0).then(|| (spread + counting).sqrt() / mean)
 }
 
 /// The counting variance of a fraction averaged over `F` snapshots `Δ` apart, relative to
@@ -222,7 +298,7 @@ pub(crate) fn record(
     });
     let outlet_rsd_sampled = rq.outlet_rsd.then(|| {
         let diag = gen.diag();
-        rsd_eq8_sampled_averaged(
+        rsd_eq8_sampled_thresholded(
             comp.outlet().iter().map(|&i| {
                 let i = i as usize;
                 let phi = rq.sample_frames.map_or(1.0, |sf| {
@@ -293,6 +369,17 @@ pub fn variance_reduction_direct(records: &[Record], burn_in_s: f64) -> Option<f
 mod tests {
     use super::*;
 
+    /// Uniform draws on the open interval (0, 1) from a seeded xorshift64.
+    fn xorshift_open(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+    }
+
     #[test]
     fn eq8_rsd_by_hand() {
         // Fractions 0.5 and 0.75 (the third cell is under the threshold): mean 0.625,
@@ -350,6 +437,63 @@ mod tests {
     }
 
     #[test]
+    fn the_thresholded_rsd_matches_poisson_samples_and_the_fixed_count_form() {
+        // Far above the threshold every cell enters: the fixed-count form.
+        let far = [(50.0, 50.0, 1.0), (45.0, 55.0, 1.0), (60.0, 60.0, 1.0)];
+        let a = rsd_eq8_sampled_thresholded(far.iter().copied(), 30.0).unwrap();
+        let b = rsd_eq8_sampled_averaged(far.iter().copied(), 30.0).unwrap();
+        assert!((a / b - 1.0).abs() < 0.05, "{a} against {b}");
+        // Cells around the threshold: draw each cell's count (Poisson) and composition
+        // (binomial), keep the cells over 30, and average the squared Eq. 8 RSD over the
+        // samples with at least two.
+        let cells = [
+            (14.0, 14.0),
+            (13.0, 16.0),
+            (15.0, 15.0),
+            (12.0, 12.0),
+            (11.0, 15.0),
+            (16.0, 14.0),
+        ];
+        let expected =
+            rsd_eq8_sampled_thresholded(cells.iter().map(|&(a, b)| (a, b, 1.0)), 30.0).unwrap();
+        // Without the threshold's selection these cells would give nothing.
+        assert!(rsd_eq8_sampled(cells.iter().copied(), 30.0).is_none());
+        let mut uniform = xorshift_open(0x853c_49e6_748f_ea9b);
+        let (mut sum2, mut used) = (0.0, 0usize);
+        for _ in 0..40_000 {
+            let mut f = Vec::new();
+            for &(a, b) in &cells {
+                let n_mean = a + b;
+                // Poisson by inversion.
+                let (mut k, mut p, mut cdf, u) = (0u32, (-n_mean).exp(), 0.0, uniform());
+                cdf += p;
+                while cdf < u {
+                    k += 1;
+                    p *= n_mean / f64::from(k);
+                    cdf += p;
+                }
+                if f64::from(k) > 30.0 {
+                    let c = a / n_mean;
+                    let n1 = (0..k).filter(|_| uniform() < c).count() as f64;
+                    f.push(n1 / f64::from(k));
+                }
+            }
+            if f.len() >= 2 {
+                let m = f.iter().sum::<f64>() / f.len() as f64;
+                let var = f.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (f.len() - 1) as f64;
+                sum2 += var / (m * m);
+                used += 1;
+            }
+        }
+        let mc = (sum2 / used as f64).sqrt();
+        assert!(used > 1_000, "{used} samples with two cells");
+        assert!(
+            (mc / expected - 1.0).abs() < 0.06,
+            "simulated {mc} against {expected}"
+        );
+    }
+
+    #[test]
     fn the_frame_average_factor_has_its_closed_forms() {
         let r = (-20.0f64 * 0.02).exp();
         assert_eq!(frame_average_factor(1, 0.02, 20.0), 1.0);
@@ -376,13 +520,7 @@ mod tests {
         // apart, take C̄ = Σ n_1 / Σ n over the frames, and compare its variance over many
         // windows with φ C (1 − C)/N̄.
         let (n_mean, c, k, dt, frames) = (40.0f64, 0.5f64, 20.0f64, 0.02f64, 5u32);
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut uniform = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
+        let mut uniform = xorshift_open(0x9e37_79b9_7f4a_7c15);
         let span = f64::from(frames - 1) * dt;
         let windows = 20_000;
         let (mut sum, mut sum2) = (0.0, 0.0);
