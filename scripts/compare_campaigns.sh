@@ -3,7 +3,7 @@
 # PBM per constant-rpm window (means over each window's last 10 s).
 #
 #   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
-#       [TRANSPORT_MAX_EXACT=N] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
+#       [TRANSPORT_MAX_EXACT=N] [OUTLET_SATURATION=B] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
 # checks the closure on the ROM's own data), or with LOCO=1 on all but the campaign
@@ -11,7 +11,8 @@
 # compared (default: every campaign of the dataset); FIT_EXCLUDE: campaigns left out of
 # every fit (a dataset merged from several, compared on a campaign no fit has seen);
 # TRANSPORT_MAX_EXACT: the scenarios' `rom.transport_max_exact` (a merged dataset may hold
-# more distinct transport inputs than the default 10,000 solved exactly).
+# more distinct transport inputs than the default 10,000 solved exactly); OUTLET_SATURATION:
+# the scenarios' `pbm.outlet_saturation` (default: the scenario default).
 # Prints a Markdown table and, per campaign, the hold-up RMSE over the whole run relative
 # to the DEM mean.
 set -euo pipefail
@@ -40,6 +41,7 @@ $( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
        "$(for e in $EX; do printf '"%s", ' "$e"; done | sed 's/, $//')" )
 [pbm]
 closure = "$CLOSURE"
+$( [ -n "${OUTLET_SATURATION:-}" ] && echo "outlet_saturation = $OUTLET_SATURATION" )
 [reports]
 outlet_rsd = true
 compare_dem = true

@@ -76,7 +76,7 @@ pub const DIRECT_MAX_WORK: usize = 2_000_000;
 const DIRECT_TOL: f64 = 1e-8;
 
 /// Settings of the flux closure.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FluxClosureParams {
     /// Axial exchange coefficient `D` (m²/s) of the symmetric exchange on x faces; 0: none.
@@ -88,6 +88,41 @@ pub struct FluxClosureParams {
     /// `N = F / k_max`), with conservation and positivity untouched.
     #[serde(default)]
     pub max_rate_per_s: Option<f64>,
+    /// Outlet saturation `β`: an outlet compartment holding `x` particles where the
+    /// projection predicted `N` discharges `G min(x/N, β)` instead of `G x/N` (its rate
+    /// `k_out = G/N` is scaled by `min(1, β N/x)` at every step, from the state at the
+    /// step's start); [`OUTLET_SATURATION`] by default, `f64::INFINITY` for no bound (the
+    /// closure before 2026-12-18). At `x ≤ β N` nothing changes, so the steady state
+    /// stays the predicted counts; where the ROM predicts an outlet cell emptying that the
+    /// PBM still holds (after a fall in rpm), the excess leaves at most at `β` times the
+    /// predicted flux instead of at the rate bound. The scaling is lagged by one step: a
+    /// compartment filling from upstream within a step discharges up to about `1.3 β G`
+    /// at its end (`pbm/tests/flux_closure.rs`, from an excess of 400 particles in every
+    /// compartment).
+    #[serde(default = "default_saturation")]
+    pub outlet_saturation: f64,
+}
+
+/// Default of [`FluxClosureParams::outlet_saturation`]: 2. Chosen on the stored DEM
+/// (`scripts/compare_campaigns.sh` with `OUTLET_SATURATION` = 1, 1.5, 2 and none; whole-run
+/// hold-up RMSE in % of the DEM mean): `full-v2-low` in-sample 17.9 % without a bound,
+/// 2.8 % at 1.5, 3.6 % at 2 and +11 % / +17 % window errors at 1 (an excess then never
+/// leaves faster than predicted); the nine v1 campaigns in-sample 45.6 / 31.5 / 29.2 %
+/// summed, left out of the fit one at a time 190 / 157 / 162 % summed (none / 1.5 / 2).
+pub const OUTLET_SATURATION: f64 = 2.0;
+
+fn default_saturation() -> f64 {
+    OUTLET_SATURATION
+}
+
+impl Default for FluxClosureParams {
+    fn default() -> Self {
+        FluxClosureParams {
+            exchange_m2_s: 0.0,
+            max_rate_per_s: None,
+            outlet_saturation: OUTLET_SATURATION,
+        }
+    }
 }
 
 /// Default bound on a rate coefficient (1/s): a residence of 10 ms, a tenth of a coupling

@@ -25,7 +25,7 @@ use field::{FieldStatus, Query, VelocityField};
 use crate::capacity;
 use crate::error::{positive, PbmError, Result};
 use crate::flux::Generator;
-use crate::flux_closure::{count_weighted_shares, FluxClosure};
+use crate::flux_closure::{count_weighted_shares, FluxClosure, N_FLOOR};
 use crate::integrate::{Source, StepStats, Stepper};
 use crate::mesh::Compartments;
 use crate::report::{self, Record};
@@ -214,6 +214,8 @@ pub struct Simulation<'a> {
     cj: Vec<f64>,
     face_k: Vec<(f64, f64)>,
     out_k: Vec<f64>,
+    /// The outlet rates of the current step under the outlet saturation.
+    out_sat: Vec<f64>,
     nominal: Vec<f64>,
     f_nom: f64,
     base_shares: Vec<f64>,
@@ -378,6 +380,7 @@ impl<'a> Simulation<'a> {
             cj: vec![0.0; 3 * n],
             face_k: vec![(0.0, 0.0); n_faces],
             out_k: vec![0.0; n_out],
+            out_sat: vec![0.0; n_out],
             nominal: vec![0.0; n],
             f_nom,
             base_shares: shares.clone(),
@@ -531,6 +534,36 @@ impl<'a> Simulation<'a> {
         Ok(())
     }
 
+    /// Scale each outlet rate of the last evaluation by `min(1, β N / x)`, `x` the
+    /// compartment's content now (both materials) and `N` its predicted count
+    /// ([`crate::flux_closure::FluxClosureParams::outlet_saturation`]); the generator is
+    /// refilled only when a rate changes.
+    fn saturate_outlets(&mut self, beta: f64) {
+        let nr = self.nr;
+        let mut changed = false;
+        for (k, &i) in self.comp.outlet().iter().enumerate() {
+            let i = i as usize;
+            let x = self.state[i] + self.state[nr + i];
+            let cap = beta * self.cn[i].max(N_FLOOR);
+            let rate = if x > cap {
+                self.out_k[k] * cap / x
+            } else {
+                self.out_k[k]
+            };
+            let rate = if rate.is_finite() && rate > 0.0 {
+                rate
+            } else {
+                0.0
+            };
+            changed |= rate.to_bits() != self.gen.outlet_rate()[i].to_bits();
+            self.out_sat[k] = rate;
+        }
+        if changed {
+            self.gen.fill_rates(&self.comp, &self.face_k, &self.out_sat);
+            self.gen_id += 1;
+        }
+    }
+
     fn record(&self, t_s: f64, rpm: f64, fraction: f64) -> Record {
         report::record(
             t_s,
@@ -575,6 +608,10 @@ impl<'a> Simulation<'a> {
         } else {
             self.evaluate(q, in_ramp, tm)?;
             refilled = true;
+        }
+        let beta = self.params.flux.outlet_saturation;
+        if self.flux_mode && beta.is_finite() {
+            self.saturate_outlets(beta);
         }
         let nr = self.nr;
         if let Some(nm) = &self.n_max {

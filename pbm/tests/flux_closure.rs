@@ -119,6 +119,7 @@ fn projection_conserves_and_the_predicted_counts_are_the_steady_state() {
             FluxClosureParams {
                 exchange_m2_s: 1e-3,
                 max_rate_per_s: Some(f64::INFINITY),
+                ..Default::default()
             },
         ] {
             let g = generator(&comp, &closure, &p);
@@ -220,8 +221,9 @@ fn no_trap_for_any_predicted_field() {
     }
 }
 
-#[test]
-fn simulated_holdup_settles_to_the_predicted_total() {
+/// The blender of `blender_with_counts(3)` with its predicted total at `Q`, and flux-closure
+/// PBM settings with `flux`.
+fn settled_case(flux: FluxClosureParams) -> (TestField, f64, PbmParams) {
     let mut field = blender_with_counts(3);
     let comp = comp_of(&field);
     let expected: f64 = (0..comp.len())
@@ -233,12 +235,18 @@ fn simulated_holdup_settles_to_the_predicted_total() {
             ..Default::default()
         },
         closure: Closure::Flux,
-        flux: FluxClosureParams {
-            max_rate_per_s: Some(f64::INFINITY),
-            ..Default::default()
-        },
+        flux,
         ..PbmParams::default()
     };
+    (field, expected, params)
+}
+
+#[test]
+fn simulated_holdup_settles_to_the_predicted_total() {
+    let (mut field, expected, params) = settled_case(FluxClosureParams {
+        max_rate_per_s: Some(f64::INFINITY),
+        ..Default::default()
+    });
     let scenario = constant_150(400.0);
     let run = simulate(&mut field, &params, &scenario).unwrap();
     assert!(run.health.mass_balance_rel_error < 1e-10);
@@ -249,6 +257,48 @@ fn simulated_holdup_settles_to_the_predicted_total() {
         "hold-up {} against {expected}",
         run.health.holdup
     );
+}
+
+#[test]
+fn outlet_saturation_bounds_the_discharge_of_an_excess_and_keeps_the_steady_state() {
+    let with = |beta: f64| FluxClosureParams {
+        outlet_saturation: beta,
+        ..Default::default()
+    };
+    let (mut field, expected, free_params) = settled_case(with(f64::INFINITY));
+    let (_, _, bounded_params) = settled_case(with(1.5));
+    // Start far above the predicted counts: 200 particles of each material everywhere.
+    let scenario = Scenario {
+        initial_per_compartment: [200.0; 2],
+        ..constant_150(1200.0)
+    };
+    let peak = |run: &pbm::run::Run| {
+        run.records
+            .iter()
+            .map(|r| r.outlet_flow_per_s[0] + r.outlet_flow_per_s[1])
+            .fold(0.0f64, f64::max)
+    };
+    let free = simulate(&mut field, &free_params, &scenario).unwrap();
+    let bounded = simulate(&mut field, &bounded_params, &scenario).unwrap();
+    for run in [&free, &bounded] {
+        assert!(run.health.mass_balance_rel_error < 1e-10);
+        assert!(run.health.min_count >= 0.0);
+    }
+    // The settled outflow is the feed (250 /s). Saturated at 1.5, the rates follow the
+    // content at each step's start, so an outlet compartment that fills from upstream
+    // within the 0.1 s step discharges somewhat more than 1.5 times it (475 /s here); the
+    // free outlets discharge the excess at once (11,800 /s).
+    assert!(peak(&bounded) < 2.0 * 250.0, "{}", peak(&bounded));
+    assert!(peak(&free) > 5.0 * peak(&bounded), "{}", peak(&free));
+    // Both settle to the predicted counts.
+    for run in [&free, &bounded] {
+        let rel = (run.health.holdup - expected).abs() / expected;
+        assert!(
+            rel < 1e-4,
+            "hold-up {} against {expected}",
+            run.health.holdup
+        );
+    }
 }
 
 #[test]

@@ -130,9 +130,23 @@ impl Loaded {
                 return Err(self.err("pbm.max_rate_per_s", k, "must be finite and > 0 (1/s)"));
             }
         }
+        let saturation = self
+            .file
+            .pbm
+            .outlet_saturation
+            .unwrap_or(pbm::flux_closure::OUTLET_SATURATION);
+        // Infinity (TOML `inf`) turns the bound off.
+        if saturation.is_nan() || saturation < 1.0 {
+            return Err(self.err(
+                "pbm.outlet_saturation",
+                saturation,
+                "must be >= 1 (inf: no bound)",
+            ));
+        }
         Ok(pbm::flux_closure::FluxClosureParams {
             exchange_m2_s: d,
             max_rate_per_s: self.file.pbm.max_rate_per_s,
+            outlet_saturation: saturation,
         })
     }
 

@@ -214,6 +214,9 @@ pub struct PbmSpec {
     /// `pbm::flux_closure::MAX_RATE_PER_S`, 100 /s). The uniformization step's work grows
     /// with the largest exit rate; see `pbm::flux_closure::FluxClosureParams`.
     pub max_rate_per_s: Option<f64>,
+    /// Flux closure: outlet saturation `β` (`pbm::flux_closure::FluxClosureParams::
+    /// outlet_saturation`; default 2, `inf` for none).
+    pub outlet_saturation: Option<f64>,
     /// PBM mesh `[nx, ny, nz]` over the field's box (default: the field's own mesh); a
     /// finer mesh reads the field trilinearly interpolated.
     pub mesh: Option<[usize; 3]>,
@@ -256,6 +259,7 @@ impl Default for PbmSpec {
             closure: None,
             exchange_m2_s: None,
             max_rate_per_s: None,
+            outlet_saturation: None,
             mesh: None,
             housing_radius_m: None,
             initial_per_compartment: [0.0; 2],
