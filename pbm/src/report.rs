@@ -496,15 +496,18 @@ mod tests {
     #[test]
     fn the_frame_average_factor_has_its_closed_forms() {
         let r = (-20.0f64 * 0.02).exp();
-        assert_eq!(frame_average_factor(1, 0.02, 20.0), 1.0);
+        assert_eq!(
+            frame_average_factor(1, 0.02, 20.0).to_bits(),
+            1.0f64.to_bits()
+        );
         assert!((frame_average_factor(2, 0.02, 20.0) - (1.0 + r) / 2.0).abs() < 1e-15);
         let f3 = (3.0 + 2.0 * (2.0 * r + r * r)) / 9.0;
         assert!((frame_average_factor(3, 0.02, 20.0) - f3).abs() < 1e-15);
         assert!((frame_average_factor(5, 0.02, 0.0) - 1.0).abs() < 1e-15);
         assert!((frame_average_factor(5, 0.02, 1e9) - 0.2).abs() < 1e-15);
         assert_eq!(
-            frame_average_factor(5, 0.02, f64::NAN),
-            frame_average_factor(5, 0.02, 0.0)
+            frame_average_factor(5, 0.02, f64::NAN).to_bits(),
+            frame_average_factor(5, 0.02, 0.0).to_bits()
         );
         let phis: Vec<f64> = [0.0, 1.0, 10.0, 100.0]
             .iter()

@@ -737,7 +737,10 @@ mod tests {
             let h = predicted_holdup(&rom, &q, ds.n_cells());
             let back = TransportRom::assemble(rom.parts(), ds.n_cells(), 3).unwrap();
             assert_eq!(back.scale, scale);
-            assert_eq!(predicted_holdup(&back, &q, ds.n_cells()), h);
+            assert_eq!(
+                predicted_holdup(&back, &q, ds.n_cells()).to_bits(),
+                h.to_bits()
+            );
         }
         // The settings of a model written before the scale existed.
         let old: TransportParams =
@@ -752,12 +755,12 @@ mod tests {
     #[test]
     fn settling_points_interpolate_linearly_and_hold_beyond() {
         let pts = [[50.0, 40.0], [150.0, 20.0], [250.0, 10.0]];
-        assert_eq!(settling_at(&[], 10.0, 120.0), 10.0);
-        assert_eq!(settling_at(&pts, 10.0, 40.0), 40.0);
-        assert_eq!(settling_at(&pts, 10.0, 300.0), 10.0);
+        assert_eq!(settling_at(&[], 10.0, 120.0).to_bits(), 10.0f64.to_bits());
+        assert_eq!(settling_at(&pts, 10.0, 40.0).to_bits(), 40.0f64.to_bits());
+        assert_eq!(settling_at(&pts, 10.0, 300.0).to_bits(), 10.0f64.to_bits());
         assert!((settling_at(&pts, 10.0, 100.0) - 30.0).abs() < 1e-12);
         assert!((settling_at(&pts, 10.0, 200.0) - 15.0).abs() < 1e-12);
-        assert_eq!(settling_at(&pts, 10.0, 150.0), 20.0);
+        assert_eq!(settling_at(&pts, 10.0, 150.0).to_bits(), 20.0f64.to_bits());
     }
 
     #[test]
@@ -777,14 +780,14 @@ mod tests {
         assert!(rom.settling.windows(2).all(|w| w[0][0] < w[1][0]));
         assert!(rom.settling.iter().all(|p| p[1] >= 10.0));
         let at = |rpm: f64| rom.settling_tau_s_at(rpm);
-        assert_eq!(at(250.0), 10.0); // H = 600: 2.4 s, under the floor
+        assert_eq!(at(250.0).to_bits(), 10.0f64.to_bits()); // H = 600: 2.4 s, under the floor
         let expected = holdup(40.0) / feed; // 15.6 s
         assert!(
             (at(40.0) / expected - 1.0).abs() < 0.05,
             "{} against {expected}",
             at(40.0)
         );
-        assert_eq!(rom.max_settling_tau_s(), at(40.0));
+        assert_eq!(rom.max_settling_tau_s().to_bits(), at(40.0).to_bits());
         // Kept by the model file.
         let back = TransportRom::assemble(rom.parts(), ds.n_cells(), 3).unwrap();
         assert_eq!(back.settling, rom.settling);
@@ -804,7 +807,7 @@ mod tests {
         )
         .unwrap();
         assert!(fixed.settling.is_empty());
-        assert_eq!(fixed.max_settling_tau_s(), 10.0);
+        assert_eq!(fixed.max_settling_tau_s().to_bits(), 10.0f64.to_bits());
         // Points out of order are refused.
         let mut parts = rom.parts();
         parts.settling.reverse();
