@@ -63,9 +63,9 @@
 //!
 //! with `H∞(rpm)` the settled hold-up the ROM itself predicts at `(rpm, 0, 0)` and `F` the
 //! training campaigns' feed rate (particles/s): `H∞/F` is the level's mean residence time,
-//! and a hold-up relaxes to its new level on that time scale. At 250 rpm (τ ≈ 2.7 s) the
-//! floor of 10 s holds; at 133 rpm (τ ≈ 18 s) a state counts as settled after 54 s, at
-//! 89 rpm (τ ≈ 43 s) after 130 s. A fixed 30 s put the DEM's unsettled low-rpm samples at
+//! and a hold-up relaxes to its new level on that time scale. At 163–250 rpm (τ ≤ 7 s) the
+//! floor of 10 s holds; the model of the stored full blender has `τ_s` = 17.3 s at 133 rpm
+//! (settled after 52 s), and fitted with the DEM-v2 campaigns too, 41.8 s at 89 rpm (125 s). A fixed 30 s put the DEM's unsettled low-rpm samples at
 //! the settled point. The fit is two passes: the first Krigs the hold-up surface alone with
 //! `τ_s = settling_tau_s` (low-rank beyond the solver's own exact limit) and reads `H∞` at
 //! every distinct training rpm (the settled point does not depend on `τ_s`); the second fits
