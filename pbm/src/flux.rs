@@ -51,6 +51,16 @@ pub enum FaceVelocity {
     Upwind,
 }
 
+/// The rate [`Generator::fill_rates`] stores for `k` (1/s): `k`, or 0 when it is negative
+/// or not finite.
+pub(crate) fn stored_rate(k: f64) -> f64 {
+    if k.is_finite() && k > 0.0 {
+        k
+    } else {
+        0.0
+    }
+}
+
 /// Sparse Metzler generator in compressed rows: row `i` gathers in-flows from columns.
 #[derive(Debug, Clone)]
 pub struct Generator {
@@ -167,7 +177,7 @@ impl Generator {
     /// [`Compartments::outlet`], as the flux closure ([`crate::flux_closure`]) gives them.
     /// Negative or non-finite rates are set to 0 (the closure never gives them).
     pub fn fill_rates(&mut self, comp: &Compartments, face_k: &[(f64, f64)], out_k: &[f64]) {
-        let ok = |k: f64| if k.is_finite() && k > 0.0 { k } else { 0.0 };
+        let ok = stored_rate;
         self.diag.iter_mut().for_each(|d| *d = 0.0);
         for ((f, &(into_q, into_p)), &(k_pq, k_qp)) in
             comp.faces().iter().zip(&self.face_slots).zip(face_k)

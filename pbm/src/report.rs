@@ -130,20 +130,10 @@ pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> O
 /// their mean (the expectation of the sample variance is `σ_C²` plus the mean counting
 /// variance, for independent cells; `C̄` is unbiased). `None` with fewer than two cells.
 pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
-    rsd_eq8_sampled_averaged(cells.map(|(a, b)| (a, b, 1.0)), min_particles)
-}
-
-/// [`rsd_eq8_sampled`] for samples that average several snapshots: each cell `(n1, n2, φ)`
-/// contributes the counting variance `φ C (1 − C)/N`, with `φ` its
-/// [`frame_average_factor`] (1 for one snapshot).
-pub fn rsd_eq8_sampled_averaged(
-    cells: impl Iterator<Item = (f64, f64, f64)>,
-    min_particles: f64,
-) -> Option<f64> {
-    let v: Vec<(f64, f64, f64)> = cells
-        .filter_map(|(a, b, phi)| {
+    let v: Vec<(f64, f64)> = cells
+        .filter_map(|(a, b)| {
             let t = a + b;
-            (t > min_particles && t > 0.0).then(|| (a / t, t, phi))
+            (t > min_particles && t > 0.0).then(|| (a / t, t))
         })
         .collect();
     if v.len() < 2 {
@@ -152,11 +142,7 @@ pub fn rsd_eq8_sampled_averaged(
     let m = v.len() as f64;
     let mean = v.iter().map(|p| p.0).sum::<f64>() / m;
     let var = v.iter().map(|p| (p.0 - mean).powi(2)).sum::<f64>() / (m - 1.0);
-    let counting = v
-        .iter()
-        .map(|&(c, t, phi)| phi * c * (1.0 - c) / t)
-        .sum::<f64>()
-        / m;
+    let counting = v.iter().map(|&(c, t)| c * (1.0 - c) / t).sum::<f64>() / m;
     (mean > 0.0).then(|| (var + counting).sqrt() / mean)
 }
 
@@ -176,8 +162,8 @@ pub fn rsd_eq8_sampled_averaged(
 /// RSD  = sqrt( [ Σ π (C − C̄)² + Σ π φ C(1 − C)/N⁺ ] / Σ π ) / C̄
 /// ```
 ///
-/// the inclusion-weighted form of [`rsd_eq8_sampled_averaged`] (which it equals when every
-/// `π = 1`). `None` when the probability that at least two cells enter a sample,
+/// the inclusion-weighted form of [`rsd_eq8_sampled`] with each cell's counting variance
+/// times its `φ` (equal to it when every `π = 1` and `φ = 1`). `None` when the probability that at least two cells enter a sample,
 /// `1 − Π(1 − π) − Σ π Π_{j≠i}(1 − π_j)`, is under 1 % (the DEM then has no RSD either),
 /// or when the mean fraction is zero. Accurate to a few percent where counts are above ~10
 /// (the normal tail of a Poisson count).
@@ -441,7 +427,7 @@ mod tests {
         // Far above the threshold every cell enters: the fixed-count form.
         let far = [(50.0, 50.0, 1.0), (45.0, 55.0, 1.0), (60.0, 60.0, 1.0)];
         let a = rsd_eq8_sampled_thresholded(far.iter().copied(), 30.0).unwrap();
-        let b = rsd_eq8_sampled_averaged(far.iter().copied(), 30.0).unwrap();
+        let b = rsd_eq8_sampled(far.iter().map(|&(a, b, _)| (a, b)), 30.0).unwrap();
         assert!((a / b - 1.0).abs() < 0.05, "{a} against {b}");
         // Cells around the threshold: draw each cell's count (Poisson) and composition
         // (binomial), keep the cells over 30, and average the squared Eq. 8 RSD over the

@@ -24,7 +24,7 @@ use field::{FieldStatus, Query, VelocityField};
 
 use crate::capacity;
 use crate::error::{positive, PbmError, Result};
-use crate::flux::Generator;
+use crate::flux::{stored_rate, Generator};
 use crate::flux_closure::{count_weighted_shares, FluxClosure, N_FLOOR};
 use crate::integrate::{Source, StepStats, Stepper};
 use crate::mesh::Compartments;
@@ -545,16 +545,11 @@ impl<'a> Simulation<'a> {
             let i = i as usize;
             let x = self.state[i] + self.state[nr + i];
             let cap = beta * self.cn[i].max(N_FLOOR);
-            let rate = if x > cap {
+            let rate = stored_rate(if x > cap {
                 self.out_k[k] * cap / x
             } else {
                 self.out_k[k]
-            };
-            let rate = if rate.is_finite() && rate > 0.0 {
-                rate
-            } else {
-                0.0
-            };
+            });
             changed |= rate.to_bits() != self.gen.outlet_rate()[i].to_bits();
             self.out_sat[k] = rate;
         }

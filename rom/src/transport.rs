@@ -87,7 +87,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Result, RomError};
 use crate::kriging::loo::LooShifts;
 use crate::kriging::KrigingParams;
-use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Solver, Workspace};
+use crate::kriging::{KrigingParts, NuggetRule, OrdinaryKriging, Workspace};
 use crate::pca::{Pca, PcaParams};
 use crate::savgol::SavGol;
 use crate::smoothing::{loo_smoothing_shifts, smooth_within_segments};
@@ -390,13 +390,7 @@ impl TransportRom {
             .map(|(y, s)| (y.as_slice(), s.as_ref()))
             .collect();
         let kp = KrigingParams {
-            solver: match kriging.solver {
-                Solver::Exact => Solver::Exact,
-                Solver::Auto { max_exact, .. } => Solver::Auto {
-                    max_exact: max_exact.max(tp.max_exact),
-                    rank: tp.rank,
-                },
-            },
+            solver: kriging.solver.exact_up_to(tp.max_exact).with_rank(tp.rank),
             ..kriging.clone()
         };
         let feeds: Vec<f64> = ds
@@ -415,13 +409,7 @@ impl TransportRom {
             // and low-rank beyond the solver's own `max_exact` (it sets only the time scale
             // of the relaxation), read at the settled point of every distinct training rpm.
             let first = KrigingParams {
-                solver: match kriging.solver {
-                    Solver::Exact => Solver::Exact,
-                    Solver::Auto { max_exact, .. } => Solver::Auto {
-                        max_exact,
-                        rank: tp.rank,
-                    },
-                },
+                solver: kriging.solver.with_rank(tp.rank),
                 ..kriging.clone()
             };
             let h = OrdinaryKriging::fit_groups(&inputs(&[]), d, &parts[N_FIELDS..], &first)?;
@@ -451,15 +439,6 @@ impl TransportRom {
     /// The inputs' relaxation time at `rpm` (s; see the module docs).
     pub fn settling_tau_s_at(&self, rpm: f64) -> f64 {
         settling_at(&self.settling, self.settling_tau_s, rpm)
-    }
-
-    /// The longest relaxation time at any rpm (s): past `3×` this after a change the
-    /// inputs are settled whatever the rpm.
-    pub fn max_settling_tau_s(&self) -> f64 {
-        self.settling
-            .iter()
-            .map(|p| p[1])
-            .fold(self.settling_tau_s, f64::max)
     }
 
     /// Whether `cell` is modelled.
@@ -787,7 +766,13 @@ mod tests {
             "{} against {expected}",
             at(40.0)
         );
-        assert_eq!(rom.max_settling_tau_s().to_bits(), at(40.0).to_bits());
+        // The longest settling time is the slowest level's.
+        let longest = rom
+            .settling
+            .iter()
+            .map(|p| p[1])
+            .fold(rom.settling_tau_s, f64::max);
+        assert_eq!(longest.to_bits(), at(40.0).to_bits());
         // Kept by the model file.
         let back = TransportRom::assemble(rom.parts(), ds.n_cells(), 3).unwrap();
         assert_eq!(back.settling, rom.settling);
@@ -807,7 +792,7 @@ mod tests {
         )
         .unwrap();
         assert!(fixed.settling.is_empty());
-        assert_eq!(fixed.max_settling_tau_s().to_bits(), 10.0f64.to_bits());
+        assert_eq!(fixed.settling_tau_s_at(40.0).to_bits(), 10.0f64.to_bits());
         // Points out of order are refused.
         let mut parts = rom.parts();
         parts.settling.reverse();

@@ -186,6 +186,15 @@ impl Solver {
             },
         }
     }
+
+    /// This solver with `rank` basis samples where it goes low-rank (`Exact` stays
+    /// `Exact`).
+    pub fn with_rank(self, rank: usize) -> Solver {
+        match self {
+            Solver::Exact => Solver::Exact,
+            Solver::Auto { max_exact, .. } => Solver::Auto { max_exact, rank },
+        }
+    }
 }
 
 impl Default for Solver {
