@@ -3,7 +3,8 @@
 # PBM per constant-rpm window (means over each window's last 10 s).
 #
 #   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
-#       [TRANSPORT_MAX_EXACT=N] [OUTLET_SATURATION=B] bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
+#       [TRANSPORT_MAX_EXACT=N] [OUTLET_SATURATION=B] [STAY_PHASES=FILE|none] \
+#       bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
 # checks the closure on the ROM's own data), or with LOCO=1 on all but the campaign
@@ -12,7 +13,8 @@
 # every fit (a dataset merged from several, compared on a campaign no fit has seen);
 # TRANSPORT_MAX_EXACT: the scenarios' `rom.transport_max_exact` (a merged dataset may hold
 # more distinct transport inputs than the default 10,000 solved exactly); OUTLET_SATURATION:
-# the scenarios' `pbm.outlet_saturation` (default: the scenario default).
+# the scenarios' `pbm.outlet_saturation` (default: the scenario default); STAY_PHASES: the
+# slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs).
 # Prints a Markdown table and, per campaign, the hold-up RMSE over the whole run relative
 # to the DEM mean.
 set -euo pipefail
@@ -42,6 +44,7 @@ $( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
 [pbm]
 closure = "$CLOSURE"
 $( [ -n "${OUTLET_SATURATION:-}" ] && echo "outlet_saturation = $OUTLET_SATURATION" )
+$( SP=${STAY_PHASES:-data/dem/stay-phases.toml}; [ "$SP" != none ] && echo "stay_phases = \"$(realpath "$SP")\"" )
 [reports]
 outlet_rsd = true
 compare_dem = true

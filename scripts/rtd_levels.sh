@@ -12,7 +12,9 @@
 # sides to ages no longer than A, the time from the DEM level's rpm change to its window:
 # the DEM cannot see older particles of that level, so only there are the two comparable
 # at every level. The PBM's conditional moments come from its recorded E(s) on the 0.1 s
-# record grid (trapezoid rule; F(A) interpolated linearly).
+# record grid (trapezoid rule; F(A) interpolated linearly). The column "without slow stays"
+# runs the same scenario with its `stay_phases` line removed (a copy beside it, deleted on
+# exit).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-data/dem/full-blender.drds}
@@ -20,9 +22,12 @@ SCEN=${2:-scenarios/settled-levels.toml}
 DEROM=${DEROM:-target/release/derom}
 [ -x "$DEROM" ] || cargo build --release --quiet
 TMP=$(mktemp -d)
-trap 'rm -rf "$TMP"' EXIT
+BARE="$(dirname "$SCEN")/.$(basename "$SCEN" .toml).no-stay-phases.toml"
+trap 'rm -rf "$TMP" "$BARE"' EXIT
+sed '/^stay_phases *=/d' "$SCEN" > "$BARE"
 "$DEROM" dem levels "$DATA" --json > "$TMP/levels.json"
 "$DEROM" run "$SCEN" -o "$TMP/run" > "$TMP/run.txt"
+"$DEROM" run "$BARE" -o "$TMP/bare" --no-plots > "$TMP/bare.txt"
 python3 - "$TMP" <<'PY'
 import csv, json, math, os, sys
 tmp = sys.argv[1]
@@ -31,10 +36,11 @@ rep = json.load(open(os.path.join(tmp, "run", "report.json")))
 curves = {}
 for row in csv.DictReader(open(os.path.join(tmp, "run", "rtd.csv"))):
     curves.setdefault(row["run"], []).append((float(row["age_s"]), float(row["e_per_s"]), float(row["cumulative"])))
+bare = {r["label"]: r for r in json.load(open(os.path.join(tmp, "bare", "report.json")))["runs"]}
 runs = []
 for r in rep["runs"]:
     rpm = float(r["label"].split()[0])
-    runs.append((rpm, r, curves[r["label"]]))
+    runs.append((rpm, r, curves[r["label"]], bare[r["label"]]))
 
 def within(curve, a_max):
     """Share F(A) and the conditional mean and sigma^2/tau^2 of E on [0, A] (trapezoid)."""
@@ -54,10 +60,10 @@ def within(curve, a_max):
 def pct(p, d):
     return f"{(p / d - 1) * 100:+.1f} %"
 
-print("| campaign | rpm | DEM τ (s) | PBM τ (s) | DEM σ²/τ² | PBM σ²/τ² | DEM p95 (s) | PBM p95 (s) | DEM p99 (s) | PBM p99 (s) | A (s) | DEM share ≤ A | PBM share ≤ A | DEM σ²/τ² ≤ A | PBM σ²/τ² ≤ A |")
-print("|---|" + "---|" * 14)
+print("| campaign | rpm | DEM τ (s) | PBM τ (s) | DEM σ²/τ² | PBM σ²/τ² | PBM σ²/τ² without slow stays | DEM p95 (s) | PBM p95 (s) | DEM p99 (s) | PBM p99 (s) | A (s) | DEM share ≤ A | PBM share ≤ A | DEM σ²/τ² ≤ A | PBM σ²/τ² ≤ A |")
+print("|---|" + "---|" * 15)
 for l in levels:
-    rpm, r, curve = min(runs, key=lambda x: abs(x[0] - l["rpm"]))
+    rpm, r, curve, b = min(runs, key=lambda x: abs(x[0] - l["rpm"]))
     if abs(rpm - l["rpm"]) > 0.5:
         continue
     e, rtd = l["exit_ages"], r["rtd"]
@@ -66,6 +72,7 @@ for l in levels:
     dw = e["within"]
     print(f"| {l['campaign']} | {l['rpm']:.1f} | {e['all']['mean_s']:.2f} | {rtd['mean_residence_time_s']:.2f} ({pct(rtd['mean_residence_time_s'], e['all']['mean_s'])}) "
           f"| {e['all']['sigma2_theta']:.3f} | {rtd['sigma2_over_tau2']:.3f} ({pct(rtd['sigma2_over_tau2'], e['all']['sigma2_theta'])}) "
+          f"| {b['rtd']['sigma2_over_tau2']:.3f} ({pct(b['rtd']['sigma2_over_tau2'], e['all']['sigma2_theta'])}) "
           f"| {e['all']['p95_s']:.2f} | {rtd['p95_s']:.2f} ({pct(rtd['p95_s'], e['all']['p95_s'])}) "
           f"| {e['all']['p99_s']:.2f} | {rtd['p99_s']:.2f} ({pct(rtd['p99_s'], e['all']['p99_s'])}) "
           f"| {a:.1f} | {e['share_within']:.3f} | {share:.3f} | {dw['sigma2_theta']:.3f} | {s2w:.3f} ({pct(s2w, dw['sigma2_theta'])}) |")

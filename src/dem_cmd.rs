@@ -5,6 +5,7 @@ use clap::Subcommand;
 mod geometry_cmd;
 mod ingest_cmd;
 pub(crate) mod levels_cmd;
+mod phases_cmd;
 mod stays_cmd;
 
 pub(crate) use ingest_cmd::share;
@@ -26,6 +27,8 @@ pub enum DemCmd {
     Levels(levels_cmd::LevelsArgs),
     /// How long particles stay in each cell over a time window (format version 3).
     Stays(stays_cmd::StaysArgs),
+    /// Slow-stay table of the PBM's reservoirs from the stay lengths of settled segments.
+    Phases(phases_cmd::PhasesArgs),
 }
 
 /// Arguments of `derom dem merge` and `derom dem join`.
@@ -85,5 +88,6 @@ pub fn run(cmd: DemCmd) -> anyhow::Result<()> {
         DemCmd::Join(a) => run_merge(a, true),
         DemCmd::Levels(a) => levels_cmd::run(a),
         DemCmd::Stays(a) => stays_cmd::run(a),
+        DemCmd::Phases(a) => phases_cmd::run(a),
     }
 }

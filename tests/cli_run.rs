@@ -64,9 +64,25 @@ const CONSTANT_200: &str = "t_end_s = 300.0\n\n[[schedule]]\nt_s = 0.0\nrpm = 20
 #[test]
 fn report_obeys_mass_balance_rtd_normalisation_and_littles_law() {
     let dir = tempfile::tempdir().unwrap();
-    let sc = write_scenario(dir.path(), "steady", CONSTANT_200);
-    let out = dir.path().join("res");
-    let o = run_in(dir.path(), &sc, &out);
+    // Once plain and once with the stored slow-stay table: its reservoirs count in the
+    // hold-up (Little's law) and widen the RTD.
+    let phases = repo().join("data/dem/stay-phases.toml");
+    let slow = format!(
+        "{CONSTANT_200}\n[pbm]\nstay_phases = {:?}\n",
+        phases.display().to_string()
+    );
+    let mut sigma2 = Vec::new();
+    for (name, body) in [("steady", CONSTANT_200.to_string()), ("slow", slow)] {
+        sigma2.push(check_steady_report(dir.path(), name, &body));
+    }
+    assert!(sigma2[1] > 1.2 * sigma2[0], "σ²/τ² {sigma2:?}");
+}
+
+/// Run `body` and check the report's conservation, RTD and Little's law; its σ²/τ².
+fn check_steady_report(dir: &Path, name: &str, body: &str) -> f64 {
+    let sc = write_scenario(dir, name, body);
+    let out = dir.join(format!("res-{name}"));
+    let o = run_in(dir, &sc, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let r = &v["runs"][0];
@@ -103,6 +119,7 @@ fn report_obeys_mass_balance_rtd_normalisation_and_littles_law() {
         1 + 3001,
         "header + records at 0, 0.1, ..., 300 s"
     );
+    p("sigma2_over_tau2")
 }
 
 #[test]
@@ -158,7 +175,33 @@ fn bad_scenarios_exit_2_naming_the_key_and_keep_the_earlier_result() {
             format!("t_end_s = 10.0\n[pbm]\nmax_rate_per_s = 0.0\n{sched}"),
             "pbm.max_rate_per_s",
         ),
+        (
+            "missing_phases",
+            format!("t_end_s = 10.0\n[pbm]\nstay_phases = \"nope.toml\"\n{sched}"),
+            "pbm.stay_phases",
+        ),
+        (
+            "bad_phases",
+            format!("t_end_s = 10.0\n[pbm]\nstay_phases = \"share-1.5.toml\"\n{sched}"),
+            "pbm.stay_phases",
+        ),
+        (
+            "phases_on_a_finer_mesh",
+            format!(
+                "t_end_s = 10.0\n[pbm]\nstay_phases = \"good-phases.toml\"\nmesh = [12, 12, 12]\n{sched}"
+            ),
+            "pbm.stay_phases",
+        ),
     ];
+    // Slow-stay tables beside the scenarios: one with a share outside [0, 1), one valid.
+    let level = |share: f64| {
+        format!(
+            "source = \"test\"\n[[levels]]\nrpm = 200.0\n[[levels.cells]]\ncell = [0, 2, 0]\n\
+             share = {share}\nmean_stay_s = 3.0\n"
+        )
+    };
+    std::fs::write(dir.path().join("share-1.5.toml"), level(1.5)).unwrap();
+    std::fs::write(dir.path().join("good-phases.toml"), level(0.5)).unwrap();
     for (name, body, key) in cases {
         let sc = write_scenario(dir.path(), name, &body);
         let o = run_in(dir.path(), &sc, &out);

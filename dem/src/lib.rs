@@ -30,6 +30,7 @@ pub mod ingest;
 pub mod io;
 pub mod liggghts;
 pub mod outflow;
+pub mod phases;
 pub mod schedule;
 pub mod synthetic;
 pub mod transport;

@@ -18,7 +18,11 @@
 //!
 //! * row `n`, the **outlet bin** `W`: `dW/dt = Σ_i k_out,i N_i`, the cumulative discharge;
 //! * optionally rows `n + 1`, `n + 2`: `dW₂/dt = W`, `dW₃/dt = W₂`, from which the first two
-//!   moments of the exit time follow exactly (see [`crate::rtd`]).
+//!   moments of the exit time follow exactly (see [`crate::rtd`]);
+//! * then one row per **slow-stay reservoir** ([`Generator::with_reservoirs`],
+//!   [`crate::phases`]): it takes in `α N_i` from its compartment `i` and gives back
+//!   `β N_r`, and `i`'s exit rates are multiplied by `1/(1 − w)`, so the generator stays
+//!   Metzler with zero column sums over compartments, outlet bin and reservoirs.
 //!
 //! Off-diagonal entries are `≥ 0` and `A_ii = −Σ_j k_ij − k_out,i`, so `A` is a Metzler
 //! matrix whose columns over compartments and outlet bin sum to zero: the augmented system
@@ -77,14 +81,46 @@ pub struct Generator {
     /// Base (ungated) values of `val`, saved by the first closure after a fill.
     base_val: Vec<f64>,
     base_saved: bool,
+    moments: bool,
+    res: Vec<Reservoir>,
+}
+
+/// A slow-stay reservoir of compartment `comp` (row `row`).
+#[derive(Debug, Clone)]
+struct Reservoir {
+    comp: usize,
+    row: usize,
+    /// Entry of the reservoir row from the compartment (`α`).
+    take_slot: usize,
+    /// Entry of the compartment row from the reservoir (`β`).
+    give_slot: usize,
+    /// Entries carrying the compartment's exits (in other rows).
+    exit_slots: Vec<usize>,
+    /// `(w, T)` of the current level.
+    phase: (f64, f64),
 }
 
 impl Generator {
     /// The sparsity pattern for `comp`, all rates zero; `with_moments` adds the two
     /// exit-time moment rows.
     pub fn new(comp: &Compartments, with_moments: bool) -> Self {
+        Self::with_reservoirs(comp, with_moments, &[])
+    }
+
+    /// As [`Self::new`], with a slow-stay reservoir beside each compartment of
+    /// `reservoirs` (rows after the moment rows, in that order; duplicates and indices
+    /// beyond the compartments are ignored). They hold nothing until
+    /// [`Self::set_slow_phases`] gives them a share.
+    pub fn with_reservoirs(comp: &Compartments, with_moments: bool, reservoirs: &[usize]) -> Self {
         let n = comp.len();
-        let n_rows = n + 1 + if with_moments { 2 } else { 0 };
+        let mut res_comp: Vec<usize> = Vec::new();
+        for &i in reservoirs {
+            if i < n && !res_comp.contains(&i) {
+                res_comp.push(i);
+            }
+        }
+        let first_res = n + 1 + if with_moments { 2 } else { 0 };
+        let n_rows = first_res + res_comp.len();
         // Count entries per row.
         let mut count = vec![0usize; n_rows];
         for f in comp.faces() {
@@ -95,6 +131,10 @@ impl Generator {
         if with_moments {
             count[n + 1] += 1;
             count[n + 2] += 1;
+        }
+        for (j, &i) in res_comp.iter().enumerate() {
+            count[i] += 1;
+            count[first_res + j] += 1;
         }
         let mut row_ptr = vec![0usize; n_rows + 1];
         for i in 0..n_rows {
@@ -116,12 +156,40 @@ impl Generator {
             let into_p = push(f.p as usize, f.q);
             face_slots.push((into_q, into_p));
         }
-        let outlet_slots = comp.outlet().iter().map(|&i| push(n, i)).collect();
+        let outlet_slots: Vec<usize> = comp.outlet().iter().map(|&i| push(n, i)).collect();
         let moment_slots = if with_moments {
             vec![push(n + 1, n as u32), push(n + 2, n as u32 + 1)]
         } else {
             Vec::new()
         };
+        let mut res = Vec::with_capacity(res_comp.len());
+        for (j, &i) in res_comp.iter().enumerate() {
+            let row = first_res + j;
+            let take_slot = push(row, i as u32);
+            let give_slot = push(i, row as u32);
+            let mut exit_slots = Vec::new();
+            for (f, &(into_q, into_p)) in comp.faces().iter().zip(&face_slots) {
+                if f.p as usize == i {
+                    exit_slots.push(into_q);
+                }
+                if f.q as usize == i {
+                    exit_slots.push(into_p);
+                }
+            }
+            for (&o, &s) in comp.outlet().iter().zip(&outlet_slots) {
+                if o as usize == i {
+                    exit_slots.push(s);
+                }
+            }
+            res.push(Reservoir {
+                comp: i,
+                row,
+                take_slot,
+                give_slot,
+                exit_slots,
+                phase: (0.0, 0.0),
+            });
+        }
         let mut g = Self {
             pattern_id: NEXT_PATTERN.fetch_add(1, Ordering::Relaxed),
             n_comp: n,
@@ -135,6 +203,8 @@ impl Generator {
             outlet_rate: vec![0.0; n],
             base_val: Vec::new(),
             base_saved: false,
+            moments: with_moments,
+            res,
         };
         for s in moment_slots {
             g.val[s] = 1.0;
@@ -169,7 +239,54 @@ impl Generator {
             self.outlet_rate[i as usize] = k;
             self.diag[i as usize] -= k;
         }
+        self.apply_reservoirs();
         self.base_saved = false;
+    }
+
+    /// Set `(w, T)` (share, mean slow stay in s) of every reservoir, in the order of
+    /// [`Self::with_reservoirs`]; applied by the next [`Self::fill`] or [`Self::fill_rates`].
+    ///
+    /// Errors: a slice of the wrong length.
+    pub fn set_slow_phases(&mut self, phases: &[(f64, f64)]) -> Result<()> {
+        if phases.len() != self.res.len() {
+            return Err(PbmError::DimensionMismatch {
+                what: "slow phases (one per reservoir)",
+                expected: self.res.len(),
+                found: phases.len(),
+            });
+        }
+        for (r, &p) in self.res.iter_mut().zip(phases) {
+            r.phase = p;
+        }
+        Ok(())
+    }
+
+    /// The reservoirs' exchange ([`crate::phases::exchange`]) on the rates just filled.
+    fn apply_reservoirs(&mut self) {
+        for r in &self.res {
+            let i = r.comp;
+            let k = -self.diag[i];
+            let (f, alpha, beta) = crate::phases::exchange(k, r.phase.0, r.phase.1);
+            for &s in &r.exit_slots {
+                self.val[s] *= f;
+            }
+            self.outlet_rate[i] *= f;
+            self.diag[i] = -(k * f) - alpha;
+            self.val[r.take_slot] = alpha;
+            self.val[r.give_slot] = beta;
+            self.diag[r.row] = -beta;
+        }
+    }
+
+    /// `(compartment, row)` of every slow-stay reservoir.
+    pub fn reservoirs(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.res.iter().map(|r| (r.comp, r.row))
+    }
+
+    /// Particles of one species' state (`x` of length [`Self::n_rows`]) in the compartments
+    /// and their reservoirs.
+    pub fn held(&self, x: &[f64]) -> f64 {
+        x[..self.n_comp].iter().sum::<f64>() + self.res.iter().map(|r| x[r.row]).sum::<f64>()
     }
 
     /// Set the rates directly: `face_k[f] = (k_pq, k_qp)` (1/s) for every face of
@@ -194,12 +311,13 @@ impl Generator {
             self.outlet_rate[i as usize] = k;
             self.diag[i as usize] -= k;
         }
+        self.apply_reservoirs();
         self.base_saved = false;
     }
 
     /// Gate the rates of the last [`Self::fill`] by the capacity closure: every entry of
     /// compartment row `q` (the in-flows of `q`) becomes `g[q]` times its base value, and
-    /// `A_pp = −Σ_{rows r ≤ n} A_rp` over compartments and outlet bin, so columns keep
+    /// `A_pp = −Σ_r A_rp` over compartments, outlet bin and reservoirs, so columns keep
     /// summing to zero. `g ≡ 1` restores the base rates (up to the order of the diagonal's
     /// sum, ≤ a few ulp). Costs one pass over the entries.
     ///
@@ -230,8 +348,16 @@ impl Generator {
             }
         }
         self.diag[..n].iter_mut().for_each(|d| *d = 0.0);
+        for r in &self.res {
+            self.diag[r.row] = 0.0;
+        }
         for k in 0..self.row_ptr[n + 1] {
             self.diag[self.col[k] as usize] -= self.val[k];
+        }
+        for r in &self.res {
+            for k in self.row_ptr[r.row]..self.row_ptr[r.row + 1] {
+                self.diag[self.col[k] as usize] -= self.val[k];
+            }
         }
         Ok(())
     }
@@ -247,14 +373,14 @@ impl Generator {
         self.n_comp
     }
 
-    /// Number of rows: compartments, outlet bin, moment rows.
+    /// Number of rows: compartments, outlet bin, moment rows, reservoirs.
     pub fn n_rows(&self) -> usize {
         self.n_rows
     }
 
     /// Whether the exit-time moment rows are present.
     pub fn has_moments(&self) -> bool {
-        self.n_rows > self.n_comp + 1
+        self.moments
     }
 
     /// Diagonal `A_ii` (1/s).

@@ -54,6 +54,7 @@ pub mod flux;
 pub mod flux_closure;
 pub mod integrate;
 pub mod mesh;
+pub mod phases;
 pub mod precision;
 pub mod report;
 pub mod rtd;

@@ -296,13 +296,18 @@ pub(crate) fn record(
         )
     });
     let min_count = (0..ns)
-        .flat_map(|s| state[s * nr..s * nr + n].iter().copied())
+        .flat_map(|s| {
+            state[s * nr..s * nr + n]
+                .iter()
+                .copied()
+                .chain(gen.reservoirs().map(move |(_, r)| state[s * nr + r]))
+        })
         .fold(f64::INFINITY, f64::min);
     Record {
         t_s,
         rpm,
         feed_fraction,
-        holdup: [state[..n].iter().sum(), state[nr..nr + n].iter().sum()],
+        holdup: [gen.held(&state[..nr]), gen.held(&state[nr..2 * nr])],
         outlet_flow_per_s: q,
         outlet_fraction,
         discharged: [state[n], state[nr + n]],
@@ -311,7 +316,7 @@ pub(crate) fn record(
         outlet_window_rsd: None,
         tracer: (ns > 2).then(|| {
             let tr = &state[2 * nr..3 * nr];
-            [tr[..n].iter().sum(), flow(2), tr[n]]
+            [gen.held(tr), flow(2), tr[n]]
         }),
         min_count,
     }

@@ -19,6 +19,7 @@ use crate::flux::FaceVelocity;
 use crate::flux_closure::FluxClosureParams;
 use crate::integrate::Integrator;
 use crate::mesh::{CellSet, CompartmentParams, FeedInlets};
+use crate::phases::StayPhases;
 use crate::report::ReportRequest;
 use crate::schedule::{Feed, RpmSchedule};
 
@@ -49,6 +50,8 @@ pub struct PbmParams {
     pub closure: Closure,
     /// Settings of the flux closure.
     pub flux: FluxClosureParams,
+    /// Slow-stay reservoirs per cell and level ([`crate::phases`]; default `None`).
+    pub stay_phases: Option<StayPhases>,
 }
 
 impl PbmParams {
@@ -89,6 +92,7 @@ impl Default for PbmParams {
             capacity: None,
             closure: Closure::Velocity,
             flux: FluxClosureParams::default(),
+            stay_phases: None,
         }
     }
 }

@@ -230,6 +230,9 @@ pub struct Simulation<'a> {
     stats: StepStats,
     t: f64,
     cache: TransportCache,
+    /// Cells of the slow-stay reservoirs, in the generator's order, and their `(w, T)`.
+    slow_cells: Vec<[usize; 3]>,
+    slow: Vec<(f64, f64)>,
 }
 
 impl<'a> Simulation<'a> {
@@ -323,7 +326,23 @@ impl<'a> Simulation<'a> {
         let n = comp.len();
         let traced = rq.tracer.is_some();
         let ns = if traced { 3 } else { 2 };
-        let gen = Generator::new(&comp, traced);
+        // Slow-stay reservoirs: the table's cells that are compartments, outlet slice left out.
+        let mut slow_cells: Vec<[usize; 3]> = Vec::new();
+        let mut slow_comp: Vec<usize> = Vec::new();
+        if let Some(t) = &params.stay_phases {
+            let m = comp.mesh();
+            t.validate([m.nx, m.ny, m.nz])?;
+            for c in t.cells() {
+                if c[0] + 1 == m.nx {
+                    continue;
+                }
+                if let Some(i) = comp.compartment(m.index(c[0], c[1], c[2])) {
+                    slow_cells.push(c);
+                    slow_comp.push(i);
+                }
+            }
+        }
+        let gen = Generator::with_reservoirs(&comp, traced, &slow_comp);
         let nr = gen.n_rows();
         let mut state = vec![0.0; ns * nr];
         for s in 0..2 {
@@ -398,6 +417,8 @@ impl<'a> Simulation<'a> {
             stats: StepStats::default(),
             t: 0.0,
             cache: TransportCache::default(),
+            slow: vec![(0.0, 0.0); slow_cells.len()],
+            slow_cells,
             comp,
         })
     }
@@ -423,7 +444,7 @@ impl<'a> Simulation<'a> {
     }
 
     /// The counts of species `s` (0, 1: the materials; 2: the tracer) in every compartment
-    /// (particles).
+    /// (particles; the mobile part where a compartment has a slow-stay reservoir).
     pub fn counts(&self, s: usize) -> &[f64] {
         let n = self.comp.len();
         &self.state[s * self.nr..s * self.nr + n]
@@ -448,6 +469,12 @@ impl<'a> Simulation<'a> {
     fn evaluate(&mut self, q: Query, in_ramp: bool, tm: f64) -> Result<()> {
         let n = self.comp.len();
         let nf = self.comp.field_n_cells();
+        if let Some(t) = &self.params.stay_phases {
+            for (p, &c) in self.slow.iter_mut().zip(&self.slow_cells) {
+                *p = t.at(c, q.rpm);
+            }
+            self.gen.set_slow_phases(&self.slow)?;
+        }
         let status = if self.flux_mode {
             let status = self
                 .cache
@@ -692,6 +719,7 @@ impl<'a> Simulation<'a> {
             scenario,
             start,
             comp,
+            gen,
             state,
             nr,
             fed,
@@ -710,7 +738,7 @@ impl<'a> Simulation<'a> {
         health.factorisations = stats.factorisations;
         health.fed = fed[0] + fed[1];
         health.discharged = state[n] + state[nr + n];
-        health.holdup = state[..n].iter().sum::<f64>() + state[nr..nr + n].iter().sum::<f64>();
+        health.holdup = gen.held(&state[..nr]) + gen.held(&state[nr..2 * nr]);
         let defect = health.initial + health.fed - health.discharged - health.holdup;
         health.mass_balance_rel_error =
             defect.abs() / (health.initial + health.fed).max(f64::MIN_POSITIVE);

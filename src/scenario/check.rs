@@ -150,6 +150,31 @@ impl Loaded {
         })
     }
 
+    /// The slow-stay table of `[pbm] stay_phases`, read and checked against `dims`.
+    pub fn stay_phases(
+        &self,
+        dims: [usize; 3],
+    ) -> Result<Option<pbm::phases::StayPhases>, ScenarioError> {
+        let Some(p) = &self.file.pbm.stay_phases else {
+            return Ok(None);
+        };
+        let key = "pbm.stay_phases";
+        let full = self.existing(key, p)?;
+        let shown = format!("{:?}", p.display().to_string());
+        let text = std::fs::read_to_string(&full)
+            .map_err(|e| self.err(key, &shown, &format!("cannot read: {e}")))?;
+        let t: pbm::phases::StayPhases = toml::from_str(&text).map_err(|e| {
+            self.err(
+                key,
+                &shown,
+                &format!("not a stay-phase table: {}", e.message()),
+            )
+        })?;
+        t.validate(dims)
+            .map_err(|e| self.err(key, &shown, &e.to_string()))?;
+        Ok(Some(t))
+    }
+
     /// The feed inlets: explicit, or side by side with the dataset's own feed and mixed
     /// with a scenario's `[feed]`.
     pub fn inlets(&self) -> Result<pbm::mesh::FeedInlets, ScenarioError> {

@@ -217,6 +217,9 @@ pub struct PbmSpec {
     /// Flux closure: outlet saturation `β` (`pbm::flux_closure::FluxClosureParams::
     /// outlet_saturation`; default 2, `inf` for none).
     pub outlet_saturation: Option<f64>,
+    /// Slow-stay reservoirs: a table written by `derom dem phases` (TOML, path relative to
+    /// the scenario; default none; see `pbm::phases`).
+    pub stay_phases: Option<PathBuf>,
     /// PBM mesh `[nx, ny, nz]` over the field's box (default: the field's own mesh); a
     /// finer mesh reads the field trilinearly interpolated.
     pub mesh: Option<[usize; 3]>,
@@ -260,6 +263,7 @@ impl Default for PbmSpec {
             exchange_m2_s: None,
             max_rate_per_s: None,
             outlet_saturation: None,
+            stay_phases: None,
             mesh: None,
             housing_radius_m: None,
             initial_per_compartment: [0.0; 2],
