@@ -3,7 +3,7 @@
 # PBM per constant-rpm window (means over each window's last 10 s).
 #
 #   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
-#       [TRANSPORT_MAX_EXACT=N] [OUTLET_SATURATION=B] [STAY_PHASES=FILE|none] \
+#       [TRANSPORT_MAX_EXACT=N] [TRANSPORT_W_STEP=D] [OUTLET_SATURATION=B] [STAY_PHASES=FILE|none] \
 #       bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
@@ -12,7 +12,8 @@
 # compared (default: every campaign of the dataset); FIT_EXCLUDE: campaigns left out of
 # every fit (a dataset merged from several, compared on a campaign no fit has seen);
 # TRANSPORT_MAX_EXACT: the scenarios' `rom.transport_max_exact` (a merged dataset may hold
-# more distinct transport inputs than the default 10,000 solved exactly); OUTLET_SATURATION:
+# more distinct transport inputs than the default 10,000 solved exactly); TRANSPORT_W_STEP:
+# the scenarios' `rom.transport_w_step` (0: the training inputs unbinned); OUTLET_SATURATION:
 # the scenarios' `pbm.outlet_saturation` (default: the scenario default); STAY_PHASES: the
 # slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs).
 # Prints a Markdown table and, per campaign, the hold-up RMSE over the whole run relative
@@ -38,6 +39,7 @@ dataset = "$(realpath "$DATA")"
 active_fraction = 0.3
 inputs = "${INPUTS:-history}"
 $( [ -n "${TRANSPORT_MAX_EXACT:-}" ] && echo "transport_max_exact = $TRANSPORT_MAX_EXACT" )
+$( [ -n "${TRANSPORT_W_STEP:-}" ] && echo "transport_w_step = $TRANSPORT_W_STEP" )
 $( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
    [ -n "${EX// /}" ] && printf 'exclude_campaigns = [%s]\nallow_extrapolation = true' \
        "$(for e in $EX; do printf '"%s", ' "$e"; done | sed 's/, $//')" )

@@ -55,6 +55,10 @@ pub struct RomOptions {
     /// Basis samples of the transport fields' low-rank approximation.
     #[arg(long, default_value_t = rom::transport::TRANSPORT_RANK)]
     pub transport_rank: usize,
+    /// Step of the relaxation weight on which the transport fields' training inputs are
+    /// binned (0: none; see `rom::transport`, "Binned training inputs").
+    #[arg(long, default_value_t = rom::transport::W_STEP)]
+    pub transport_w_step: f64,
     /// How the transport fields are scaled before PCA: `holdup` (the hold-up Kriged on
     /// its own, the fields divided by it) or `absolute`.
     #[arg(long, value_enum, default_value = "holdup")]
@@ -203,6 +207,7 @@ impl RomOptions {
                 max_exact: self.transport_max_exact,
                 rank: self.transport_rank,
                 scale: self.transport_scale.into(),
+                w_step: self.transport_w_step,
                 ..rom::transport::TransportParams::default()
             },
             ..RomParams::default()

@@ -5,7 +5,9 @@
 //! key (`.drom`), and beside it the dataset's digest for the DEM comparison (`.dem`,
 //! [`DemDigest`]). The key is the SHA-256 of the dataset's SHA-256, the ROM settings (as
 //! JSON) and the cache format version, so a changed dataset or setting refits. On a hit
-//! with both files only the dataset's header is decoded. Cache files are written
+//! with both files only the dataset's header is decoded, and the dataset's hash is the one
+//! remembered for its size, modification time and inode (see [`dataset_hash`]), so the file
+//! is not read whole. Cache files are written
 //! atomically; a corrupt model is refitted and replaced, a missing or corrupt digest
 //! rewritten from the dataset.
 
@@ -90,6 +92,12 @@ pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
     if let Some(n) = r.transport_max_exact {
         p.transport.max_exact = n;
     }
+    if let Some(w) = r.transport_w_step {
+        if !(w.is_finite() && (0.0..=0.5).contains(&w)) {
+            return Err(sc.err("rom.transport_w_step", w, "must lie in [0, 0.5]"));
+        }
+        p.transport.w_step = w;
+    }
     p.allow_extrapolation = r.allow_extrapolation;
     Ok(p)
 }
@@ -131,12 +139,15 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
         (Some(d), None) => {
             let path = sc.existing("rom.dataset", d)?;
             let p = params(sc)?;
-            let bytes =
-                std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-            let bytes_hash = Sha256::digest(&bytes);
+            let (bytes_hash, mut bytes) = dataset_hash(&path)?;
             // The header first: the campaigns name the exclusions and the cache file.
-            let head = Dataset::read_header_from(bytes.as_slice(), &path)
-                .with_context(|| format!("reading dataset {}", path.display()))?;
+            let head = match &bytes {
+                Some(b) => Dataset::read_header_from(b.as_slice(), &path),
+                None => std::fs::File::open(&path)
+                    .map_err(|e| dem::DemError::io(&path, e))
+                    .and_then(|f| Dataset::read_header_from(std::io::BufReader::new(f), &path)),
+            }
+            .with_context(|| format!("reading dataset {}", path.display()))?;
             let ds = &head;
             let mut fit_params = p.clone();
             fit_params.allow_extrapolation = false;
@@ -180,6 +191,11 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             let (mut rom, digest, dataset, fit_s, cached) = match (cached_rom, cached_digest) {
                 (Some(rom), Some(d)) => (rom, d, head, 0.0, true),
                 (cached_rom, _) => {
+                    let bytes = match bytes.take() {
+                        Some(b) => b,
+                        None => std::fs::read(&path)
+                            .with_context(|| format!("reading {}", path.display()))?,
+                    };
                     let full = Dataset::read_from(bytes.as_slice(), &path)
                         .with_context(|| format!("reading dataset {}", path.display()))?;
                     let digest = DemDigest::of(&full);
@@ -220,6 +236,58 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             })
         }
     }
+}
+
+/// The SHA-256 of the dataset at `path`, and its bytes when they had to be read for it.
+///
+/// Hashing the 19 MB stored dataset costs about 20 ms a run, most of a cached run's load.
+/// The hash is therefore remembered in the cache folder (`hashes/`, one small file per
+/// dataset path) with the file's size, modification time (ns) and inode, and reused while
+/// all three are unchanged, as `make` trusts them; any change, or a memo that cannot be read,
+/// hashes the file again. The memo is written atomically; failing to write it only costs
+/// the next run the hash.
+fn dataset_hash(path: &Path) -> anyhow::Result<([u8; 32], Option<Vec<u8>>)> {
+    use std::os::unix::fs::MetadataExt;
+    let meta = std::fs::metadata(path).with_context(|| format!("reading {}", path.display()))?;
+    let stamp = format!(
+        "{} {} {}",
+        meta.len(),
+        meta.mtime_nsec() as i128 + 1_000_000_000 * i128::from(meta.mtime()),
+        meta.ino()
+    );
+    let canonical = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+    let name: String = Sha256::digest(canonical.as_os_str().as_encoded_bytes())
+        .iter()
+        .take(8)
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let memo = cache_dir().join("hashes").join(name);
+    if let Ok(text) = std::fs::read_to_string(&memo) {
+        if let Some((st, hex)) = text.trim().rsplit_once(' ') {
+            if st == stamp && hex.len() == 64 {
+                let mut h = [0u8; 32];
+                let ok = (0..32).all(|i| {
+                    u8::from_str_radix(&hex[2 * i..2 * i + 2], 16)
+                        .map(|b| h[i] = b)
+                        .is_ok()
+                });
+                if ok {
+                    return Ok((h, None));
+                }
+            }
+        }
+    }
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let h: [u8; 32] = Sha256::digest(&bytes).into();
+    let hex: String = h.iter().map(|b| format!("{b:02x}")).collect();
+    let dir = memo.parent().unwrap_or(Path::new("."));
+    if std::fs::create_dir_all(dir).is_ok() {
+        // Best effort: without the memo the next run hashes the file again.
+        let _ = dem::io::write_atomic(&memo, |w| {
+            w.write_all(format!("{stamp} {hex}\n").as_bytes())
+        });
+    }
+    Ok((h, Some(bytes)))
 }
 
 fn load_cached(file: &Path) -> Option<Rom> {

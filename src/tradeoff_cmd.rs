@@ -255,6 +255,7 @@ fn measure(
         rank: a.rank,
         transport_max_exact: rom::transport::TRANSPORT_MAX_EXACT,
         transport_rank: rom::transport::TRANSPORT_RANK,
+        transport_w_step: rom::transport::W_STEP,
         transport_scale: crate::rom_cmd::TransportScaleArg::Holdup,
     };
     let t0 = Instant::now();

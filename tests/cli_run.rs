@@ -580,3 +580,71 @@ fn a_cached_run_compares_from_the_digest_as_from_the_full_dataset() {
     assert_eq!(b, c);
     assert_eq!(c, d);
 }
+
+#[test]
+fn a_dataset_rewritten_in_place_is_hashed_again() {
+    use sha2::{Digest, Sha256};
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let (_, data) = common::synthetic(dir.path(), (2, 4, 4), 15);
+    let sc = dir.path().join("syn.toml");
+    std::fs::write(
+        &sc,
+        "t_end_s = 2.0\n[feed]\nrate_per_s = 100.0\nfraction = 0.5\n[[schedule]]\nt_s = 0.0\nrpm = 150.0\n[rom]\ndataset = \"synthetic.drds\"\n",
+    )
+    .unwrap();
+    let run = |out: &str| {
+        let o = run_with_cache(dir.path(), &sc, &dir.path().join(out), &cache);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let models = || {
+        std::fs::read_dir(&cache)
+            .unwrap()
+            .flatten()
+            .filter(|f| f.path().extension().is_some_and(|e| e == "drom"))
+            .count()
+    };
+    let memo = || {
+        let files: Vec<PathBuf> = std::fs::read_dir(cache.join("hashes"))
+            .unwrap()
+            .flatten()
+            .map(|f| f.path())
+            .collect();
+        assert_eq!(files.len(), 1, "{files:?}");
+        files[0].clone()
+    };
+    let sha = || -> String {
+        Sha256::digest(std::fs::read(&data).unwrap())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    };
+    run("a");
+    assert_eq!(models(), 1);
+    // The memo holds the file's own hash.
+    let text = std::fs::read_to_string(memo()).unwrap();
+    assert!(text.trim().ends_with(&sha()), "{text}");
+    // Rewritten in place with other data: the memo's stamp no longer matches, the file is
+    // hashed again and the ROM refitted.
+    let other = dem::synthetic::dataset(&dem::synthetic::SyntheticSpec {
+        mesh: (2, 4, 4),
+        samples_per_level: 15,
+        seed: 8,
+        ..Default::default()
+    });
+    other.write(&data).unwrap();
+    run("b");
+    assert_eq!(models(), 2);
+    assert!(std::fs::read_to_string(memo())
+        .unwrap()
+        .trim()
+        .ends_with(&sha()));
+    // A memo that does not parse is ignored and rewritten; the cached model serves.
+    std::fs::write(memo(), "garbage").unwrap();
+    run("c");
+    assert_eq!(models(), 2);
+    assert!(std::fs::read_to_string(memo())
+        .unwrap()
+        .trim()
+        .ends_with(&sha()));
+}

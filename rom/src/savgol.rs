@@ -73,13 +73,32 @@ impl SavGol {
     /// Smoothing weights for a series sampled at `times` (increasing): for each point `i`,
     /// `(first, weights)` such that `y_s[i] = Σ_j weights[j] · y[first + j]`.
     pub fn weights(&self, times: &[f64]) -> Result<Vec<(usize, Vec<f64>)>> {
+        self.weights_at(times, 0..times.len())
+    }
+
+    /// The weights of [`Self::weights`] at the points `at` only (each below
+    /// `times.len()`), in that order: the same numbers, without the local fits of the
+    /// other points.
+    pub fn weights_at(
+        &self,
+        times: &[f64],
+        at: impl IntoIterator<Item = usize>,
+    ) -> Result<Vec<(usize, Vec<f64>)>> {
         self.validate()?;
         let n = times.len();
         let m = self.window.min(n);
         let order = self.order.min(m.saturating_sub(1));
         let half = m / 2;
-        let mut out = Vec::with_capacity(n);
-        for i in 0..n {
+        let at = at.into_iter();
+        let mut out = Vec::with_capacity(at.size_hint().0);
+        for i in at {
+            if i >= n {
+                return Err(RomError::DimensionMismatch {
+                    what: "savgol point",
+                    expected: n,
+                    found: i,
+                });
+            }
             let first = i.saturating_sub(half).min(n - m);
             let t = &times[first..first + m];
             let w = local_fit_weights(t, times[i], order)?;

@@ -106,13 +106,14 @@ pub fn loo_smoothing_shifts(
             let hi = (i + 2 * w + 2).min(end);
             let kept: Vec<usize> = (lo..hi).filter(|&r| r != i).collect();
             let t: Vec<f64> = kept.iter().map(|&r| times[r - start]).collect();
-            let local = sg.weights(&t)?;
-            for &r in &moved {
-                let pos = kept.partition_point(|&q| q < r);
+            // Only the moved rows' windows are needed.
+            let local =
+                sg.weights_at(&t, moved.iter().map(|&r| kept.partition_point(|&q| q < r)))?;
+            for (&r, lw) in moved.iter().zip(&local) {
                 for (sh, tc) in out.iter_mut().zip(raw) {
                     let delta: Vec<f64> = (0..tc.ncols())
                         .map(|c| {
-                            apply(tc, &local[pos], &|q| kept[q], c)
+                            apply(tc, lw, &|q| kept[q], c)
                                 - apply(tc, &full[r - start], &|q| start + q, c)
                         })
                         .collect();

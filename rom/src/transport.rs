@@ -54,6 +54,19 @@
 //! in `t` (where ordinary Kriging would revert to the mean of all counts, a hold-up far from
 //! any level's).
 //!
+//! ## Binned training inputs
+//! With [`TransportParams::w_step`] `δ > 0` (default [`W_STEP`], 0.02) the training
+//! samples' `w` is rounded to the nearest multiple of `δ` (and `(prev_rpm − rpm) w` with
+//! it); predictions use the exact `w`. The samples of one change that fall in one bin then
+//! share an input, and Kriging with replicated inputs solves on the distinct inputs only:
+//! at most `1/δ + 1` per change instead of one per 0.1 s sample. On the stored full
+//! blender that is 894 distinct inputs against 6,171 (1,768 at `δ = 0.01`; `cargo run
+//! --release -p rom --example transport_fit -- data/dem/full-blender.drds` prints them),
+//! and the fit of `derom fit` takes 2.4–3.0 s instead of 14.9 s, the PBM's hold-up against
+//! the DEM unchanged within a few points (docs/transport.md). The shift in time is at most
+//! `τ_s δ/(2 w)`, 0.1 s just after a change at `τ_s` = 10 s and more as `w` falls, where the
+//! fields change more slowly in proportion.
+//!
 //! ## The settling time grows with the residence time
 //! With [`TransportParams::settle_by_residence`] (the default) `τ_s` depends on the rpm:
 //!
@@ -155,7 +168,15 @@ pub struct TransportParams {
     /// settings written before the choice existed: no).
     #[serde(default)]
     pub settle_by_residence: bool,
+    /// Step of the relaxation weight `w` on which the training inputs are binned (see
+    /// "Binned training inputs" in the module docs; 0: none, as in settings written before
+    /// the choice existed).
+    #[serde(default)]
+    pub w_step: f64,
 }
+
+/// Default [`TransportParams::w_step`].
+pub const W_STEP: f64 = 0.02;
 
 fn default_tau() -> f64 {
     10.0
@@ -178,6 +199,18 @@ pub fn relaxed_inputs(q: &field::Query, tau_s: f64, out: &mut [f64]) {
     out[2] = w;
 }
 
+/// The training inputs of a sample at `q`: [`relaxed_inputs`] with `w` rounded to the
+/// nearest multiple of `w_step` (none at 0; see "Binned training inputs" in the module
+/// docs).
+pub fn training_inputs(q: &field::Query, tau_s: f64, w_step: f64, out: &mut [f64]) {
+    relaxed_inputs(q, tau_s, out);
+    if w_step > 0.0 {
+        let w = (out[2] / w_step).round() * w_step;
+        out[1] = (q.prev_rpm - q.rpm) * w;
+        out[2] = w;
+    }
+}
+
 impl Default for TransportParams {
     fn default() -> Self {
         TransportParams {
@@ -188,6 +221,7 @@ impl Default for TransportParams {
             rank: TRANSPORT_RANK,
             scale: TransportScale::Holdup,
             settle_by_residence: true,
+            w_step: W_STEP,
         }
     }
 }
@@ -361,6 +395,12 @@ impl TransportRom {
                 msg: format!("{}: need a finite value > 0", tp.settling_tau_s),
             });
         }
+        if !(tp.w_step.is_finite() && (0.0..=0.5).contains(&tp.w_step)) {
+            return Err(RomError::InvalidParameter {
+                name: "transport.w_step",
+                msg: format!("{}: need a value in [0, 0.5]", tp.w_step),
+            });
+        }
         let d = 3;
         let inputs = |settling: &[[f64; 2]]| -> Vec<f64> {
             let mut x = vec![0.0; rows.len() * d];
@@ -372,7 +412,7 @@ impl TransportRom {
                     t_since_change_s: s.t_since_change_s,
                 };
                 let tau = settling_at(settling, tp.settling_tau_s, q.rpm);
-                relaxed_inputs(&q, tau, &mut x[k * d..(k + 1) * d]);
+                training_inputs(&q, tau, tp.w_step, &mut x[k * d..(k + 1) * d]);
             }
             x
         };
@@ -814,5 +854,64 @@ mod tests {
         // Monotone decay in between.
         let ws: Vec<f64> = (0..31).map(|t| x(250.0, 100.0, f64::from(t))[2]).collect();
         assert!(ws.windows(2).all(|p| p[1] <= p[0]));
+    }
+
+    #[test]
+    fn binned_training_inputs_round_the_weight_and_keep_the_step_consistent() {
+        let q = |t: f64| field::Query {
+            prev_rpm: 250.0,
+            rpm: 100.0,
+            t_since_change_s: t,
+        };
+        let mut exact = [0.0; 3];
+        let mut binned = [0.0; 3];
+        let mut distinct = std::collections::BTreeSet::new();
+        // One change sampled every 0.1 s for 40 s, τ_s = 10 s: at most 1/δ + 1 inputs.
+        for k in 0..400 {
+            let t = 0.1 * f64::from(k);
+            relaxed_inputs(&q(t), 10.0, &mut exact);
+            training_inputs(&q(t), 10.0, 0.02, &mut binned);
+            let w = binned[2];
+            assert!(((w / 0.02).round() * 0.02 - w).abs() < 1e-15, "{w}");
+            assert!((w - exact[2]).abs() <= 0.01 + 1e-15);
+            assert!((binned[1] - 150.0 * w).abs() < 1e-12);
+            assert_eq!(binned[0], exact[0]);
+            distinct.insert(binned.map(f64::to_bits));
+        }
+        assert!(distinct.len() <= 51, "{}", distinct.len());
+        // δ = 0: the relaxed inputs themselves.
+        training_inputs(&q(3.3), 10.0, 0.0, &mut binned);
+        relaxed_inputs(&q(3.3), 10.0, &mut exact);
+        assert_eq!(binned, exact);
+    }
+
+    #[test]
+    fn a_bin_step_outside_its_range_is_refused() {
+        let (ds, _) = holdup_dataset();
+        let rows: Vec<usize> = (0..ds.samples.len()).collect();
+        for bad in [-0.1, 0.6, f64::NAN] {
+            let tp = TransportParams {
+                w_step: bad,
+                ..TransportParams::default()
+            };
+            let e = TransportRom::fit(
+                &ds,
+                &rows,
+                &tp,
+                None,
+                &PcaParams::variance(0.95),
+                &KrigingParams::default(),
+            );
+            assert!(
+                matches!(
+                    e,
+                    Err(RomError::InvalidParameter {
+                        name: "transport.w_step",
+                        ..
+                    })
+                ),
+                "{bad}"
+            );
+        }
     }
 }

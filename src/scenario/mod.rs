@@ -155,6 +155,9 @@ pub struct RomSpec {
     /// Largest dense factor of the transport fields solved exactly (default 10,000, as
     /// `derom fit --transport-max-exact`).
     pub transport_max_exact: Option<usize>,
+    /// Step of the relaxation weight on which the transport fields' training inputs are
+    /// binned (default 0.02, `rom::transport::W_STEP`; 0: none).
+    pub transport_w_step: Option<f64>,
     /// Savitzky–Golay `[window, order]`; `[]` turns smoothing off (default `[7, 2]`).
     pub savgol: Option<Vec<usize>>,
     /// Fraction of training samples in which a cell must hold ≥ 10 particles to be active
