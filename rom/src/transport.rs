@@ -699,20 +699,27 @@ mod tests {
     }
 
     fn fit_scaled(ds: &Dataset, scale: TransportScale) -> TransportRom {
+        fit_with(
+            ds,
+            &TransportParams {
+                scale,
+                ..TransportParams::default()
+            },
+        )
+        .unwrap()
+    }
+
+    /// Fit on every sample of `ds` with `tp`, 95 % variance, default Kriging.
+    fn fit_with(ds: &Dataset, tp: &TransportParams) -> Result<TransportRom> {
         let rows: Vec<usize> = (0..ds.samples.len()).collect();
-        let tp = TransportParams {
-            scale,
-            ..TransportParams::default()
-        };
         TransportRom::fit(
             ds,
             &rows,
-            &tp,
+            tp,
             None,
             &PcaParams::variance(0.95),
             &KrigingParams::default(),
         )
-        .unwrap()
     }
 
     fn predicted_holdup(rom: &TransportRom, q: &Query, n_cells: usize) -> f64 {
@@ -875,33 +882,25 @@ mod tests {
             assert!(((w / 0.02).round() * 0.02 - w).abs() < 1e-15, "{w}");
             assert!((w - exact[2]).abs() <= 0.01 + 1e-15);
             assert!((binned[1] - 150.0 * w).abs() < 1e-12);
-            assert_eq!(binned[0], exact[0]);
+            assert_eq!(binned[0].to_bits(), exact[0].to_bits());
             distinct.insert(binned.map(f64::to_bits));
         }
         assert!(distinct.len() <= 51, "{}", distinct.len());
         // δ = 0: the relaxed inputs themselves.
         training_inputs(&q(3.3), 10.0, 0.0, &mut binned);
         relaxed_inputs(&q(3.3), 10.0, &mut exact);
-        assert_eq!(binned, exact);
+        assert_eq!(binned.map(f64::to_bits), exact.map(f64::to_bits));
     }
 
     #[test]
     fn a_bin_step_outside_its_range_is_refused() {
         let (ds, _) = holdup_dataset();
-        let rows: Vec<usize> = (0..ds.samples.len()).collect();
         for bad in [-0.1, 0.6, f64::NAN] {
             let tp = TransportParams {
                 w_step: bad,
                 ..TransportParams::default()
             };
-            let e = TransportRom::fit(
-                &ds,
-                &rows,
-                &tp,
-                None,
-                &PcaParams::variance(0.95),
-                &KrigingParams::default(),
-            );
+            let e = fit_with(&ds, &tp);
             assert!(
                 matches!(
                     e,
