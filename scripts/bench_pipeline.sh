@@ -6,7 +6,9 @@
 #   scripts/bench_pipeline.sh [REPS]        (default 5; the first run fits and caches the ROM)
 #
 # BEFORE_BIN=path/to/derom puts an earlier build's figures beside this one's, measured in
-# the same script run (its bench lacks the rows it did not yet report: "–").
+# the same script run (its bench lacks the rows it did not yet report: "–"). The earlier
+# build runs a copy of each scenario without the keys it may predate (BEFORE_STRIP, a
+# regular expression of keys, default `stay_phases`), written beside it and removed after.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPS=${1:-5}
@@ -14,14 +16,20 @@ cargo build --release --quiet
 BIN=target/release/derom
 OUT=docs/bench-pipeline.md
 TMP=$(mktemp -d)
-trap 'rm -rf "$TMP"' EXIT
+STRIP=${BEFORE_STRIP:-stay_phases}
+trap 'rm -rf "$TMP" scenarios/.*.before.toml' EXIT
 SIDES=(after)
 [ -n "${BEFORE_BIN:-}" ] && SIDES=(before after)
 for s in compare-dem-a default; do
     for side in "${SIDES[@]}"; do
         bin=$BIN
-        [ "$side" = before ] && bin=$BEFORE_BIN
-        "$bin" bench pipeline "scenarios/$s.toml" --reps "$REPS" --json > "$TMP/$s.$side.json"
+        scen=scenarios/$s.toml
+        if [ "$side" = before ]; then
+            bin=$BEFORE_BIN
+            scen=scenarios/.$s.before.toml
+            grep -Ev "^($STRIP) *=" "scenarios/$s.toml" > "$scen"
+        fi
+        "$bin" bench pipeline "$scen" --reps "$REPS" --json > "$TMP/$s.$side.json"
     done
 done
 python3 - "$TMP" "$REPS" "${BEFORE_BIN:-}" "${SIDES[@]}" > "$OUT.tmp" <<'PY'

@@ -55,17 +55,19 @@
 //! any level's).
 //!
 //! ## Binned training inputs
-//! With [`TransportParams::w_step`] `δ > 0` (default [`W_STEP`], 0.02) the training
+//! With [`TransportParams::w_step`] `δ > 0` (default [`W_STEP`], 0.01) the training
 //! samples' `w` is rounded to the nearest multiple of `δ` (and `(prev_rpm − rpm) w` with
 //! it); predictions use the exact `w`. The samples of one change that fall in one bin then
 //! share an input, and Kriging with replicated inputs solves on the distinct inputs only:
 //! at most `1/δ + 1` per change instead of one per 0.1 s sample. On the stored full
-//! blender that is 894 distinct inputs against 6,171 (1,768 at `δ = 0.01`; `cargo run
-//! --release -p rom --example transport_fit -- data/dem/full-blender.drds` prints them),
-//! and the fit of `derom fit` takes 2.4–3.0 s instead of 14.9 s, the PBM's hold-up against
-//! the DEM unchanged within a few points (docs/transport.md). The shift in time is at most
-//! `τ_s δ/(2 w)`, 0.1 s just after a change at `τ_s` = 10 s and more as `w` falls, where the
-//! fields change more slowly in proportion.
+//! blender that is 1,768 distinct inputs against 6,171 (894 at `δ = 0.02`; `cargo run
+//! --release -p rom --example transport_fit -- data/dem/full-blender.drds` prints them).
+//! The shift in time is at most `τ_s δ/(2 w)`, 0.05 s just after a change at `τ_s` = 10 s
+//! and more as `w` falls, where the fields change more slowly in proportion. At `δ = 0.02`
+//! the settled hold-up the ROM extrapolates below its data (50 rpm, where the stored
+//! campaigns hold no settled level) fell below the 100 rpm one (`scenarios/rtd-study.toml`:
+//! 7,619 against 8,172); at 0.01 and 0.005 it stays above, as unbinned and as the DEM-v2
+//! campaigns measure (docs/transport.md, docs/benchmarks.md).
 //!
 //! ## The settling time grows with the residence time
 //! With [`TransportParams::settle_by_residence`] (the default) `τ_s` depends on the rpm:
@@ -176,7 +178,7 @@ pub struct TransportParams {
 }
 
 /// Default [`TransportParams::w_step`].
-pub const W_STEP: f64 = 0.02;
+pub const W_STEP: f64 = 0.01;
 
 fn default_tau() -> f64 {
     10.0

@@ -156,7 +156,7 @@ pub struct RomSpec {
     /// `derom fit --transport-max-exact`).
     pub transport_max_exact: Option<usize>,
     /// Step of the relaxation weight on which the transport fields' training inputs are
-    /// binned (default 0.02, `rom::transport::W_STEP`; 0: none).
+    /// binned (default 0.01, `rom::transport::W_STEP`; 0: none).
     pub transport_w_step: Option<f64>,
     /// Savitzky–Golay `[window, order]`; `[]` turns smoothing off (default `[7, 2]`).
     pub savgol: Option<Vec<usize>>,
