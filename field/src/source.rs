@@ -57,7 +57,7 @@ pub trait VelocityField {
     }
 
     /// Time since a change (s) from which the transport fields stay exactly constant at
-    /// the constant `rpm` (`None`: not known to settle before [`settling_horizon_s`]). A
+    /// the constant `rpm`, before or after [`settling_horizon_s`] (`None`: not known). A
     /// consumer may reuse the last transport evaluation past it.
     ///
     /// [`settling_horizon_s`]: VelocityField::settling_horizon_s

@@ -9,7 +9,8 @@
 //! constant. At constant rpm past the field's settling horizon the last field is reused
 //! instead of re-evaluated (the field is held there anyway), and with it the assembled
 //! generator and its caches; under the flux closure, past the time the transport fields are
-//! exactly constant from ([`VelocityField::transport_settled_s`]) if that comes first.
+//! exactly constant from ([`VelocityField::transport_settled_s`]), before or after the
+//! velocity fields' horizon.
 //!
 //! [`Simulation::new`] checks every input before anything is evaluated;
 //! [`Simulation::step`] advances one step; [`Simulation::run`] steps to the end, handing the
@@ -465,6 +466,17 @@ impl<'a> Simulation<'a> {
         total_steps(&self.cuts, self.params.dt_s)
     }
 
+    /// Time since a change (s) past which the field the closure reads no longer changes at
+    /// `rpm`: under the flux closure the transport fields' own settling time
+    /// ([`VelocityField::transport_settled_s`], which may lie beyond the velocity fields'
+    /// horizon at slow levels), otherwise the field's settling horizon.
+    fn transport_horizon(&self, rpm: f64) -> f64 {
+        match self.field.transport_settled_s(rpm) {
+            Some(t) if self.flux_mode && t.is_finite() => t.max(0.0),
+            _ => self.horizon,
+        }
+    }
+
     /// Evaluate the field for `q` at the step midpoint `tm` and rebuild the generator.
     fn evaluate(&mut self, q: Query, in_ramp: bool, tm: f64) -> Result<()> {
         let n = self.comp.len();
@@ -507,9 +519,11 @@ impl<'a> Simulation<'a> {
                 self.nominal[i as usize] = self.f_nom * 0.5 * (self.shares[k] + self.shares[m + k]);
             }
             // Transient continuity: the predicted dN/dt by a forward difference of
-            // the field in the time since the change (zero past the horizon).
+            // the field in the time since the change (zero once the transport fields
+            // settle at this rpm, or past the field's horizon where that is not known).
             let dtq = TRANSIENT_DT_S;
-            if q.t_since_change_s + dtq <= self.horizon && !in_ramp {
+            let settled = self.transport_horizon(q.rpm);
+            if q.t_since_change_s + dtq <= settled && !in_ramp {
                 let q2 = Query {
                     t_since_change_s: q.t_since_change_s + dtq,
                     ..q
@@ -613,10 +627,7 @@ impl<'a> Simulation<'a> {
         let sc = self.scenario;
         let (q, in_ramp) = sc.schedule.query_at(tm);
         // Past this time since the change the last evaluation is reused.
-        let horizon = match self.field.transport_settled_s(q.rpm) {
-            Some(t) if self.flux_mode && t.is_finite() => self.horizon.min(t.max(0.0)),
-            _ => self.horizon,
-        };
+        let horizon = self.transport_horizon(q.rpm);
         let reuse = !in_ramp
             && q.t_since_change_s - 0.5 * h >= horizon
             && self.last_eval.is_some_and(|l| {

@@ -235,8 +235,12 @@ impl Predictor<'_> {
                 msg: "this model has no transport fields (fit it again)".into(),
             });
         };
-        let (q, st) = rom.check_query(q)?;
-        t.predict_into(&q, scratch, n, j);
+        // The range checks of the velocity fields, but not their hold past the longest
+        // training time: the transport inputs relax to the settled point by themselves
+        // (at 3 τ_s(rpm), which at slow levels lies past that time; `transport` docs).
+        let (mut checked, st) = rom.check_query(q)?;
+        checked.t_since_change_s = q.t_since_change_s;
+        t.predict_into(&checked, scratch, n, j);
         Ok(st)
     }
 }

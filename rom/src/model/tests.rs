@@ -332,3 +332,33 @@ fn low_rank_imputation_recovers_masked_entries_that_the_cell_mean_misses() {
     let (mean_fill, low_rank) = (err(Imputation::CellMean), err(Imputation::LowRank));
     assert!(low_rank < 0.05 * mean_fill, "{low_rank} vs {mean_fill}");
 }
+
+#[test]
+fn the_transport_fields_relax_past_the_longest_training_time() {
+    // Segments of 2 s: the velocity fields hold from t = 2 s, but the transport inputs
+    // reach the settled point only at 3 τ_s (30 s at the 10 s floor).
+    let (ds, rom) = fitted();
+    assert!(rom.transport.is_some());
+    let mut pr = rom.predictor();
+    let t_max = pr.settling_horizon_s();
+    let settled = pr.transport_settled_s(120.0).unwrap();
+    assert!(settled > t_max, "{settled} against {t_max}");
+    let nc = ds.n_cells();
+    let mut at = |t: f64| {
+        let (mut n, mut j) = (vec![0.0; nc], vec![0.0; 3 * nc]);
+        pr.transport_into(
+            Query {
+                prev_rpm: 100.0,
+                rpm: 120.0,
+                t_since_change_s: t,
+            },
+            &mut n,
+            &mut j,
+        )
+        .unwrap();
+        n.into_iter().chain(j).map(f64::to_bits).collect::<Vec<_>>()
+    };
+    let late = at(1e3);
+    assert_eq!(late, at(settled));
+    assert_ne!(late, at(t_max));
+}
