@@ -93,7 +93,7 @@ pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
         p.transport.max_exact = n;
     }
     if let Some(w) = r.transport_w_step {
-        if !(w.is_finite() && (0.0..=0.5).contains(&w)) {
+        if !rom::transport::valid_w_step(w) {
             return Err(sc.err("rom.transport_w_step", w, "must lie in [0, 0.5]"));
         }
         p.transport.w_step = w;

@@ -180,6 +180,11 @@ pub struct TransportParams {
 /// Default [`TransportParams::w_step`].
 pub const W_STEP: f64 = 0.01;
 
+/// Whether `w` is a [`TransportParams::w_step`] the fit takes: finite, in `[0, 0.5]`.
+pub fn valid_w_step(w: f64) -> bool {
+    w.is_finite() && (0.0..=0.5).contains(&w)
+}
+
 fn default_tau() -> f64 {
     10.0
 }
@@ -397,7 +402,7 @@ impl TransportRom {
                 msg: format!("{}: need a finite value > 0", tp.settling_tau_s),
             });
         }
-        if !(tp.w_step.is_finite() && (0.0..=0.5).contains(&tp.w_step)) {
+        if !valid_w_step(tp.w_step) {
             return Err(RomError::InvalidParameter {
                 name: "transport.w_step",
                 msg: format!("{}: need a value in [0, 0.5]", tp.w_step),

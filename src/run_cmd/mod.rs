@@ -444,19 +444,6 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
         None => dem::geometry::BlenderGeometry::pbm_housing_radius_m(&mesh.geometry),
     };
     let own_mesh = pbm_mesh.is_none();
-    // The table's cells are the field mesh's.
-    if pbm_mesh.is_some() {
-        if let Some(p) = &sc.file.pbm.stay_phases {
-            return Err(sc
-                .err(
-                    "pbm.stay_phases",
-                    format!("{:?}", p.display().to_string()),
-                    "its cells are the field mesh's: it needs the PBM on that mesh (no pbm.mesh)",
-                )
-                .into());
-        }
-    }
-    let phase_dims = [mesh.nx, mesh.ny, mesh.nz];
     let params = PbmParams {
         compartments: CompartmentParams {
             mesh: pbm_mesh,
@@ -497,7 +484,7 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
                     .is_some_and(|t| t.feed_rate_per_s > 0.0),
         ),
         flux: sc.flux_params()?,
-        stay_phases: sc.stay_phases(phase_dims)?,
+        stay_phases: sc.stay_phases([mesh.nx, mesh.ny, mesh.nz])?,
     };
     Ok(Prepared {
         src,

@@ -150,7 +150,9 @@ impl Loaded {
         })
     }
 
-    /// The slow-stay table of `[pbm] stay_phases`, read and checked against `dims`.
+    /// The slow-stay table of `[pbm] stay_phases`, read and checked against `dims`, the
+    /// field's mesh: its cells are that mesh's, so a PBM on another mesh (`pbm.mesh`) is
+    /// refused.
     pub fn stay_phases(
         &self,
         dims: [usize; 3],
@@ -159,8 +161,15 @@ impl Loaded {
             return Ok(None);
         };
         let key = "pbm.stay_phases";
-        let full = self.existing(key, p)?;
         let shown = format!("{:?}", p.display().to_string());
+        if self.file.pbm.mesh.is_some() {
+            return Err(self.err(
+                key,
+                &shown,
+                "its cells are the field mesh's: it needs the PBM on that mesh (no pbm.mesh)",
+            ));
+        }
+        let full = self.existing(key, p)?;
         let text = std::fs::read_to_string(&full)
             .map_err(|e| self.err(key, &shown, &format!("cannot read: {e}")))?;
         let t: pbm::phases::StayPhases = toml::from_str(&text).map_err(|e| {
