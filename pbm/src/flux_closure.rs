@@ -42,9 +42,10 @@
 //! `min(N_p, N_q)` put the corrections where particles are, so a nearly empty compartment's
 //! fluxes move little.
 //!
-//! Rates (1/s): `k_pq = max(F_pq, 0) / N_p`, `k_qp = max(−F_pq, 0) / N_q`, `k_out,i = G_i / N_i`,
-//! each at most `k_max` ([`FluxClosureParams::max_rate_per_s`]).
-//! At the predicted counts (where no rate is clipped) the generator carries exactly the
+//! Rates (1/s): `k_pq = max(F_pq, 0) / N_p`, `k_qp = max(−F_pq, 0) / N_q`, `k_out,i = G_i / N_i`;
+//! where a compartment's rates out sum above `k_max` ([`FluxClosureParams::max_rate_per_s`]),
+//! all of them are scaled down together, so it passes particles on in the projected shares.
+//! At the predicted counts (where no rate is bounded) the generator carries exactly the
 //! projected fluxes, so
 //! `A N + s = 0`: **the steady state of the PBM under the nominal feed is the predicted
 //! count field**, and no set of compartments that receives particles can be closed (a closed
@@ -82,23 +83,24 @@ pub struct FluxClosureParams {
     /// Axial exchange coefficient `D` (m²/s) of the symmetric exchange on x faces; 0: none.
     #[serde(default)]
     pub exchange_m2_s: f64,
-    /// Largest rate coefficient (1/s); `None`: [`MAX_RATE_PER_S`]. A rate above it belongs
-    /// to a compartment the ROM predicts nearly empty (residence under 1/k_max s); clipping
-    /// it keeps the integrator's work bounded and moves the steady state only there (to
-    /// `N = F / k_max`), with conservation and positivity untouched.
+    /// Largest total outflow rate of a compartment (1/s); `None`: [`MAX_RATE_PER_S`]. A
+    /// total above it belongs to a compartment the ROM predicts nearly empty (residence
+    /// under 1/k_max s); scaling its rates down together keeps the integrator's work bounded
+    /// and moves the steady state only there (to `N = F_out / k_max`, `F_out` its projected
+    /// outflow), with conservation and positivity untouched ([`FluxClosure::rates`]).
     #[serde(default)]
     pub max_rate_per_s: Option<f64>,
-    /// Outlet saturation `β`: an outlet compartment holding `x` particles where the
-    /// projection predicted `N` discharges `G min(x/N, β)` instead of `G x/N` (its rate
-    /// `k_out = G/N` is scaled by `min(1, β N/x)` at every step, from the state at the
-    /// step's start); [`OUTLET_SATURATION`] by default, `f64::INFINITY` for no bound (the
-    /// closure before 2026-12-18). At `x ≤ β N` nothing changes, so the steady state
-    /// stays the predicted counts; where the ROM predicts an outlet cell emptying that the
-    /// PBM still holds (after a fall in rpm), the excess leaves at most at `β` times the
-    /// predicted flux instead of at the rate bound. The scaling is lagged by one step: a
-    /// compartment filling from upstream within a step discharges up to about `1.3 β G`
-    /// at its end (`pbm/tests/flux_closure.rs`, from an excess of 400 particles in every
-    /// compartment).
+    /// Outlet saturation `β`: an outlet compartment holding `x > β N` particles, where the
+    /// projection predicted `N` and the outflow `G`, discharges `max(β G, min(G x/N, I))`
+    /// instead of `G x/N`, `I` what flows into it at the step's start (its rate is rescaled
+    /// at every step); [`OUTLET_SATURATION`] by default, `f64::INFINITY` for no bound. At
+    /// `x ≤ β N` nothing changes, so the steady state stays the predicted counts; where the
+    /// ROM predicts an outlet cell emptying that the PBM still holds (after a fall in rpm),
+    /// the excess it holds leaves at most at `β` times the predicted flux instead of at the
+    /// rate bound, while what arrives passes on, so no excess can grow there and no trap
+    /// is possible (a feed above `β` times the projected outflow still settles,
+    /// `pbm/tests/flux_closure.rs`). The bound `D = β G` alone, before 2026-12-18 (2),
+    /// trapped at 87 rpm on a ROM of the stored and the DEM-v2 campaigns.
     #[serde(default = "default_saturation")]
     pub outlet_saturation: f64,
 }
@@ -146,6 +148,11 @@ pub struct ProjectionStats {
     /// the feed fills it). The outflows are then all zero and the continuity defect
     /// remains, instead of round-off.
     pub no_outflow: bool,
+    /// Compartments whose total outflow rate the last [`FluxClosure::rates`] bounded.
+    pub rate_limited: u32,
+    /// Outflow those compartments would carry above the bound at the predicted counts
+    /// (particles/s); at the steady state they hold `N K / k_max` instead.
+    pub rate_limited_flux: f64,
 }
 
 /// Projection of predicted fluxes onto continuity (see the module docs).
@@ -187,6 +194,9 @@ pub struct FluxClosure {
     ridge: f64,
     /// Scratch in the factorisation's order.
     y: Vec<f64>,
+    /// Total outflow rate per compartment, then its scale factor (scratch of
+    /// [`FluxClosure::rates`]).
+    k_total: Vec<f64>,
     /// Statistics of the last projection.
     pub stats: ProjectionStats,
 }
@@ -247,6 +257,7 @@ impl FluxClosure {
             ap: vec![0.0; n],
             diag: vec![0.0; n],
             outlet,
+            k_total: vec![0.0; n],
             stats: ProjectionStats::default(),
         }
     }
@@ -361,6 +372,7 @@ impl FluxClosure {
             cg_iterations: iters,
             outlets_closed: closed,
             no_outflow,
+            ..ProjectionStats::default()
         };
         Ok(())
     }
@@ -588,9 +600,25 @@ impl FluxClosure {
 
     /// Rates of the projected fluxes: per face `(k_pq, k_qp)` (1/s) and per outlet face
     /// `k_out` (1/s), adding the symmetric axial exchange of `params`.
-    pub fn rates(&self, params: &FluxClosureParams, face_k: &mut [(f64, f64)], out_k: &mut [f64]) {
+    ///
+    /// The bound `k_max` applies to a compartment's total outflow rate
+    /// `K_p = Σ_q F⁺_pq / N_p + G_p / N_p`: where `K_p > k_max` every rate out of `p` is
+    /// scaled by `k_max / K_p`. The shares in which `p` passes particles on are those of the
+    /// projected fluxes, so the steady state under the nominal feed is still the projected
+    /// flow, with `p` holding `N_p K_p / k_max` instead of `N_p` and every other compartment
+    /// its predicted count. (Bounding each rate on its own would send the clipped part of
+    /// `p`'s outflow down its other faces and move the steady state everywhere downstream.)
+    pub fn rates(
+        &mut self,
+        params: &FluxClosureParams,
+        face_k: &mut [(f64, f64)],
+        out_k: &mut [f64],
+    ) {
         let d = params.exchange_m2_s.max(0.0);
         let kmax = params.max_rate_per_s.unwrap_or(MAX_RATE_PER_S);
+        let total = &mut self.k_total;
+        total.clear();
+        total.resize(self.n_comp, 0.0);
         for (k, &(p, q, a, dist)) in self.faces.iter().enumerate() {
             let (p, q) = (p as usize, q as usize);
             let f = self.face_flux[k];
@@ -601,11 +629,38 @@ impl FluxClosure {
                 fpq += e;
                 fqp += e;
             }
-            face_k[k] = ((fpq / self.n[p]).min(kmax), (fqp / self.n[q]).min(kmax));
+            let (kpq, kqp) = (fpq / self.n[p], fqp / self.n[q]);
+            total[p] += kpq;
+            total[q] += kqp;
+            face_k[k] = (kpq, kqp);
         }
         for (k, &i) in self.outlet.iter().enumerate() {
-            out_k[k] = (self.outlet_flux[k] / self.n[i as usize]).min(kmax);
+            let i = i as usize;
+            out_k[k] = self.outlet_flux[k] / self.n[i];
+            total[i] += out_k[k];
         }
+        // Scale factor per compartment: 1 where the total is within the bound.
+        let mut limited = 0u32;
+        let mut excess = 0.0;
+        for (s, &n) in total.iter_mut().zip(&self.n) {
+            if *s > kmax {
+                limited += 1;
+                excess += (*s - kmax) * n;
+                *s = kmax / *s;
+            } else {
+                *s = 1.0;
+            }
+        }
+        for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
+            let (sp, sq) = (total[p as usize], total[q as usize]);
+            face_k[k].0 *= sp;
+            face_k[k].1 *= sq;
+        }
+        for (k, &i) in self.outlet.iter().enumerate() {
+            out_k[k] *= total[i as usize];
+        }
+        self.stats.rate_limited = limited;
+        self.stats.rate_limited_flux = excess;
     }
 }
 

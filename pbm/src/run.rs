@@ -64,6 +64,13 @@ pub struct Health {
     /// predicted bed rises faster than the feed fills it), so nothing was discharged in
     /// that step ([`crate::flux_closure::ProjectionStats::no_outflow`]).
     pub projections_without_outflow: u64,
+    /// Flux closure: most compartments whose total outflow rate one evaluation bounded at
+    /// `k_max` ([`crate::flux_closure::FluxClosure::rates`]).
+    pub rate_limited: u32,
+    /// Flux closure: largest outflow above the bound in one evaluation (particles/s, at
+    /// the predicted counts); the steady state keeps the projected flows and those
+    /// compartments hold more than predicted.
+    pub rate_limited_flux: f64,
     /// Wall time (s).
     pub wall_s: f64,
 }

@@ -550,6 +550,8 @@ impl<'a> Simulation<'a> {
             h.flux_defect_after = h.flux_defect_after.max(st.defect_after);
             h.outlets_closed = h.outlets_closed.max(st.outlets_closed);
             h.projections_without_outflow += u64::from(st.no_outflow);
+            h.rate_limited = h.rate_limited.max(st.rate_limited);
+            h.rate_limited_flux = h.rate_limited_flux.max(st.rate_limited_flux);
             status
         } else {
             let status = self
@@ -575,19 +577,44 @@ impl<'a> Simulation<'a> {
         Ok(())
     }
 
-    /// Scale each outlet rate of the last evaluation by `min(1, β N / x)`, `x` the
-    /// compartment's content now (both materials) and `N` its predicted count
-    /// ([`crate::flux_closure::FluxClosureParams::outlet_saturation`]); the generator is
-    /// refilled only when a rate changes.
-    fn saturate_outlets(&mut self, beta: f64) {
+    /// Bound the discharge of each outlet compartment holding an excess
+    /// ([`crate::flux_closure::FluxClosureParams::outlet_saturation`]): with `x` its content
+    /// now (both materials), `N` its predicted count, `G = k_out N` its projected outflow and
+    /// `I` what flows into it now (from the other compartments and the reservoirs at the
+    /// step's start, and the feed of the step at `tm`), a compartment with `x > β N`
+    /// discharges
+    ///
+    /// ```text
+    /// D = max(β G, min(G x / N, I))
+    /// ```
+    ///
+    /// instead of `G x / N`: the excess leaves at most at `β` times the predicted flux, but
+    /// never slower than what arrives, so no excess can grow in an outlet compartment.
+    /// (`D = β G` alone trapped: on the ROM of the stored and the DEM-v2 campaigns, at
+    /// 87 rpm, the outlet compartments' excess passed sideways between them and the outflow
+    /// stayed at 184 /s under a feed of 250 /s, the hold-up rising without end.) The
+    /// generator is refilled only when a rate changes.
+    fn saturate_outlets(&mut self, beta: f64, tm: f64) {
         let nr = self.nr;
+        let sc = self.scenario;
+        let (rate, frac) = (sc.feed.rate_at(tm), sc.feed.fraction_at(tm));
+        let m = self.comp.inlet().len();
         let mut changed = false;
         for (k, &i) in self.comp.outlet().iter().enumerate() {
             let i = i as usize;
             let x = self.state[i] + self.state[nr + i];
             let cap = beta * self.cn[i].max(N_FLOOR);
             let rate = stored_rate(if x > cap {
-                self.out_k[k] * cap / x
+                let mut inflow: f64 = self
+                    .gen
+                    .row(i)
+                    .map(|(j, kj)| kj * (self.state[j] + self.state[nr + j]))
+                    .sum();
+                if let Some(p) = self.comp.inlet().iter().position(|&c| c as usize == i) {
+                    inflow += rate * (frac * self.shares[p] + (1.0 - frac) * self.shares[m + p]);
+                }
+                let linear = self.out_k[k];
+                (linear * cap / x).max(linear.min(inflow / x))
             } else {
                 self.out_k[k]
             });
@@ -644,7 +671,7 @@ impl<'a> Simulation<'a> {
         }
         let beta = self.params.flux.outlet_saturation;
         if self.flux_mode && beta.is_finite() {
-            self.saturate_outlets(beta);
+            self.saturate_outlets(beta, tm);
         }
         let nr = self.nr;
         if let Some(nm) = &self.n_max {

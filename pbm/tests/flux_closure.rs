@@ -72,7 +72,7 @@ fn inputs(field: &mut TestField, comp: &Compartments, q: Query) -> (Vec<f64>, Ve
     (cn, cj, s)
 }
 
-fn generator(comp: &Compartments, closure: &FluxClosure, p: &FluxClosureParams) -> Generator {
+fn generator(comp: &Compartments, closure: &mut FluxClosure, p: &FluxClosureParams) -> Generator {
     let mut g = Generator::new(comp, false);
     let mut fk = vec![(0.0, 0.0); comp.faces().len()];
     let mut ok = vec![0.0; comp.outlet().len()];
@@ -97,14 +97,21 @@ const Q: Query = Query {
     t_since_change_s: 100.0,
 };
 
+/// The compartments, the closure projected at `Q` and the nominal source of the test
+/// field of `seed`.
+fn projected(seed: u64) -> (Compartments, FluxClosure, Vec<f64>) {
+    let mut field = blender_with_counts(seed);
+    let comp = comp_of(&field);
+    let (cn, cj, s) = inputs(&mut field, &comp, Q);
+    let mut closure = FluxClosure::new(&comp);
+    closure.project(&cn, &cj, &s).unwrap();
+    (comp, closure, s)
+}
+
 #[test]
 fn projection_conserves_and_the_predicted_counts_are_the_steady_state() {
     for seed in 1..6 {
-        let mut field = blender_with_counts(seed);
-        let comp = comp_of(&field);
-        let (cn, cj, s) = inputs(&mut field, &comp, Q);
-        let mut closure = FluxClosure::new(&comp);
-        closure.project(&cn, &cj, &s).unwrap();
+        let (comp, mut closure, s) = projected(seed);
         assert!(
             closure.stats.defect_before > 1e-3,
             "the first guess is not conservative"
@@ -122,7 +129,7 @@ fn projection_conserves_and_the_predicted_counts_are_the_steady_state() {
                 ..Default::default()
             },
         ] {
-            let g = generator(&comp, &closure, &p);
+            let g = generator(&comp, &mut closure, &p);
             // A N + s = 0 at the predicted counts, compartment by compartment.
             let nr = g.n_rows();
             let mut x = vec![0.0; nr];
@@ -139,6 +146,53 @@ fn projection_conserves_and_the_predicted_counts_are_the_steady_state() {
             // The outlet bin receives exactly the feed.
             assert!((y[comp.len()] - 250.0).abs() < 1e-9 * 250.0);
         }
+    }
+}
+
+/// With the rate bound active, the steady state still carries the projected flows: a
+/// bounded compartment holds `N K / k_max` (its total outflow rate `K` at the predicted
+/// count), every other one its predicted count, and `A N* + s = 0` row by row.
+#[test]
+fn a_bounded_compartment_keeps_the_projected_flows() {
+    for seed in 1..6 {
+        let (comp, mut closure, s) = projected(seed);
+        let unbounded = FluxClosureParams {
+            max_rate_per_s: Some(f64::INFINITY),
+            ..Default::default()
+        };
+        let g0 = generator(&comp, &mut closure, &unbounded);
+        let n = comp.len();
+        // Total outflow rate of every compartment without the bound.
+        let total: Vec<f64> = g0.diag()[..n].iter().map(|d| -d).collect();
+        let mut sorted = total.clone();
+        sorted.sort_by(f64::total_cmp);
+        // A bound that a quarter of the compartments exceed.
+        let kmax = sorted[3 * n / 4];
+        let bounded = FluxClosureParams {
+            max_rate_per_s: Some(kmax),
+            ..Default::default()
+        };
+        let g = generator(&comp, &mut closure, &bounded);
+        assert!(
+            closure.stats.rate_limited as usize >= n / 5,
+            "{:?}",
+            closure.stats
+        );
+        let nr = g.n_rows();
+        let mut x = vec![0.0; nr];
+        for i in 0..n {
+            x[i] = closure.n[i] * (total[i] / kmax).max(1.0);
+        }
+        let mut y = vec![0.0; nr];
+        g.apply(&x, &mut y);
+        for i in 0..n {
+            assert!(
+                (y[i] + s[i]).abs() < 1e-9 * 250.0,
+                "seed {seed} compartment {i}: A N* + s = {}",
+                y[i] + s[i]
+            );
+        }
+        assert!((y[n] - 250.0).abs() < 1e-9 * 250.0);
     }
 }
 
@@ -179,7 +233,7 @@ fn no_trap_for_any_predicted_field() {
         closure.project(&cn, &cj, &s).unwrap();
         assert!(closure.stats.defect_after < 1e-9, "{:?}", closure.stats);
         let p = FluxClosureParams::default();
-        let g = generator(&comp, &closure, &p);
+        let g = generator(&comp, &mut closure, &p);
         let n = comp.len();
         // Out-neighbours of every compartment: rows of the generator hold in-flows.
         let mut out: Vec<Vec<usize>> = vec![Vec::new(); n];
@@ -284,12 +338,17 @@ fn outlet_saturation_bounds_the_discharge_of_an_excess_and_keeps_the_steady_stat
         assert!(run.health.mass_balance_rel_error < 1e-10);
         assert!(run.health.min_count >= 0.0);
     }
-    // The settled outflow is the feed (250 /s). Saturated at 1.5, the rates follow the
-    // content at each step's start, so an outlet compartment that fills from upstream
-    // within the 0.1 s step discharges somewhat more than 1.5 times it (475 /s here); the
-    // free outlets discharge the excess at once (11,800 /s).
-    assert!(peak(&bounded) < 2.0 * 250.0, "{}", peak(&bounded));
-    assert!(peak(&free) > 5.0 * peak(&bounded), "{}", peak(&free));
+    // The settled outflow is the feed (250 /s). The free outlets discharge the excess at
+    // once (11,800 /s at the peak); saturated at 1.5, what the outlet compartments hold
+    // beyond 1.5 times their predicted counts leaves at 1.5 times the predicted flux, but
+    // what flows in from upstream passes on, and here most of the excess is upstream
+    // (10,700 /s).
+    assert!(
+        peak(&bounded) < 0.95 * peak(&free),
+        "{} {}",
+        peak(&free),
+        peak(&bounded)
+    );
     // Both settle to the predicted counts.
     for run in [&free, &bounded] {
         let rel = (run.health.holdup - expected).abs() / expected;
@@ -299,6 +358,34 @@ fn outlet_saturation_bounds_the_discharge_of_an_excess_and_keeps_the_steady_stat
             run.health.holdup
         );
     }
+}
+
+/// A feed above `β` times the outflow the projection assumed (the transport fields' own
+/// feed, 250 /s) cannot leave through outlets that discharge at most `β G` each; the
+/// outlets pass on what flows in, so the run settles, with the outflow equal to the feed.
+#[test]
+fn a_feed_above_the_saturated_discharge_still_settles() {
+    let (mut field, _, params) = settled_case(FluxClosureParams {
+        outlet_saturation: 1.5,
+        ..Default::default()
+    });
+    let scenario = Scenario {
+        feed: Feed::constant(600.0, 0.5),
+        ..constant_150(600.0)
+    };
+    let run = simulate(&mut field, &params, &scenario).unwrap();
+    assert!(run.health.mass_balance_rel_error < 1e-10);
+    let total = |r: &pbm::Record| r.holdup[0] + r.holdup[1];
+    let last = run.records.last().unwrap();
+    let earlier = &run.records[run.records.len() - 1001];
+    let out = last.outlet_flow_per_s[0] + last.outlet_flow_per_s[1];
+    assert!((out - 600.0).abs() < 1e-3 * 600.0, "outflow {out}");
+    assert!(
+        (total(last) - total(earlier)).abs() < 1e-3 * total(last),
+        "hold-up {} after 500 s, {} after 600 s",
+        total(earlier),
+        total(last)
+    );
 }
 
 #[test]
