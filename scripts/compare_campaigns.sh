@@ -16,7 +16,8 @@
 # the scenarios' `rom.transport_w_step` (0: the training inputs unbinned); OUTLET_SATURATION:
 # the scenarios' `pbm.outlet_saturation` (default: the scenario default); STAY_PHASES: the
 # slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs).
-# Prints a Markdown table and, per campaign, the hold-up RMSE over the whole run relative
+# Prints a Markdown table (with, per window, the exit ages of its last 15 s: τ and σ²/τ², DEM
+# beside PBM, and the outlet fraction) and, per campaign, the hold-up RMSE over the whole run relative
 # to the DEM mean.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,8 +29,8 @@ TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
 CAMPAIGNS=${CAMPAIGNS:-$("$DEROM" info "$DATA" | sed -n 's/^campaign [0-9]* "\(.*\)": .*/\1/p')}
 [ -n "$CAMPAIGNS" ] || { echo "no campaigns found in $DATA" >&2; exit 2; }
-echo "| campaign | rpm | window (s) | DEM hold-up | PBM hold-up | error | DEM settled | DEM outlet RSD | PBM sampled RSD | PBM mean-field RSD |"
-echo "|---|---|---|---|---|---|---|---|---|---|"
+echo "| campaign | rpm | window (s) | DEM hold-up | PBM hold-up | error | DEM settled | DEM outlet RSD | PBM sampled RSD | PBM mean-field RSD | DEM τ (s) | PBM τ (s) | DEM σ²/τ² | PBM σ²/τ² | DEM outlet fraction | PBM outlet fraction |"
+echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 for c in $CAMPAIGNS; do
     cat > "$TMP/$c.toml" <<TOML
 description = "PBM against DEM campaign $c"
@@ -56,15 +57,20 @@ TOML
 import json, sys
 d = json.load(open(sys.argv[1]))
 fmt = lambda v: "–" if v is None else f"{v:.3f}"
+f2 = lambda v: "–" if v is None else f"{v:.2f}"
+se = lambda w: "" if w.get("dem_exit_sigma2_theta_se") is None else f" ± {w['dem_exit_sigma2_theta_se']:.3f}"
 for r in d["runs"]:
     c = r["compare_dem"]
     for w in c["windows"]:
         print(f"| {c['campaign']} | {w['rpm']:.1f} | {max(w['t_start_s'], 0.0):.0f}–{w['t_end_s']:.0f} | "
               f"{w['dem_holdup']:.0f} | {w['pbm_holdup']:.0f} | {100 * w['rel_error']:+.1f} % | "
               f"{'yes' if w['dem_settled'] else 'no'} | {fmt(w['dem_outlet_slice_rsd'])} | "
-              f"{fmt(w['pbm_outlet_rsd_sampled'])} | {fmt(w['pbm_outlet_rsd'])} |")
+              f"{fmt(w['pbm_outlet_rsd_sampled'])} | {fmt(w['pbm_outlet_rsd'])} | "
+              f"{f2(w['dem_exit_tau_s'])} | {f2(w['pbm_exit_tau_s'])} | "
+              f"{fmt(w['dem_exit_sigma2_theta'])}{se(w)} | {fmt(w['pbm_exit_sigma2_theta'])} | "
+              f"{fmt(w['dem_outlet_fraction'])} | {fmt(w['pbm_outlet_fraction'])} |")
     h = c["holdup_particles"]
     print(f"| {c['campaign']} | whole run | RMSE | {h['dem_mean']:.0f} (mean) | "
-          f"{h['pbm_mean']:.0f} (mean) | {100 * h['rmse'] / h['dem_mean']:.1f} % of the DEM mean | | | | |")
+          f"{h['pbm_mean']:.0f} (mean) | {100 * h['rmse'] / h['dem_mean']:.1f} % of the DEM mean | | | | | | | | | | |")
 PY
 done

@@ -78,12 +78,43 @@ pub struct DemDigest {
     pub slice: Vec<[u32; 2]>,
     /// Dump frames averaged into each sample (1 for version-1 data).
     pub frames: Vec<u32>,
+    /// Per segment of the dataset ([`Dataset::segments`], in order), the exit ages over
+    /// its exit-age window ([`exit_window`]): `[exits, mean (s), sample variance (s²),
+    /// standard error of σ²/τ²]` ([`dem::exit_ages::AgeStats`]), zeros without exits.
+    pub exit_ages: Vec<[f64; 4]>,
+}
+
+/// Length of the window of exit ages compared at the end of each constant-rpm window (s):
+/// the settling test's 15 s, as `derom dem levels`.
+pub const EXIT_WINDOW_S: f64 = 15.0;
+
+/// The constant-rpm segments of a dataset as `(campaign, start, end)` (s): the start is
+/// the rpm change (one sample interval before the segment's first sample), the end its
+/// last sample.
+pub fn segment_spans(ds: &Dataset) -> Vec<(usize, f64, f64)> {
+    let dt = ds.sample_interval_s;
+    ds.segments()
+        .iter()
+        .map(|g| {
+            (
+                g.campaign as usize,
+                ds.samples[g.start].t_s - dt,
+                ds.samples[g.end - 1].t_s,
+            )
+        })
+        .collect()
+}
+
+/// The exit-age window of a segment `[t0, t1]`: its last [`EXIT_WINDOW_S`], or all of it
+/// when shorter.
+pub fn exit_window(t0: f64, t1: f64) -> (f64, f64) {
+    ((t1 - EXIT_WINDOW_S).max(t0), t1)
 }
 
 /// Magic of a digest file.
 const DIGEST_MAGIC: &[u8; 8] = b"DEROMDG\n";
 /// Version of the digest file.
-const DIGEST_VERSION: u32 = 2;
+const DIGEST_VERSION: u32 = 3;
 
 impl DemDigest {
     /// The digest of a dataset read in full.
@@ -103,6 +134,16 @@ impl DemDigest {
                 Some(a) => a.frames_per_sample.clone(),
                 None => vec![1; ds.n_samples()],
             },
+            exit_ages: segment_spans(ds)
+                .into_iter()
+                .map(|(c, t0, t1)| {
+                    let (a, b) = exit_window(t0, t1);
+                    let mut ages = ds.exit_ages(c as u32, a, b);
+                    dem::exit_ages::AgeStats::of(&mut ages).map_or([0.0; 4], |s| {
+                        [s.n as f64, s.mean_s, s.variance_s2, s.sigma2_theta_se]
+                    })
+                })
+                .collect(),
         }
     }
 
@@ -128,7 +169,8 @@ impl DemDigest {
     }
 
     /// Write atomically: magic, u32 version, u64 samples, u64 cells per slice, the hold-ups
-    /// (f64), the slice counts (u32 pairs) and the frames per sample (u32), little-endian.
+    /// (f64), the slice counts (u32 pairs), the frames per sample (u32), u64 segments and
+    /// their exit ages (four f64 each), little-endian.
     pub fn write(&self, path: &std::path::Path) -> dem::Result<()> {
         dem::io::write_atomic(path, |w| {
             w.write_all(DIGEST_MAGIC)?;
@@ -146,6 +188,10 @@ impl DemDigest {
             for f in &self.frames {
                 buf.extend_from_slice(&f.to_le_bytes());
             }
+            buf.extend_from_slice(&(self.exit_ages.len() as u64).to_le_bytes());
+            for v in self.exit_ages.iter().flatten() {
+                buf.extend_from_slice(&v.to_le_bytes());
+            }
             w.write_all(&buf)
         })
     }
@@ -162,11 +208,24 @@ impl DemDigest {
             return None;
         }
         let body = b.get(28..)?;
-        if body.len() != 8 * n_samples + 8 * n_samples * per_slice + 4 * n_samples {
+        let fixed = 8 * n_samples + 8 * n_samples * per_slice + 4 * n_samples;
+        let n_seg = usize::try_from(u64::from_le_bytes(
+            body.get(fixed..fixed + 8)?.try_into().ok()?,
+        ))
+        .ok()?;
+        if body.len() != fixed.checked_add(8)?.checked_add(n_seg.checked_mul(32)?)? {
             return None;
         }
         let (h, rest) = body.split_at(8 * n_samples);
-        let (c, f) = rest.split_at(8 * n_samples * per_slice);
+        let (c, rest) = rest.split_at(8 * n_samples * per_slice);
+        let (f, rest) = rest.split_at(4 * n_samples);
+        let exit_ages = rest[8..]
+            .chunks_exact(32)
+            .map(|x| {
+                let v = |k: usize| Some(f64::from_le_bytes(x.get(k..k + 8)?.try_into().ok()?));
+                Some([v(0)?, v(8)?, v(16)?, v(24)?])
+            })
+            .collect::<Option<Vec<_>>>()?;
         let holdup = h
             .chunks_exact(8)
             .map(|x| x.try_into().map(f64::from_le_bytes))
@@ -190,6 +249,7 @@ impl DemDigest {
             per_slice,
             slice,
             frames,
+            exit_ages,
         })
     }
 }
@@ -272,9 +332,14 @@ pub fn compare_with_dem(
         }
     }
     let dt = ds.sample_interval_s;
+    let segments = ds.segments();
     let mut windows = Vec::new();
-    for g in ds.segments().iter().filter(|g| g.campaign as usize == c) {
-        let (t0, t1) = (ds.samples[g.start].t_s - dt, ds.samples[g.end - 1].t_s);
+    for (k, (g, (_, t0, t1))) in segments
+        .iter()
+        .zip(segment_spans(ds))
+        .enumerate()
+        .filter(|(_, (g, _))| g.campaign as usize == c)
+    {
         let span: Vec<&DemPoint> = dem
             .iter()
             .filter(|p| p.t_s > t1 - 10.0 - 1e-9 && p.t_s <= t1 + 1e-9)
@@ -306,6 +371,22 @@ pub fn compare_with_dem(
         let mean_field = mean_of(rsd_pairs.iter().filter_map(|p| p.0).collect());
         let sampled = mean_of(rsd_pairs.iter().map(|p| p.1).collect());
         let dem_rsd = mean_of(rsd_pairs.iter().map(|p| p.2).collect());
+        let fractions: Vec<(f64, f64)> = span
+            .iter()
+            .filter_map(|p| Some((at(p.t_s)?.outlet_fraction?, p.outlet_fraction?)))
+            .collect();
+        // Exit ages over the window's last 15 s, the PBM's from its age moments.
+        let (ea, eb) = exit_window(t0, t1);
+        let dem_ages = dg
+            .exit_ages
+            .get(k)
+            .filter(|v| v[0] > 0.0)
+            .map(|v| (v[1], v[2] / (v[1] * v[1]), v[3]));
+        let pbm_ages = match (at(ea), at(eb)) {
+            (Some(a), Some(b)) => pbm::report::exit_age_window(a, b),
+            _ => None,
+        }
+        .map(|(m, v)| (m, v / (m * m)));
         let k = pairs.len() as f64;
         let pbm_h = pairs.iter().map(|p| p.0).sum::<f64>() / k;
         let dem_h = pairs.iter().map(|p| p.1).sum::<f64>() / k;
@@ -322,6 +403,14 @@ pub fn compare_with_dem(
             pbm_outlet_rsd: mean_field,
             pbm_outlet_rsd_sampled: sampled,
             dem_outlet_slice_rsd: dem_rsd,
+            pbm_outlet_fraction: mean_of(fractions.iter().map(|p| p.0).collect()),
+            dem_outlet_fraction: mean_of(fractions.iter().map(|p| p.1).collect()),
+            exit_window_s: (ea, eb),
+            dem_exit_tau_s: dem_ages.map(|a| a.0),
+            pbm_exit_tau_s: pbm_ages.map(|a| a.0),
+            dem_exit_sigma2_theta: dem_ages.map(|a| a.1),
+            dem_exit_sigma2_theta_se: dem_ages.map(|a| a.2),
+            pbm_exit_sigma2_theta: pbm_ages.map(|a| a.1),
         });
     }
     DemComparison {

@@ -267,6 +267,26 @@ pub struct DemWindow {
     pub pbm_outlet_rsd_sampled: Option<f64>,
     /// DEM outlet-slice RSD, over the same samples as the sampled RSD.
     pub dem_outlet_slice_rsd: Option<f64>,
+    /// PBM outlet material-1 fraction, mean over the window's last 10 s where the DEM's
+    /// exists.
+    pub pbm_outlet_fraction: Option<f64>,
+    /// DEM outlet material-1 fraction (21-sample centred means), same samples.
+    pub dem_outlet_fraction: Option<f64>,
+    /// The window of exit times whose ages are compared (s): the last 15 s of the window,
+    /// or all of it when shorter.
+    pub exit_window_s: (f64, f64),
+    /// DEM mean exit age `τ` over that window (s): the particles' own ages.
+    pub dem_exit_tau_s: Option<f64>,
+    /// PBM mean exit age over it (s), from the age moments of the discharge
+    /// (`pbm::report::exit_age_window`; the uniformization integrator only).
+    pub pbm_exit_tau_s: Option<f64>,
+    /// DEM `σ²/τ²` of those exit ages.
+    pub dem_exit_sigma2_theta: Option<f64>,
+    /// Its standard error from the sampling of the exits (delta method,
+    /// `dem::exit_ages::AgeStats::sigma2_theta_se`).
+    pub dem_exit_sigma2_theta_se: Option<f64>,
+    /// PBM `σ²/τ²` of those exit ages.
+    pub pbm_exit_sigma2_theta: Option<f64>,
 }
 
 /// The PBM against a stored DEM campaign.

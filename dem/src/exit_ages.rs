@@ -31,6 +31,12 @@ pub struct AgeStats {
     pub variance_s2: f64,
     /// `σ²/τ²`.
     pub sigma2_theta: f64,
+    /// Standard error of `σ²/τ²` from the sampling of `n` exits, by the delta method
+    /// (`g = V/M²`, `V` the variance and `M` the mean):
+    /// `Var g ≈ [ (2V/M³)² V − 2 (2V/M³)(1/M²) μ₃ + (1/M²)² (μ₄ − V²) ] / n`, with `μ₃`, `μ₄` the
+    /// sample central moments. A long tail of rare, long stays makes it large: it is the
+    /// noise floor of any comparison with this `σ²/τ²`.
+    pub sigma2_theta_se: f64,
     /// Median (s).
     pub p50_s: f64,
     /// 95th percentile (s).
@@ -57,11 +63,16 @@ impl AgeStats {
             0.0
         };
         let rank = |p: f64| ages[((p * n as f64).ceil() as usize).clamp(1, n) - 1];
+        let central = |k: i32| ages.iter().map(|a| (a - mean).powi(k)).sum::<f64>() / n as f64;
+        let (m3, m4) = (central(3), central(4));
+        let (dm, dv) = (-2.0 * var / mean.powi(3), 1.0 / (mean * mean));
+        let var_g = (dm * dm * var + 2.0 * dm * dv * m3 + dv * dv * (m4 - var * var)) / n as f64;
         Some(AgeStats {
             n,
             mean_s: mean,
             variance_s2: var,
             sigma2_theta: var / (mean * mean),
+            sigma2_theta_se: var_g.max(0.0).sqrt(),
             p50_s: rank(0.5),
             p95_s: rank(0.95),
             p99_s: rank(0.99),
@@ -146,6 +157,9 @@ mod tests {
         // E[a] = τ, Var = τ², so σ²/τ² = 1; median τ ln 2, p95 τ ln 20, p99 τ ln 100.
         assert!((s.mean_s / tau - 1.0).abs() < 1e-3, "{}", s.mean_s);
         assert!((s.sigma2_theta - 1.0).abs() < 5e-3, "{}", s.sigma2_theta);
+        // μ₃ = 2τ³, μ₄ = 9τ⁴: n Var(σ²/τ²) = 4 − 8 + 8 = 4, so the standard error is 2/√n.
+        let se = s.sigma2_theta_se * (s.n as f64).sqrt();
+        assert!((se / 2.0 - 1.0).abs() < 0.02, "{se}");
         assert!((s.p50_s / (tau * 2f64.ln()) - 1.0).abs() < 1e-3);
         assert!((s.p95_s / (tau * 20f64.ln()) - 1.0).abs() < 1e-3);
         assert!((s.p99_s / (tau * 100f64.ln()) - 1.0).abs() < 1e-3);

@@ -283,6 +283,12 @@ impl Generator {
         self.res.iter().map(|r| (r.comp, r.row))
     }
 
+    /// The rows that hold particles in the blender: the compartments and the reservoirs
+    /// (the outlet bin and the moment rows left out).
+    pub fn holding_rows(&self) -> [std::ops::Range<usize>; 2] {
+        [0..self.n_comp, self.n_rows - self.res.len()..self.n_rows]
+    }
+
     /// Particles of one species' state (`x` of length [`Self::n_rows`]) in the compartments
     /// and their reservoirs.
     pub fn held(&self, x: &[f64]) -> f64 {

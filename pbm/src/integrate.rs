@@ -22,6 +22,27 @@
 //! from `exp(Ah)` by at most twice the tail bound, relative. Cost: about `λ + 8 √λ + 10`
 //! sparse products per step.
 //!
+//! ## Age moments ([`Stepper::set_ageing`])
+//! With ageing on, two further species carry the first and second age moments of the
+//! particles of the material species `0, 1`: per row, `a₁ = Σ age` and `a₂ = Σ age²` over
+//! the particles there (s·particles, s²·particles), with
+//!
+//! ```text
+//! da₁/dt = A a₁ + I' c,   da₂/dt = A a₂ + 2 I' a₁,   c = N₀ + N₁
+//! ```
+//!
+//! (`I'` the identity on the rows that hold particles, [`Generator::holding_rows`]; the feed
+//! enters with age 0). The outlet bin of `a₁` and `a₂` then sums the age and the squared
+//! age of every particle discharged, so the exit ages of any window have their mean and
+//! variance exactly. The block-triangular generator of `(c, a₁, a₂)` is Metzler with the
+//! same diagonal, so the same series applies with `v_{k+1} = P_M v_k + b/Λ`,
+//! `P_M v = (P c, P a₁ + I' c/Λ, P a₂ + 2 I' a₁/Λ)`: non-negative, and exact up to the
+//! truncation. `P_M` is not substochastic, so the left-out tail is bounded by the Poisson
+//! tail times the largest term kept, and a term of `a₁` (of `a₂`) exceeds the starting value
+//! by at most `k ‖c‖/Λ` (by `2 k ‖a₁‖/Λ`, `‖a₁‖` the largest of its terms): with
+//! `k ≤ K ≈ Λh + 8 √(Λh)`, a few step lengths of age per term. Only the uniformization
+//! carries them.
+//!
 //! # Backward Euler ([`Integrator::BackwardEuler`])
 //! `(I − h A) N₁ = N₀ + h b`, solved by faer's sparse LU with partial pivoting; `I − hA` is
 //! an M-matrix (column diagonally dominant), so in exact arithmetic `N₁ ≥ 0` and
@@ -208,6 +229,16 @@ pub struct Stepper {
     w: Vec<f64>,
     acc: Vec<f64>,
     feed: Vec<f64>,
+    ageing: Option<Ageing>,
+}
+
+/// The age-moment species of a state ([`Stepper::set_ageing`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Ageing {
+    /// Species index of `a₁`; `a₂` follows it. The materials are species 0 and 1.
+    pub first: usize,
+    /// Rows that hold particles ([`Generator::holding_rows`]).
+    pub rows: [std::ops::Range<usize>; 2],
 }
 
 /// Width of the fixed-width layout of the uniformized matrix: the six face neighbours of a
@@ -316,7 +347,15 @@ impl Stepper {
             w: Vec::new(),
             acc: Vec::new(),
             feed: Vec::new(),
+            ageing: None,
         }
+    }
+
+    /// Carry the age moments of the materials in the species `ageing.first` and the one
+    /// after it (see the module docs); `None`: no coupling, every species on its own. Only
+    /// [`Integrator::Uniformization`] carries them: [`Stepper::advance`] refuses the others.
+    pub fn set_ageing(&mut self, ageing: Option<Ageing>) {
+        self.ageing = ageing;
     }
 
     /// The integrator.
@@ -346,6 +385,21 @@ impl Stepper {
         }
         crate::error::positive("step (s)", h)?;
         src.check(n)?;
+        if let Some(a) = &self.ageing {
+            if !matches!(self.integrator, Integrator::Uniformization) {
+                return Err(PbmError::InvalidParameter {
+                    name: "integrator",
+                    msg: "the exit-age moments need the uniformization integrator".into(),
+                });
+            }
+            if a.first < 2 || a.first + 2 > src.rates.len() || a.rows.iter().any(|r| r.end > n) {
+                return Err(PbmError::DimensionMismatch {
+                    what: "age-moment species (after the materials) and rows",
+                    expected: src.rates.len(),
+                    found: a.first + 2,
+                });
+            }
+        }
         match self.integrator {
             Integrator::Uniformization => Ok(self.uniformization(gen, gen_id, src, state, h)),
             Integrator::BackwardEuler { max_step_s } => {
@@ -433,6 +487,17 @@ impl Stepper {
                 let vout = &mut self.w[s * n..(s + 1) * n];
                 for (&i, &b) in src.inlet.iter().zip(&self.feed[s * m..(s + 1) * m]) {
                     vout[i as usize] += b;
+                }
+            }
+            if let Some(a) = &self.ageing {
+                // The ageing coupling of P_M, from the v of this term.
+                let inv = 1.0 / lambda_rate;
+                let (f1, f2) = (a.first * n, (a.first + 1) * n);
+                for r in a.rows.iter().cloned() {
+                    for i in r {
+                        self.w[f1 + i] += (self.v[i] + self.v[n + i]) * inv;
+                        self.w[f2 + i] += 2.0 * self.v[f1 + i] * inv;
+                    }
                 }
             }
             std::mem::swap(&mut self.v, &mut self.w);
@@ -700,6 +765,67 @@ mod tests {
                 st.matvecs
             );
         }
+    }
+
+    #[test]
+    fn age_moments_of_a_tank_filled_from_empty_match_the_closed_form() {
+        // One tank, rate k, feed b of material 0 from t = 0. With E = e^{−kt}:
+        //   discharged n(t) = b [t − (1 − E)/k],
+        //   Σ age  B₁(t) = (b/k) [t − (2 − E (2 + kt))/k],
+        //   Σ age² B₂(t) = (b/k²) [2t − k² I₂ − 2k I₁ − 2 I₀],
+        // I₀ = (1 − E)/k, I₁ = (1 − E(1 + kt))/k², I₂ = (2 − E(k²t² + 2kt + 2))/k³.
+        let u = 0.2;
+        let f = TestField::line(1, 0.1).with_axial(u / 100.0);
+        let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let mut g = Generator::new(&comp, false);
+        g.fill(&comp, &[u, 0.0, 0.0], FaceVelocity::Average);
+        let k = u / 0.1;
+        let b = 5.0;
+        let nr = g.n_rows();
+        // Species: the two materials, then a₁ and a₂.
+        let rates = [b, 0.0, 0.0, 0.0];
+        let shares = equal_shares(comp.inlet().len(), rates.len());
+        let mut st = Stepper::new(Integrator::Uniformization);
+        st.set_ageing(Some(Ageing {
+            first: 2,
+            rows: g.holding_rows(),
+        }));
+        let mut x = vec![0.0; 4 * nr];
+        let h = 0.25;
+        for step in 1..=40 {
+            let src = Source {
+                inlet: comp.inlet(),
+                rates: &rates,
+                shares: &shares,
+            };
+            st.advance(&g, 1, src, &mut x, h, 0.0).unwrap();
+            let t = step as f64 * h;
+            let e = (-k * t).exp();
+            let (i0, i1) = ((1.0 - e) / k, (1.0 - e * (1.0 + k * t)) / (k * k));
+            let i2 = (2.0 - e * (k * k * t * t + 2.0 * k * t + 2.0)) / k.powi(3);
+            let n = b * (t - i0);
+            let b1 = b / k * (t - (2.0 - e * (2.0 + k * t)) / k);
+            let b2 = b / (k * k) * (2.0 * t - k * k * i2 - 2.0 * k * i1 - 2.0 * i0);
+            let bin = comp.len();
+            for (got, want) in [(x[bin], n), (x[2 * nr + bin], b1), (x[3 * nr + bin], b2)] {
+                assert!(
+                    (got - want).abs() <= 1e-12 * want.abs().max(1.0),
+                    "t = {t}: {got} vs {want}"
+                );
+            }
+        }
+        // Other integrators refuse the coupling.
+        let mut be = Stepper::new(Integrator::BackwardEuler { max_step_s: None });
+        be.set_ageing(Some(Ageing {
+            first: 2,
+            rows: g.holding_rows(),
+        }));
+        let src = Source {
+            inlet: comp.inlet(),
+            rates: &rates,
+            shares: &shares,
+        };
+        assert!(be.advance(&g, 1, src, &mut x, h, 0.0).is_err());
     }
 
     #[test]

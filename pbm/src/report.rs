@@ -49,6 +49,9 @@ pub struct ReportRequest {
     /// How the sampled outlet RSD's samples are taken ([`Record::outlet_rsd_sampled`]):
     /// `None` for one snapshot, as a single DEM frame.
     pub sample_frames: Option<SampleFrames>,
+    /// Carry the age moments of the discharged particles ([`Record::exit_age_moments`];
+    /// the uniformization integrator only, [`crate::integrate::Stepper::set_ageing`]).
+    pub exit_ages: bool,
 }
 
 /// A sample that averages `frames` snapshots `interval_s` apart (a DEM-v2 sample: the
@@ -69,6 +72,7 @@ impl Default for ReportRequest {
             rsd_window_s: None,
             tracer: None,
             sample_frames: None,
+            exit_ages: false,
         }
     }
 }
@@ -104,8 +108,26 @@ pub struct Record {
     /// Tracer hold-up (particles), outlet flow (particles/s) and cumulative discharge
     /// (particles), when traced.
     pub tracer: Option<[f64; 3]>,
+    /// With [`ReportRequest::exit_ages`]: over every particle of the two materials
+    /// discharged so far, `[n, Σ a, Σ a²]` (particles, s·particles, s²·particles), `a` its
+    /// age at discharge (time since it was fed). The exit ages of a window `(t₀, t₁]` have
+    /// the mean `Δ(Σ a)/Δn` and the variance `Δ(Σ a²)/Δn − mean²` ([`exit_age_window`]).
+    pub exit_age_moments: Option<[f64; 3]>,
     /// Smallest compartment count of any species at this time.
     pub min_count: f64,
+}
+
+/// Mean (s) and variance (s²) of the ages of the particles discharged between two records
+/// with [`Record::exit_age_moments`]; `None` without them or when nothing was discharged.
+pub fn exit_age_window(from: &Record, to: &Record) -> Option<(f64, f64)> {
+    let (a, b) = (from.exit_age_moments?, to.exit_age_moments?);
+    let n = b[0] - a[0];
+    if n.is_nan() || n <= 0.0 {
+        return None;
+    }
+    let mean = (b[1] - a[1]) / n;
+    let var = ((b[2] - a[2]) / n - mean * mean).max(0.0);
+    Some((mean, var))
 }
 
 /// Eq. 8 RSD over `(n1, n2)` pairs holding more than `min_particles`; `None` when fewer than
@@ -261,6 +283,7 @@ pub(crate) fn record(
     gen: &Generator,
     comp: &Compartments,
     ns: usize,
+    ages: Option<usize>,
     rq: &ReportRequest,
 ) -> Record {
     let n = comp.len();
@@ -317,6 +340,13 @@ pub(crate) fn record(
         tracer: (ns > 2).then(|| {
             let tr = &state[2 * nr..3 * nr];
             [gen.held(tr), flow(2), tr[n]]
+        }),
+        exit_age_moments: ages.map(|a| {
+            [
+                state[n] + state[nr + n],
+                state[a * nr + n],
+                state[(a + 1) * nr + n],
+            ]
         }),
         min_count,
     }

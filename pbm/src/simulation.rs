@@ -27,7 +27,7 @@ use crate::capacity;
 use crate::error::{positive, PbmError, Result};
 use crate::flux::{stored_rate, Generator};
 use crate::flux_closure::{count_weighted_shares, FluxClosure, N_FLOOR};
-use crate::integrate::{Source, StepStats, Stepper};
+use crate::integrate::{Ageing, Integrator, Source, StepStats, Stepper};
 use crate::mesh::Compartments;
 use crate::report::{self, Record};
 use crate::rtd::Rtd;
@@ -195,6 +195,8 @@ pub struct Simulation<'a> {
     gen: Generator,
     stepper: Stepper,
     ns: usize,
+    /// Species index of the first age moment, when carried.
+    ages: Option<usize>,
     nr: usize,
     state: Vec<f64>,
     n_max: Option<Vec<f64>>,
@@ -327,6 +329,15 @@ impl<'a> Simulation<'a> {
         let n = comp.len();
         let traced = rq.tracer.is_some();
         let ns = if traced { 3 } else { 2 };
+        // The age moments, when asked, are two species after these.
+        let ages = rq.exit_ages.then_some(ns);
+        if ages.is_some() && !matches!(params.integrator, Integrator::Uniformization) {
+            return Err(PbmError::InvalidParameter {
+                name: "integrator",
+                msg: "the exit-age moments need the uniformization integrator".into(),
+            });
+        }
+        let ns_state = ns + if ages.is_some() { 2 } else { 0 };
         // Slow-stay reservoirs: the table's cells that are compartments, outlet slice left out.
         let mut slow_cells: Vec<[usize; 3]> = Vec::new();
         let mut slow_comp: Vec<usize> = Vec::new();
@@ -345,14 +356,18 @@ impl<'a> Simulation<'a> {
         }
         let gen = Generator::with_reservoirs(&comp, traced, &slow_comp);
         let nr = gen.n_rows();
-        let mut state = vec![0.0; ns * nr];
+        let mut state = vec![0.0; ns_state * nr];
         for s in 0..2 {
             state[s * nr..s * nr + n].fill(scenario.initial_per_compartment[s]);
         }
         let initial_total =
             (scenario.initial_per_compartment[0] + scenario.initial_per_compartment[1]) * n as f64;
-        let stepper = Stepper::new(params.integrator);
-        let shares = comp.feed_shares(&params.feed_inlets, ns)?;
+        let mut stepper = Stepper::new(params.integrator);
+        stepper.set_ageing(ages.map(|first| Ageing {
+            first,
+            rows: gen.holding_rows(),
+        }));
+        let shares = comp.feed_shares(&params.feed_inlets, ns_state)?;
         // Capacity closure: N_max per compartment and the factors of the last gating.
         let n_max = match &params.capacity {
             Some(c) => Some(c.max_particles(&comp)?),
@@ -381,6 +396,7 @@ impl<'a> Simulation<'a> {
             gen,
             stepper,
             ns,
+            ages,
             nr,
             state,
             n_max,
@@ -412,7 +428,7 @@ impl<'a> Simulation<'a> {
                 ..Health::default()
             },
             fed: [0.0; 3],
-            rates: vec![0.0; ns],
+            rates: vec![0.0; ns_state],
             records: Vec::new(),
             pulse_done: false,
             stats: StepStats::default(),
@@ -636,6 +652,7 @@ impl<'a> Simulation<'a> {
             &self.gen,
             &self.comp,
             self.ns,
+            self.ages,
             &self.params.reports,
         )
     }

@@ -388,6 +388,42 @@ fn a_feed_above_the_saturated_discharge_still_settles() {
     );
 }
 
+/// At a settled level the ages of the particles discharged in a window are the RTD: their
+/// mean from the age moments is the tracer pulse's τ and the hold-up over the outflow
+/// (Little's law), and their variance the pulse's.
+#[test]
+fn exit_ages_at_a_settled_level_are_the_tracer_rtd() {
+    let (mut field, _, mut params) = settled_case(FluxClosureParams::default());
+    params.reports.exit_ages = true;
+    params.reports.tracer = Some(pbm::TracerPulse {
+        t_s: 300.0,
+        particles: 100.0,
+    });
+    let run = simulate(&mut field, &params, &constant_150(900.0)).unwrap();
+    let rtd = run.rtd.as_ref().unwrap();
+    let rec = |t: f64| run.records.iter().find(|r| r.t_s >= t - 1e-9).unwrap();
+    let (mean, var) = pbm::report::exit_age_window(rec(600.0), rec(900.0)).unwrap();
+    let last = run.records.last().unwrap();
+    let little =
+        (last.holdup[0] + last.holdup[1]) / (last.outlet_flow_per_s[0] + last.outlet_flow_per_s[1]);
+    assert!((mean / little - 1.0).abs() < 1e-6, "{mean} vs H/Q {little}");
+    assert!(
+        (mean / rtd.mean_s - 1.0).abs() < 1e-3,
+        "{mean} vs {}",
+        rtd.mean_s
+    );
+    assert!(
+        (var / rtd.variance_s2 - 1.0).abs() < 1e-2,
+        "{var} vs {}",
+        rtd.variance_s2
+    );
+    // Without the request nothing is carried.
+    params.reports.exit_ages = false;
+    params.reports.tracer = None;
+    let run = simulate(&mut field, &params, &constant_150(10.0)).unwrap();
+    assert!(run.records.iter().all(|r| r.exit_age_moments.is_none()));
+}
+
 #[test]
 fn stiff_schedule_stays_conservative_and_non_negative() {
     let mut field = blender_with_counts(5);

@@ -216,7 +216,7 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
             a.drift_window_s
         );
         println!(
-            "| campaign | rpm | exits | τ (s) | σ²/τ² | p95 (s) | p99 (s) | longest (s) | A (s) | share ≤ A | τ ≤ A (s) | σ²/τ² ≤ A |"
+            "| campaign | rpm | exits | τ (s) | σ²/τ² (± standard error) | p95 (s) | p99 (s) | longest (s) | A (s) | share ≤ A | τ ≤ A (s) | σ²/τ² ≤ A |"
         );
         println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
         for l in lv.iter().filter(|l| l.settled) {
@@ -225,12 +225,13 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
                 (format!("{:.2}", w.mean_s), format!("{:.3}", w.sigma2_theta))
             });
             println!(
-                "| {} | {:.2} | {} | {:.2} | {:.3} | {:.2} | {:.2} | {:.1} | {:.1} | {:.3} | {tw} | {sw} |",
+                "| {} | {:.2} | {} | {:.2} | {:.3} ± {:.3} | {:.2} | {:.2} | {:.1} | {:.1} | {:.3} | {tw} | {sw} |",
                 l.campaign,
                 l.rpm,
                 e.all.n,
                 e.all.mean_s,
                 e.all.sigma2_theta,
+                e.all.sigma2_theta_se,
                 e.all.p95_s,
                 e.all.p99_s,
                 e.all.max_s,

@@ -470,6 +470,9 @@ pub fn prepare(sc: &Loaded) -> anyhow::Result<Prepared> {
                 (true, Some(ds), Some(dg), Some(c)) => Some(dg.sample_frames(ds, c)),
                 _ => None,
             },
+            // The exit ages of every window beside the DEM's, where the integrator
+            // carries them.
+            exit_ages: rq.compare_dem && matches!(integrator, pbm::Integrator::Uniformization),
         },
         feed_inlets: sc.inlets()?,
         capacity: sc.capacity(ds.and_then(particle_diameter))?,

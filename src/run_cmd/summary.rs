@@ -296,6 +296,26 @@ pub(super) fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &
                 f(&c["outlet_fraction"]["rmse"]),
                 f(&c["outlet_slice_rsd"]["rmse"]),
             );
+            for w in c["windows"].as_array().into_iter().flatten() {
+                out!(o,
+                    "      {} rpm, {}–{} s{}: hold-up DEM {} PBM {}; exit age τ DEM {} PBM {} s, σ²/τ² DEM {} (± {}) PBM {}; outlet fraction DEM {} PBM {}; sampled outlet RSD DEM {} PBM {}",
+                    f(&w["rpm"]),
+                    f(&w["t_start_s"]),
+                    f(&w["t_end_s"]),
+                    if w["dem_settled"].as_bool() == Some(true) { " (DEM settled)" } else { "" },
+                    f(&w["dem_holdup"]),
+                    f(&w["pbm_holdup"]),
+                    f(&w["dem_exit_tau_s"]),
+                    f(&w["pbm_exit_tau_s"]),
+                    f(&w["dem_exit_sigma2_theta"]),
+                    f(&w["dem_exit_sigma2_theta_se"]),
+                    f(&w["pbm_exit_sigma2_theta"]),
+                    f(&w["dem_outlet_fraction"]),
+                    f(&w["pbm_outlet_fraction"]),
+                    f(&w["dem_outlet_slice_rsd"]),
+                    f(&w["pbm_outlet_rsd_sampled"]),
+                );
+            }
         }
     }
     out!(o, "wrote {}", dir.display());
