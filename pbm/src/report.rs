@@ -150,7 +150,11 @@ pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> O
 ///
 /// with `σ_C²` the Eq. 8 variance of the mean-field fractions over the `m ≥ 2` cells and `C̄`
 /// their mean (the expectation of the sample variance is `σ_C²` plus the mean counting
-/// variance, for independent cells; `C̄` is unbiased). `None` with fewer than two cells.
+/// variance, for independent cells; `C̄` is unbiased), times [`c4`]`(m)`: the RSD of one
+/// sample is a sample standard deviation over `m` cells, whose mean is `c4(m)` times the
+/// root of its expected square (normal fractions), and a DEM comparison averages the RSDs
+/// of its samples. With two or three cells, as at the outlet of the full blender at
+/// 220–250 rpm, that is 0.80 and 0.89. `None` with fewer than two cells.
 pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
     let v: Vec<(f64, f64)> = cells
         .filter_map(|(a, b)| {
@@ -165,7 +169,18 @@ pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f
     let mean = v.iter().map(|p| p.0).sum::<f64>() / m;
     let var = v.iter().map(|p| (p.0 - mean).powi(2)).sum::<f64>() / (m - 1.0);
     let counting = v.iter().map(|&(c, t)| c * (1.0 - c) / t).sum::<f64>() / m;
-    (mean > 0.0).then(|| (var + counting).sqrt() / mean)
+    (mean > 0.0).then(|| c4(v.len()) * (var + counting).sqrt() / mean)
+}
+
+/// `c4(k) = E[s]/σ` of the sample standard deviation `s` (denominator `k − 1`) of `k`
+/// independent normal values: `√(2/(k − 1)) Γ(k/2) / Γ((k − 1)/2)`; 0.798 at 2, 0.886 at
+/// 3, 0.940 at 5, 0.973 at 10. 1 for `k < 2` (no RSD is taken there).
+pub fn c4(k: usize) -> f64 {
+    if k < 2 {
+        return 1.0;
+    }
+    let k = k as f64;
+    (2.0 / (k - 1.0)).sqrt() * (libm::lgamma(0.5 * k) - libm::lgamma(0.5 * (k - 1.0))).exp()
 }
 
 /// Expected Eq. 8 RSD of a sampled outlet slice in which, as in the DEM, a cell enters
@@ -181,14 +196,17 @@ pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f
 /// π    = P(count > min_particles) = ½ erfc(α/√2)              inclusion probability
 /// N⁺   = N + √(φN) λ(α),   λ(α) = ϕ(α)/(1 − Φ(α))             mean count when included
 /// C̄    = Σ π C / Σ π
-/// RSD  = sqrt( [ Σ π (C − C̄)² + Σ π φ C(1 − C)/N⁺ ] / Σ π ) / C̄
+/// RSD  = E[c4(K) | K ≥ 2] · sqrt( [ Σ π (C − C̄)² + Σ π φ C(1 − C)/N⁺ ] / Σ π ) / C̄
 /// ```
 ///
 /// the inclusion-weighted form of [`rsd_eq8_sampled`] with each cell's counting variance
-/// times its `φ` (equal to it when every `π = 1` and `φ = 1`). `None` when the probability that at least two cells enter a sample,
-/// `1 − Π(1 − π) − Σ π Π_{j≠i}(1 − π_j)`, is under 1 % (the DEM then has no RSD either),
-/// or when the mean fraction is zero. Accurate to a few percent where counts are above ~10
-/// (the normal tail of a Poisson count).
+/// times its `φ` (equal to it when every `π = 1` and `φ = 1`), `K` the number of cells that
+/// enter a sample (Poisson-binomial in the `π`, by the exact recursion) and [`c4`] the bias
+/// of a sample standard deviation: the mean over samples of their RSD, as the DEM
+/// comparison averages it. `None` when the probability that at least two cells enter a
+/// sample, `P(K ≥ 2)`, is under 1 % (the DEM then has no RSD either), or when the mean
+/// fraction is zero. Accurate to a few percent where counts are above ~10 (the normal tail
+/// of a Poisson count).
 pub fn rsd_eq8_sampled_thresholded(
     cells: impl Iterator<Item = (f64, f64, f64)>,
     min_particles: f64,
@@ -196,8 +214,8 @@ pub fn rsd_eq8_sampled_thresholded(
     let t = min_particles + 0.5;
     let mut w = 0.0;
     let mut wc = 0.0;
-    // Poisson-binomial: P(no cell), P(exactly one cell).
-    let (mut p0, mut p1) = (1.0f64, 0.0f64);
+    // Poisson-binomial: P(K = k) after each cell.
+    let mut pk: Vec<f64> = vec![1.0];
     let v: Vec<(f64, f64, f64, f64)> = cells
         .filter_map(|(a, b, phi)| {
             let n = a + b;
@@ -219,16 +237,27 @@ pub fn rsd_eq8_sampled_thresholded(
             } else {
                 (if n > min_particles { 1.0 } else { 0.0 }, n)
             };
-            p1 = p1 * (1.0 - pi) + p0 * pi;
-            p0 *= 1.0 - pi;
+            pk.push(0.0);
+            for k in (1..pk.len()).rev() {
+                pk[k] = pk[k] * (1.0 - pi) + pk[k - 1] * pi;
+            }
+            pk[0] *= 1.0 - pi;
             w += pi;
             wc += pi * c;
             Some((c, pi, phi, n_plus))
         })
         .collect();
-    if 1.0 - p0 - p1 < 0.01 || w <= 0.0 {
+    let two_or_more: f64 = pk.iter().skip(2).sum();
+    if two_or_more < 0.01 || w <= 0.0 {
         return None;
     }
+    let bias = pk
+        .iter()
+        .enumerate()
+        .skip(2)
+        .map(|(k, p)| p * c4(k))
+        .sum::<f64>()
+        / two_or_more;
     let mean = wc / w;
     let spread = v
         .iter()
@@ -240,7 +269,7 @@ pub fn rsd_eq8_sampled_thresholded(
         .map(|&(c, pi, phi, np)| pi * phi * c * (1.0 - c) / np)
         .sum::<f64>()
         / w;
-    (mean > 0.0).then(|| (spread + counting).sqrt() / mean)
+    (mean > 0.0).then(|| bias * (spread + counting).sqrt() / mean)
 }
 
 /// The counting variance of a fraction averaged over `F` snapshots `Δ` apart, relative to
@@ -412,6 +441,16 @@ mod tests {
     }
 
     #[test]
+    fn c4_has_its_closed_forms() {
+        // c4(2) = √(2/π), c4(3) = √π / 2, c4(4) = 2√(2/(3π)).
+        let pi = std::f64::consts::PI;
+        assert!((c4(2) - (2.0 / pi).sqrt()).abs() < 1e-12);
+        assert!((c4(3) - pi.sqrt() / 2.0).abs() < 1e-12);
+        assert!((c4(4) - 2.0 * (2.0 / (3.0 * pi)).sqrt()).abs() < 1e-12);
+        assert!((c4(1000) - 1.0).abs() < 1e-3 && c4(1).to_bits() == 1f64.to_bits());
+    }
+
+    #[test]
     fn sampled_rsd_matches_binomial_draws() {
         // Mean-field cells (fraction, count); draw each cell's material-1 count
         // binomially and average the squared Eq. 8 RSD over many draws.
@@ -432,8 +471,7 @@ mod tests {
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
         let draws = 20_000;
-        let mut sum_var = 0.0;
-        let mut sum_mean = 0.0;
+        let mut sum_rsd = 0.0;
         for _ in 0..draws {
             let f: Vec<f64> = cells
                 .iter()
@@ -443,11 +481,12 @@ mod tests {
                 })
                 .collect();
             let m = f.iter().sum::<f64>() / f.len() as f64;
-            sum_mean += m;
-            sum_var += f.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (f.len() - 1) as f64;
+            let var = f.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (f.len() - 1) as f64;
+            sum_rsd += var.sqrt() / m;
         }
-        let mc = (sum_var / draws as f64).sqrt() / (sum_mean / draws as f64);
-        // 20,000 draws: the sample variance's mean is known to ~1 % (2 % in the RSD bound).
+        let mc = sum_rsd / draws as f64;
+        // 20,000 draws: the mean RSD is known to well under 1 %; the normal form of c4 and
+        // the fluctuating mean leave about 1 %.
         assert!(
             (mc - expected).abs() < 0.02 * expected,
             "{mc} against {expected}"
@@ -465,8 +504,8 @@ mod tests {
         let b = rsd_eq8_sampled(far.iter().map(|&(a, b, _)| (a, b)), 30.0).unwrap();
         assert!((a / b - 1.0).abs() < 0.05, "{a} against {b}");
         // Cells around the threshold: draw each cell's count (Poisson) and composition
-        // (binomial), keep the cells over 30, and average the squared Eq. 8 RSD over the
-        // samples with at least two.
+        // (binomial), keep the cells over 30, and average the Eq. 8 RSD over the samples
+        // with at least two.
         let cells = [
             (14.0, 14.0),
             (13.0, 16.0),
@@ -502,11 +541,11 @@ mod tests {
             if f.len() >= 2 {
                 let m = f.iter().sum::<f64>() / f.len() as f64;
                 let var = f.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (f.len() - 1) as f64;
-                sum2 += var / (m * m);
+                sum2 += var.sqrt() / m;
                 used += 1;
             }
         }
-        let mc = (sum2 / used as f64).sqrt();
+        let mc = sum2 / used as f64;
         assert!(used > 1_000, "{used} samples with two cells");
         assert!(
             (mc / expected - 1.0).abs() < 0.06,
