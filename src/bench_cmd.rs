@@ -136,11 +136,18 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     for n in meshes {
         let mut p = params.clone();
         if let Some(n) = n {
+            let own = &src.rom.mesh;
+            if (own.nx, own.ny, own.nz) != (n, n, n) {
+                // As `pbm.mesh` in a scenario: the flux closure and the slow-stay table read
+                // the field's own cells, so another mesh runs the velocity closure.
+                p.closure = pbm::Closure::Velocity;
+                p.stay_phases = None;
+            }
             p.compartments.mesh = Some(field::Mesh {
                 nx: n,
                 ny: n,
                 nz: n,
-                ..src.rom.mesh.clone()
+                ..own.clone()
             });
         }
         let m = p
@@ -153,12 +160,14 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
             .with_context(|| format!("work-precision on {} x {} x {}", m.nx, m.ny, m.nz))?;
         if !a.json {
             println!(
-                "\n{} x {} x {} mesh, scenario {}, {} s, dt = {} s",
-                m.nx, m.ny, m.nz, sc.name, t_end_s, p.dt_s
+                "\n{} x {} x {} mesh, scenario {}, {} s, dt = {} s, {:?} closure",
+                m.nx, m.ny, m.nz, sc.name, t_end_s, p.dt_s, p.closure
             );
             print(&rows);
         }
-        out.push(serde_json::json!({"mesh": [m.nx, m.ny, m.nz], "rows": rows}));
+        out.push(
+            serde_json::json!({"mesh": [m.nx, m.ny, m.nz], "closure": p.closure, "rows": rows}),
+        );
     }
     if a.json {
         println!(

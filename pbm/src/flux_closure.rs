@@ -105,12 +105,15 @@ pub struct FluxClosureParams {
     pub outlet_saturation: f64,
 }
 
-/// Default of [`FluxClosureParams::outlet_saturation`]: 2. Chosen on the stored DEM
+/// Default of [`FluxClosureParams::outlet_saturation`]: 2. Chosen on the stored DEM when
+/// the bound was `D = β G` alone and each rate was clipped on its own
 /// (`scripts/compare_campaigns.sh` with `OUTLET_SATURATION` = 1, 1.5, 2 and none; whole-run
 /// hold-up RMSE in % of the DEM mean): `full-v2-low` in-sample 17.9 % without a bound,
-/// 2.8 % at 1.5, 3.6 % at 2 and +11 % / +17 % window errors at 1 (an excess then never
-/// leaves faster than predicted); the nine v1 campaigns in-sample 45.6 / 31.5 / 29.2 %
-/// summed, left out of the fit one at a time 190 / 157 / 162 % summed (none / 1.5 / 2).
+/// 2.8 % at 1.5, 3.6 % at 2. Since the rate bound keeps the projected shares and the
+/// discharge passes on what flows in (2026-12-18), every window of the nine stored
+/// campaigns and of `full-v2-low` is the same to the printed digits at 1, 2 and without a
+/// bound: the excess it was chosen for no longer arises there, and the bound stays as a
+/// guard that cannot trap.
 pub const OUTLET_SATURATION: f64 = 2.0;
 
 fn default_saturation() -> f64 {

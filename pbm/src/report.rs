@@ -156,10 +156,19 @@ pub fn rsd_eq8(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> O
 /// of its samples. With two or three cells, as at the outlet of the full blender at
 /// 220–250 rpm, that is 0.80 and 0.89. `None` with fewer than two cells.
 pub fn rsd_eq8_sampled(cells: impl Iterator<Item = (f64, f64)>, min_particles: f64) -> Option<f64> {
+    rsd_eq8_sampled_averaged(cells.map(|(a, b)| (a, b, 1.0)), min_particles)
+}
+
+/// [`rsd_eq8_sampled`] of samples that average several snapshots: each cell `(n1, n2, φ)`
+/// has its counting variance times its [`frame_average_factor`] `φ`.
+pub fn rsd_eq8_sampled_averaged(
+    cells: impl Iterator<Item = (f64, f64, f64)>,
+    min_particles: f64,
+) -> Option<f64> {
     let v: Vec<(f64, f64)> = cells
-        .filter_map(|(a, b)| {
+        .filter_map(|(a, b, phi)| {
             let t = a + b;
-            (t > min_particles && t > 0.0).then(|| (a / t, t))
+            (t > min_particles && t > 0.0).then(|| (a / t, t / phi.clamp(f64::MIN_POSITIVE, 1.0)))
         })
         .collect();
     if v.len() < 2 {

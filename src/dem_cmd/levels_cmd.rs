@@ -46,8 +46,10 @@ pub struct Level {
     pub outlet_cells_above_threshold: (usize, usize),
     /// Mean over the last `mean_window_s` of the outlet slice's Eq. 8 RSD (cells above the
     /// dataset's RSD threshold), and of the RSD that binomial counting alone gives those
-    /// cells at their mean fraction (`pbm::report::rsd_eq8_sampled` of a uniform field);
-    /// `None` where no sample has two such cells.
+    /// cells at their mean fraction (`pbm::report::rsd_eq8_sampled_averaged` of a uniform
+    /// field: for samples that average several frames, each cell's counting variance times
+    /// its frame-average factor at the rate its particles leave it, from the measured
+    /// moves); `None` where no sample has two such cells.
     pub outlet_rsd: Option<(f64, f64)>,
     /// Ages of the particles that left over the last `drift_window_s` (full blender; see
     /// [`dem::exit_ages`]); `None` without exits there.
@@ -105,8 +107,32 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                         .filter(|(a, b)| a + b > f64::from(thr))
                         .fold((0.0, 0.0), |(p, q), (a, b)| (p + a / (a + b), q + 1.0));
                     let cm = n1 / n;
-                    let uniform = counts().map(|(a, b)| (cm * (a + b), (1.0 - cm) * (a + b)));
-                    Some((dem, pbm::report::rsd_eq8_sampled(uniform, f64::from(thr))?))
+                    // Samples that average several frames: each cell's counting variance
+                    // shrinks by the frame-average factor at its measured exit rate.
+                    let frames = ds
+                        .averaging
+                        .as_ref()
+                        .and_then(|a| a.frames_per_sample.get(k).copied())
+                        .unwrap_or(1);
+                    let tr = ds.transport.as_ref().and_then(|t| t.get(k));
+                    let phi = |j: usize| -> f64 {
+                        match tr {
+                            Some(t) if frames > 1 && t.intervals > 0 => {
+                                let dt = t.duration_s / f64::from(t.intervals);
+                                t.leave_rate_per_s(outlet * per + j).map_or(1.0, |r| {
+                                    pbm::report::frame_average_factor(frames, dt, r)
+                                })
+                            }
+                            _ => 1.0,
+                        }
+                    };
+                    let uniform = counts()
+                        .enumerate()
+                        .map(|(j, (a, b))| (cm * (a + b), (1.0 - cm) * (a + b), phi(j)));
+                    Some((
+                        dem,
+                        pbm::report::rsd_eq8_sampled_averaged(uniform, f64::from(thr))?,
+                    ))
                 })
                 .collect();
             let outlet_rsd = (!rsd.is_empty()).then(|| {

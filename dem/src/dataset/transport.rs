@@ -127,6 +127,21 @@ impl SampleTransport {
         (self.duration_s > 0.0 && n > 0.0).then(|| f64::from(m.count) / (self.duration_s * n))
     }
 
+    /// Rate at which particles leave cell `p`, to any other cell or out of the mesh:
+    /// `(Σ_q moves_pq + exits_p) / (duration · N̄_p)` (1/s); `None` when the window has no
+    /// duration or the cell was empty.
+    pub fn leave_rate_per_s(&self, p: usize) -> Option<f64> {
+        let n = f64::from(*self.source.get(p)?);
+        let out: u64 = self
+            .moves
+            .iter()
+            .filter(|m| m.from as usize == p)
+            .map(|m| u64::from(m.count))
+            .sum::<u64>()
+            + u64::from(*self.exits.get(p)?);
+        (self.duration_s > 0.0 && n > 0.0).then(|| out as f64 / (self.duration_s * n))
+    }
+
     /// Exit rate `exits_p / (duration · N̄_p)` (1/s) of cell `p`.
     pub fn exit_rate_per_s(&self, p: usize) -> Option<f64> {
         let n = f64::from(*self.source.get(p)?);
@@ -555,6 +570,9 @@ mod tests {
         assert!((t.rate_per_s(&t.moves[0]).unwrap() - 10.0).abs() < 1e-12);
         assert!((t.exit_rate_per_s(0).unwrap() - 5.0).abs() < 1e-12);
         assert!(t.exit_rate_per_s(1).is_none());
+        // Leaving cell 0 by a move or an exit: 3 / (0.04 s · 5) = 15 /s.
+        assert!((t.leave_rate_per_s(0).unwrap() - 15.0).abs() < 1e-12);
+        assert!(t.leave_rate_per_s(1).is_none() && t.leave_rate_per_s(2).is_none());
         let mut bad = t.clone();
         bad.stay[0] = 6;
         let e = bad.check(2, 3, Path::new("x")).unwrap_err().to_string();
