@@ -76,4 +76,5 @@ if [[ "run-default" =~ $PAT ]]; then
 fi
 [[ "run-noisy-feed" =~ $PAT ]] && cp out/noisy-feed/outlet_composition.png docs/img/
 [[ "run-uncertainty" =~ $PAT ]] && cp out/uncertainty/uncertainty_holdup.png docs/img/
+[[ "run-compare-dem-a" =~ $PAT ]] && cp out/compare-dem-a/compare_dem_holdup.png docs/img/
 true

@@ -581,6 +581,54 @@ fn a_cached_run_compares_from_the_digest_as_from_the_full_dataset() {
     assert_eq!(c, d);
 }
 
+/// With plots, a DEM comparison draws the PBM beside the DEM, and every window of the
+/// campaign carries the exit ages of both (mean age within 25 % of each other at 229 rpm,
+/// where the DEM settled: a check that the two sides measure the same thing, not a target).
+#[test]
+fn a_dem_comparison_writes_its_plots_and_the_exit_ages_of_every_window() {
+    let dir = tempfile::tempdir().unwrap();
+    let sc = write_scenario(
+        dir.path(),
+        "cmp",
+        "dem_schedule = \"full-w08-e\"\n[reports]\ncompare_dem = true\n",
+    );
+    let out = dir.path().join("out");
+    let o = derom()
+        .current_dir(dir.path())
+        .env("DEROM_CACHE", repo().join("target/derom-test-cache"))
+        .args(["run", "--json"])
+        .arg(&sc)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["holdup", "outlet_fraction", "outlet_rsd"] {
+        let p = out.join(format!("compare_dem_{f}.png"));
+        assert!(std::fs::metadata(&p).is_ok_and(|m| m.len() > 1000), "{p:?}");
+    }
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let w = v["runs"][0]["compare_dem"]["windows"]
+        .as_array()
+        .unwrap()
+        .clone();
+    assert_eq!(w.len(), 2, "{w:?}");
+    for x in &w {
+        let (d, p) = (
+            x["dem_exit_tau_s"].as_f64().unwrap(),
+            x["pbm_exit_tau_s"].as_f64().unwrap(),
+        );
+        assert!(d > 0.0 && p > 0.0, "{x}");
+        assert!(x["dem_exit_sigma2_theta_se"].as_f64().unwrap() > 0.0, "{x}");
+        assert!(x["pbm_outlet_fraction"].as_f64().is_some(), "{x}");
+    }
+    let (d, p) = (
+        w[1]["dem_exit_tau_s"].as_f64().unwrap(),
+        w[1]["pbm_exit_tau_s"].as_f64().unwrap(),
+    );
+    assert!((p / d - 1.0).abs() < 0.25, "{p} vs {d}");
+}
+
 #[test]
 fn a_dataset_rewritten_in_place_is_hashed_again() {
     use sha2::{Digest, Sha256};

@@ -613,7 +613,7 @@ impl<'a> Simulation<'a> {
     fn saturate_outlets(&mut self, beta: f64, tm: f64) {
         let nr = self.nr;
         let sc = self.scenario;
-        let (rate, frac) = (sc.feed.rate_at(tm), sc.feed.fraction_at(tm));
+        let (feed_rate, frac) = (sc.feed.rate_at(tm), sc.feed.fraction_at(tm));
         let m = self.comp.inlet().len();
         let mut changed = false;
         for (k, &i) in self.comp.outlet().iter().enumerate() {
@@ -627,7 +627,8 @@ impl<'a> Simulation<'a> {
                     .map(|(j, kj)| kj * (self.state[j] + self.state[nr + j]))
                     .sum();
                 if let Some(p) = self.comp.inlet().iter().position(|&c| c as usize == i) {
-                    inflow += rate * (frac * self.shares[p] + (1.0 - frac) * self.shares[m + p]);
+                    inflow +=
+                        feed_rate * (frac * self.shares[p] + (1.0 - frac) * self.shares[m + p]);
                 }
                 let linear = self.out_k[k];
                 (linear * cap / x).max(linear.min(inflow / x))

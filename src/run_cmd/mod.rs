@@ -21,7 +21,7 @@ use crate::scenario::{self, Loaded};
 mod plots;
 mod summary;
 
-use plots::{plot_bands, plot_runs, plot_velocity};
+use plots::{plot_bands, plot_dem, plot_runs, plot_velocity};
 use summary::{append_csv, append_rtd_csv, ensemble, print_summary, run_summary};
 
 /// Arguments of `derom run`.
@@ -195,6 +195,11 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
                     &run,
                     params.reports.rsd_min_particles,
                 ));
+                if plots {
+                    let dem =
+                        derom::compare::dem_series(ds, dg, c, params.reports.rsd_min_particles);
+                    plot_dem(&staged, &r.label, &run, &dem, runs.len() > 1)?;
+                }
             }
         }
         if let Some(u) = &rq.uncertainty {

@@ -80,6 +80,81 @@ pub(super) fn plot_bands(
     Ok(())
 }
 
+/// The PBM beside a DEM campaign over its own schedule (`compare_dem`): hold-up, outlet
+/// fraction and the sampled outlet RSD against the DEM's series
+/// ([`derom::compare::dem_series`]), one PNG each.
+pub(super) fn plot_dem(
+    staged: &Staged,
+    label: &str,
+    run: &Run,
+    dem: &[derom::compare::DemPoint],
+    multi: bool,
+) -> anyhow::Result<()> {
+    let rt: Vec<f64> = run.records.iter().map(|r| r.t_s).collect();
+    let dt: Vec<f64> = dem.iter().map(|p| p.t_s).collect();
+    let nan = f64::NAN;
+    let panels: [(&str, &str, Vec<f64>, Vec<f64>); 3] = [
+        (
+            "holdup",
+            "hold-up (particles)",
+            run.records
+                .iter()
+                .map(|r| r.holdup[0] + r.holdup[1])
+                .collect(),
+            dem.iter().map(|p| p.holdup).collect(),
+        ),
+        (
+            "outlet_fraction",
+            "outlet material-1 fraction",
+            run.records
+                .iter()
+                .map(|r| r.outlet_fraction.unwrap_or(nan))
+                .collect(),
+            dem.iter()
+                .map(|p| p.outlet_fraction.unwrap_or(nan))
+                .collect(),
+        ),
+        (
+            "outlet_rsd",
+            "outlet-slice Eq. 8 RSD (PBM: sampled)",
+            run.records
+                .iter()
+                .map(|r| r.outlet_rsd_sampled.unwrap_or(nan))
+                .collect(),
+            dem.iter().map(|p| p.slice_rsd.unwrap_or(nan)).collect(),
+        ),
+    ];
+    for (key, ylab, pbm_y, dem_y) in &panels {
+        plot::line_plot(
+            &staged
+                .path()
+                .join(format!("compare_dem_{key}{}.png", file_label(label, multi))),
+            &LinePlot {
+                title: &format!("{label}: the PBM beside the DEM"),
+                x_label: "time (s)",
+                y_label: ylab,
+                series: vec![
+                    Series {
+                        label: "DEM",
+                        x: &dt,
+                        y: dem_y,
+                        dashed: false,
+                    },
+                    Series {
+                        label: "PBM",
+                        x: &rt,
+                        y: pbm_y,
+                        dashed: true,
+                    },
+                ],
+                bands: vec![],
+                log_x: false,
+            },
+        )?;
+    }
+    Ok(())
+}
+
 pub(super) fn plot_runs(
     staged: &Staged,
     runs: &[RunSpec],
