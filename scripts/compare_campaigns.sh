@@ -17,7 +17,7 @@
 # the scenarios' `pbm.outlet_saturation` (default: the scenario default); STAY_PHASES: the
 # slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs).
 # Prints a Markdown table (with, per window, the exit ages of its last 15 s: τ and σ²/τ², DEM
-# beside PBM, and the outlet fraction) and, per campaign, the hold-up RMSE over the whole run relative
+# beside PBM, the outlet fraction and the stream RSD) and, per campaign, the hold-up RMSE over the whole run relative
 # to the DEM mean.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,8 +29,8 @@ TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
 CAMPAIGNS=${CAMPAIGNS:-$("$DEROM" info "$DATA" | sed -n 's/^campaign [0-9]* "\(.*\)": .*/\1/p')}
 [ -n "$CAMPAIGNS" ] || { echo "no campaigns found in $DATA" >&2; exit 2; }
-echo "| campaign | rpm | window (s) | DEM hold-up | PBM hold-up | error | DEM settled | DEM outlet RSD | PBM sampled RSD | PBM mean-field RSD | DEM τ (s) | PBM τ (s) | DEM σ²/τ² | PBM σ²/τ² | DEM outlet fraction | PBM outlet fraction |"
-echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+echo "| campaign | rpm | window (s) | DEM hold-up | PBM hold-up | error | DEM settled | DEM outlet RSD | PBM sampled RSD | PBM mean-field RSD | DEM τ (s) | PBM τ (s) | DEM σ²/τ² | PBM σ²/τ² | DEM outlet fraction | PBM outlet fraction | DEM stream RSD | PBM sampled stream RSD |"
+echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 for c in $CAMPAIGNS; do
     cat > "$TMP/$c.toml" <<TOML
 description = "PBM against DEM campaign $c"
@@ -68,9 +68,10 @@ for r in d["runs"]:
               f"{fmt(w['pbm_outlet_rsd_sampled'])} | {fmt(w['pbm_outlet_rsd'])} | "
               f"{f2(w['dem_exit_tau_s'])} | {f2(w['pbm_exit_tau_s'])} | "
               f"{fmt(w['dem_exit_sigma2_theta'])}{se(w)} | {fmt(w['pbm_exit_sigma2_theta'])} | "
-              f"{fmt(w['dem_outlet_fraction'])} | {fmt(w['pbm_outlet_fraction'])} |")
+              f"{fmt(w['dem_outlet_fraction'])} | {fmt(w['pbm_outlet_fraction'])} | "
+              f"{fmt(w['dem_stream_rsd'])} | {fmt(w['pbm_stream_rsd_sampled'])} |")
     h = c["holdup_particles"]
     print(f"| {c['campaign']} | whole run | RMSE | {h['dem_mean']:.0f} (mean) | "
-          f"{h['pbm_mean']:.0f} (mean) | {100 * h['rmse'] / h['dem_mean']:.1f} % of the DEM mean | | | | | | | | | | |")
+          f"{h['pbm_mean']:.0f} (mean) | {100 * h['rmse'] / h['dem_mean']:.1f} % of the DEM mean | | | | | | | | | | | | |")
 PY
 done

@@ -297,6 +297,57 @@ pub fn dem_series(ds: &Dataset, dg: &DemDigest, c: usize, rsd_min: f64) -> Vec<D
         .collect()
 }
 
+/// RSD of the outlet stream's material-1 fraction over samples, each `[n1, n2]` the
+/// particles that left in one sample: `s(f)/mean(f)` over the samples with exits,
+/// `f = n1/(n1 + n2)` (sample standard deviation); `None` with fewer than two such samples.
+pub fn stream_rsd(exits: &[[u32; 2]]) -> Option<f64> {
+    field::rsd(exits.iter().filter_map(|[a, b]| {
+        let n = f64::from(*a) + f64::from(*b);
+        (n > 0.0).then(|| f64::from(*a) / n)
+    }))
+}
+
+/// The stream RSD ([`stream_rsd`]) that samples of a mean-field outlet stream would show,
+/// each sample `(C, n̄)`: the mean-field fraction and the expected exits in it. A sample's
+/// exits are Poisson about `n̄`, its fraction binomial about `C` given them, so
+///
+/// ```text
+/// E s² = s_C² + mean( C (1 − C) E[1/n | n ≥ 1] ),     RSD = c4(m) √(E s²) / C̄
+/// ```
+///
+/// over the `m` samples (`s_C²` the sample variance of the mean-field fractions; samples
+/// without exits, probability `e^{−n̄}`, are left out as in the DEM). `E[1/n | n ≥ 1]` is
+/// summed over the Poisson terms up to `n̄ + 12 √n̄ + 20` (the rest below 1e-15).
+pub fn sampled_stream_rsd(samples: impl Iterator<Item = (f64, f64)>) -> Option<f64> {
+    let v: Vec<(f64, f64)> = samples
+        .filter(|(c, n)| c.is_finite() && n.is_finite() && *n > 0.0)
+        .collect();
+    if v.len() < 2 {
+        return None;
+    }
+    let m = v.len() as f64;
+    let mean = v.iter().map(|p| p.0).sum::<f64>() / m;
+    if mean <= 0.0 {
+        return None;
+    }
+    let spread = v.iter().map(|p| (p.0 - mean).powi(2)).sum::<f64>() / (m - 1.0);
+    let inv_n = |nb: f64| -> f64 {
+        let kmax = (nb + 12.0 * nb.sqrt() + 20.0) as u64;
+        let (mut p, mut sum) = ((-nb).exp(), 0.0);
+        for k in 1..=kmax {
+            p *= nb / k as f64;
+            sum += p / k as f64;
+        }
+        sum / (1.0 - (-nb).exp())
+    };
+    let counting = v
+        .iter()
+        .map(|&(c, nb)| c * (1.0 - c) * inv_n(nb))
+        .sum::<f64>()
+        / m;
+    Some(pbm::report::c4(v.len()) * (spread + counting).sqrt() / mean)
+}
+
 /// The PBM against the stored DEM campaign `c` at the DEM's sample times: hold-up, outlet
 /// flow, outlet composition and the outlet-slice Eq. 8 RSD (mean-field and with counting
 /// noise), and per constant-rpm window the means over its last 10 s with the DEM's drift
@@ -371,6 +422,20 @@ pub fn compare_with_dem(
         let mean_field = mean_of(rsd_pairs.iter().filter_map(|p| p.0).collect());
         let sampled = mean_of(rsd_pairs.iter().map(|p| p.1).collect());
         let dem_rsd = mean_of(rsd_pairs.iter().map(|p| p.2).collect());
+        // The stream RSD over the window's last 10 s: the DEM's from the exits of each
+        // sample, the PBM's expected for such samples (`sampled_stream_rsd`).
+        let exits: Vec<[u32; 2]> = ds
+            .samples
+            .iter()
+            .filter(|m| m.campaign as usize == c && m.t_s > t1 - 10.0 - 1e-9 && m.t_s <= t1 + 1e-9)
+            .filter_map(|m| m.outlet.map(|o| o.count))
+            .collect();
+        let dem_stream = stream_rsd(&exits);
+        let pbm_stream = sampled_stream_rsd(span.iter().filter_map(|p| {
+            let r = at(p.t_s)?;
+            let q = r.outlet_flow_per_s[0] + r.outlet_flow_per_s[1];
+            Some((r.outlet_fraction?, q * dt))
+        }));
         let fractions: Vec<(f64, f64)> = span
             .iter()
             .filter_map(|p| Some((at(p.t_s)?.outlet_fraction?, p.outlet_fraction?)))
@@ -405,6 +470,8 @@ pub fn compare_with_dem(
             dem_outlet_slice_rsd: dem_rsd,
             pbm_outlet_fraction: mean_of(fractions.iter().map(|p| p.0).collect()),
             dem_outlet_fraction: mean_of(fractions.iter().map(|p| p.1).collect()),
+            dem_stream_rsd: dem_stream,
+            pbm_stream_rsd_sampled: pbm_stream,
             exit_window_s: (ea, eb),
             dem_exit_tau_s: dem_ages.map(|a| a.0),
             pbm_exit_tau_s: pbm_ages.map(|a| a.0),
@@ -476,6 +543,46 @@ mod tests {
         std::fs::write(&p, &b).unwrap();
         assert!(DemDigest::read(&p, ds.n_samples(), 4).is_none());
         assert!(DemDigest::read(&dir.path().join("none"), 1, 1).is_none());
+    }
+
+    #[test]
+    fn the_sampled_stream_rsd_matches_poisson_binomial_draws() {
+        // A steady stream at C = 0.5 with 25 exits a sample: draw the exits (Poisson) and
+        // their material (binomial), take the stream RSD of 200 samples, average it.
+        let expected = sampled_stream_rsd((0..200).map(|_| (0.5, 25.0))).unwrap();
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut sum, reps) = (0.0, 400);
+        for _ in 0..reps {
+            let exits: Vec<[u32; 2]> = (0..200)
+                .map(|_| {
+                    let (mut k, mut p, u) = (0u32, (-25.0f64).exp(), uniform());
+                    let mut cdf = p;
+                    while cdf < u {
+                        k += 1;
+                        p *= 25.0 / f64::from(k);
+                        cdf += p;
+                    }
+                    let a = (0..k).filter(|_| uniform() < 0.5).count() as u32;
+                    [a, k - a]
+                })
+                .collect();
+            sum += stream_rsd(&exits).unwrap();
+        }
+        let mc = sum / f64::from(reps);
+        assert!(
+            (mc / expected - 1.0).abs() < 0.02,
+            "{mc} against {expected}"
+        );
+        // About √(1/25) = 0.2 for the binomial alone.
+        assert!((expected - 0.2).abs() < 0.02, "{expected}");
+        assert!(sampled_stream_rsd(std::iter::once((0.5, 25.0))).is_none());
+        assert!(stream_rsd(&[[3, 2], [0, 0]]).is_none());
     }
 
     #[test]

@@ -272,6 +272,12 @@ pub struct DemWindow {
     pub pbm_outlet_fraction: Option<f64>,
     /// DEM outlet material-1 fraction (21-sample centred means), same samples.
     pub dem_outlet_fraction: Option<f64>,
+    /// DEM stream RSD over the window's last 10 s: of the material-1 fraction of the
+    /// particles that left in each sample (`derom::compare::stream_rsd`).
+    pub dem_stream_rsd: Option<f64>,
+    /// PBM expected stream RSD of such samples: the mean-field outlet fraction with each
+    /// sample's Poisson-binomial counting noise (`derom::compare::sampled_stream_rsd`).
+    pub pbm_stream_rsd_sampled: Option<f64>,
     /// The window of exit times whose ages are compared (s): the last 15 s of the window,
     /// or all of it when shorter.
     pub exit_window_s: (f64, f64),

@@ -621,6 +621,13 @@ fn a_dem_comparison_writes_its_plots_and_the_exit_ages_of_every_window() {
         assert!(d > 0.0 && p > 0.0, "{x}");
         assert!(x["dem_exit_sigma2_theta_se"].as_f64().unwrap() > 0.0, "{x}");
         assert!(x["pbm_outlet_fraction"].as_f64().is_some(), "{x}");
+        assert!(x["dem_stream_rsd"].as_f64().is_some_and(|r| r > 0.0), "{x}");
+        assert!(
+            x["pbm_stream_rsd_sampled"]
+                .as_f64()
+                .is_some_and(|r| r > 0.0),
+            "{x}"
+        );
     }
     let (d, p) = (
         w[1]["dem_exit_tau_s"].as_f64().unwrap(),

@@ -298,7 +298,7 @@ pub(super) fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &
             );
             for w in c["windows"].as_array().into_iter().flatten() {
                 out!(o,
-                    "      {} rpm, {}–{} s{}: hold-up DEM {} PBM {}; exit age τ DEM {} PBM {} s, σ²/τ² DEM {} (± {}) PBM {}; outlet fraction DEM {} PBM {}; sampled outlet RSD DEM {} PBM {}",
+                    "      {} rpm, {}–{} s{}: hold-up DEM {} PBM {}; exit age τ DEM {} PBM {} s, σ²/τ² DEM {} (± {}) PBM {}; outlet fraction DEM {} PBM {}; sampled outlet RSD DEM {} PBM {}; stream RSD DEM {} PBM {}",
                     f(&w["rpm"]),
                     f(&w["t_start_s"]),
                     f(&w["t_end_s"]),
@@ -314,6 +314,8 @@ pub(super) fn print_summary(sc: &Loaded, src: &RomSource, report: &Value, dir: &
                     f(&w["pbm_outlet_fraction"]),
                     f(&w["dem_outlet_slice_rsd"]),
                     f(&w["pbm_outlet_rsd_sampled"]),
+                    f(&w["dem_stream_rsd"]),
+                    f(&w["pbm_stream_rsd_sampled"]),
                 );
             }
         }
