@@ -4,6 +4,7 @@
 #
 #   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
 #       [TRANSPORT_MAX_EXACT=N] [TRANSPORT_W_STEP=D] [OUTLET_SATURATION=B] [STAY_PHASES=FILE|none] \
+#       [TRANSPORT_EVERY_S=H] \
 #       bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
@@ -15,7 +16,8 @@
 # more distinct transport inputs than the default 10,000 solved exactly); TRANSPORT_W_STEP:
 # the scenarios' `rom.transport_w_step` (0: the training inputs unbinned); OUTLET_SATURATION:
 # the scenarios' `pbm.outlet_saturation` (default: the scenario default); STAY_PHASES: the
-# slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs).
+# slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs);
+# TRANSPORT_EVERY_S: the scenarios' `pbm.transport_every_s` (default: every step).
 # Prints a Markdown table (with, per window, the exit ages of its last 15 s: τ and σ²/τ², DEM
 # beside PBM, the outlet fraction and the stream RSD) and, per campaign, the hold-up RMSE over the whole run relative
 # to the DEM mean.
@@ -47,6 +49,7 @@ $( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
 [pbm]
 closure = "$CLOSURE"
 $( [ -n "${OUTLET_SATURATION:-}" ] && echo "outlet_saturation = $OUTLET_SATURATION" )
+$( [ -n "${TRANSPORT_EVERY_S:-}" ] && echo "transport_every_s = $TRANSPORT_EVERY_S" )
 $( SP=${STAY_PHASES:-data/dem/stay-phases.toml}; [ "$SP" != none ] && echo "stay_phases = \"$(realpath "$SP")\"" )
 [reports]
 outlet_rsd = true

@@ -103,6 +103,18 @@ pub struct FluxClosureParams {
     /// trapped at 87 rpm on a ROM of the stored and the DEM-v2 campaigns.
     #[serde(default = "default_saturation")]
     pub outlet_saturation: f64,
+    /// Interval (s) between transport evaluations while the fields still change; `None`:
+    /// every step. With an interval `H` longer than the step, the PBM evaluates and
+    /// projects at step midpoints `H` apart within each piece of the schedule and
+    /// interpolates the rates linearly in between; the slow-stay phases are read at every
+    /// step. The interpolation error is estimated from the rates' second difference over
+    /// three consecutive evaluations, as the flux it mis-rates at the middle one's counts
+    /// relative to the flux carried there, `Σ |k_{j+1} − 2 k_j + k_{j−1}| N / (8 Σ k_j N)`
+    /// over every face direction and outlet (the bound `h² max|k''|/8` of a linear
+    /// interpolant), and the largest is reported as
+    /// [`crate::Health::transport_interp_error`].
+    #[serde(default)]
+    pub transport_every_s: Option<f64>,
 }
 
 /// Default of [`FluxClosureParams::outlet_saturation`]: 2. Chosen on the stored DEM when
@@ -126,6 +138,7 @@ impl Default for FluxClosureParams {
             exchange_m2_s: 0.0,
             max_rate_per_s: None,
             outlet_saturation: OUTLET_SATURATION,
+            transport_every_s: None,
         }
     }
 }

@@ -71,6 +71,12 @@ pub struct Health {
     /// the predicted counts); the steady state keeps the projected flows and those
     /// compartments hold more than predicted.
     pub rate_limited_flux: f64,
+    /// Flux closure with `transport_every_s`: the largest estimated error of the rates
+    /// interpolated between transport evaluations, relative to the largest rate
+    /// ([`crate::flux_closure::FluxClosureParams::transport_every_s`]); 0 without it.
+    pub transport_interp_error: f64,
+    /// Steps whose rates were interpolated between transport evaluations.
+    pub transport_interpolated: u64,
     /// Wall time (s).
     pub wall_s: f64,
 }

@@ -236,6 +236,27 @@ pub struct Simulation<'a> {
     /// Cells of the slow-stay reservoirs, in the generator's order, and their `(w, T)`.
     slow_cells: Vec<[usize; 3]>,
     slow: Vec<(f64, f64)>,
+    /// Transport evaluations interpolated between (`transport_every_s`).
+    interp: Option<Interp>,
+}
+
+/// What one transport evaluation gives the generator: rates, counts, feed shares.
+#[derive(Debug, Clone)]
+struct Snap {
+    t: f64,
+    face_k: Vec<(f64, f64)>,
+    out_k: Vec<f64>,
+    cn: Vec<f64>,
+    shares: Vec<f64>,
+}
+
+/// Two transport evaluations of one piece of the schedule, the steps between them
+/// interpolated.
+#[derive(Debug, Clone)]
+struct Interp {
+    piece: usize,
+    a: Snap,
+    b: Snap,
 }
 
 impl<'a> Simulation<'a> {
@@ -318,6 +339,14 @@ impl<'a> Simulation<'a> {
                       (a ROM fitted with them)"
                     .into(),
             });
+        }
+        if let Some(e) = params.flux.transport_every_s {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(PbmError::InvalidParameter {
+                    name: "flux.transport_every_s",
+                    msg: format!("{e}: must be finite and > 0 (s)"),
+                });
+            }
         }
         if !(params.flux.exchange_m2_s.is_finite() && params.flux.exchange_m2_s >= 0.0) {
             return Err(PbmError::InvalidParameter {
@@ -437,6 +466,7 @@ impl<'a> Simulation<'a> {
             slow: vec![(0.0, 0.0); slow_cells.len()],
             slow_cells,
             comp,
+            interp: None,
         })
     }
 
@@ -644,6 +674,142 @@ impl<'a> Simulation<'a> {
         }
     }
 
+    /// The products of the last evaluation, at time `t`.
+    fn snap(&self, t: f64) -> Snap {
+        Snap {
+            t,
+            face_k: self.face_k.clone(),
+            out_k: self.out_k.clone(),
+            cn: self.cn.clone(),
+            shares: self.shares.clone(),
+        }
+    }
+
+    /// The step at midpoint `tm` (query `q`) of the piece starting at `a` (`m` steps of
+    /// `h`), its rates interpolated between transport evaluations `every` steps apart
+    /// ([`crate::flux_closure::FluxClosureParams::transport_every_s`]).
+    fn interpolated(
+        &mut self,
+        q: Query,
+        tm: f64,
+        a: f64,
+        h: f64,
+        m: usize,
+        every: usize,
+    ) -> Result<()> {
+        let tol = 1e-9 * h;
+        let inside = self
+            .interp
+            .as_ref()
+            .is_some_and(|ip| ip.piece == self.piece && ip.a.t - tol <= tm && tm <= ip.b.t + tol);
+        if !inside {
+            let sc = self.scenario;
+            // The next evaluation: `every` steps on, or the piece's last midpoint.
+            let t_last = a + (m as f64 - 0.5) * h;
+            let t_b = (tm + every as f64 * h).min(t_last);
+            let cont = self
+                .interp
+                .take()
+                .filter(|ip| ip.piece == self.piece && ip.b.t <= tm + tol);
+            let (first, before) = match cont {
+                // Continue from the last evaluation of this piece.
+                Some(ip) => (ip.b, Some(ip.a)),
+                None => {
+                    let (qa, ra) = sc.schedule.query_at(tm);
+                    self.evaluate(qa, ra, tm)?;
+                    (self.snap(tm), None)
+                }
+            };
+            let second = if t_b > first.t + tol {
+                let (qb, rb) = sc.schedule.query_at(t_b);
+                self.evaluate(qb, rb, t_b)?;
+                self.snap(t_b)
+            } else {
+                first.clone()
+            };
+            // The error of the linear interpolant, from the second difference of three
+            // evaluations equally spaced: the flux it mis-rates at the middle one's counts,
+            // relative to the flux carried there.
+            if let Some(p) = &before {
+                let (d1, d2) = (first.t - p.t, second.t - first.t);
+                if d1 > tol && (d2 - d1).abs() <= 1e-6 * d1 {
+                    let n = &first.cn;
+                    let (mut carried, mut missed) = (0.0f64, 0.0f64);
+                    let faces = p.face_k.iter().zip(&first.face_k).zip(&second.face_k);
+                    for (f, ((x, y), z)) in self.comp.faces().iter().zip(faces) {
+                        let (np, nq) = (n[f.p as usize].max(0.0), n[f.q as usize].max(0.0));
+                        carried += y.0 * np + y.1 * nq;
+                        missed += (z.0 - 2.0 * y.0 + x.0).abs() * np;
+                        missed += (z.1 - 2.0 * y.1 + x.1).abs() * nq;
+                    }
+                    let outs = p.out_k.iter().zip(&first.out_k).zip(&second.out_k);
+                    for (&i, ((u, v), w)) in self.comp.outlet().iter().zip(outs) {
+                        let ni = n[i as usize].max(0.0);
+                        carried += v * ni;
+                        missed += (w - 2.0 * v + u).abs() * ni;
+                    }
+                    if carried > 0.0 {
+                        let e = missed / (8.0 * carried);
+                        self.health.transport_interp_error =
+                            self.health.transport_interp_error.max(e);
+                    }
+                }
+            }
+            self.interp = Some(Interp {
+                piece: self.piece,
+                a: first,
+                b: second,
+            });
+        }
+        let Some(ip) = &self.interp else {
+            return Ok(());
+        };
+        let span = ip.b.t - ip.a.t;
+        let th = if span > tol {
+            ((tm - ip.a.t) / span).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let lerp = |x: f64, y: f64| x + th * (y - x);
+        for (o, (x, y)) in self
+            .face_k
+            .iter_mut()
+            .zip(ip.a.face_k.iter().zip(&ip.b.face_k))
+        {
+            *o = (lerp(x.0, y.0), lerp(x.1, y.1));
+        }
+        for (o, (x, y)) in self
+            .out_k
+            .iter_mut()
+            .zip(ip.a.out_k.iter().zip(&ip.b.out_k))
+        {
+            *o = lerp(*x, *y);
+        }
+        for (o, (x, y)) in self.cn.iter_mut().zip(ip.a.cn.iter().zip(&ip.b.cn)) {
+            *o = lerp(*x, *y);
+        }
+        for (o, (x, y)) in self
+            .shares
+            .iter_mut()
+            .zip(ip.a.shares.iter().zip(&ip.b.shares))
+        {
+            *o = lerp(*x, *y);
+        }
+        if th > 0.0 && th < 1.0 {
+            self.health.transport_interpolated += 1;
+        }
+        if let Some(t) = &self.params.stay_phases {
+            for (p, &c) in self.slow.iter_mut().zip(&self.slow_cells) {
+                *p = t.at(c, q.rpm);
+            }
+            self.gen.set_slow_phases(&self.slow)?;
+        }
+        self.gen.fill_rates(&self.comp, &self.face_k, &self.out_k);
+        self.gen_id += 1;
+        self.last_eval = Some(q);
+        Ok(())
+    }
+
     fn record(&self, t_s: f64, rpm: f64, fraction: f64) -> Record {
         report::record(
             t_s,
@@ -681,8 +847,16 @@ impl<'a> Simulation<'a> {
                     && l.t_since_change_s >= horizon
             });
         let mut refilled = false;
+        let every = self
+            .params
+            .flux
+            .transport_every_s
+            .map_or(1, |e| ((e / h).round() as usize).max(1));
         if reuse {
             self.health.field_reuses += 1;
+        } else if self.flux_mode && every > 1 {
+            self.interpolated(q, tm, a, h, m, every)?;
+            refilled = true;
         } else {
             self.evaluate(q, in_ramp, tm)?;
             refilled = true;

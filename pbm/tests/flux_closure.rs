@@ -424,6 +424,54 @@ fn exit_ages_at_a_settled_level_are_the_tracer_rtd() {
     assert!(run.records.iter().all(|r| r.exit_age_moments.is_none()));
 }
 
+/// Evaluating the transport every 0.5 s and interpolating the rates between keeps
+/// conservation, positivity and the steady state, evaluates a fifth as often, reports its
+/// error estimate, and stays close to the run that evaluates every step.
+#[test]
+fn interpolating_the_transport_between_evaluations_keeps_the_steady_state() {
+    let (mut field, expected, every_step) = settled_case(FluxClosureParams::default());
+    let (_, _, interp) = settled_case(FluxClosureParams {
+        transport_every_s: Some(0.5),
+        ..Default::default()
+    });
+    let pt = |t_s, rpm, ramp| RpmPoint { t_s, rpm, ramp };
+    // A change, a ramp and a settled end at 150 rpm.
+    let schedule = RpmSchedule::new(vec![
+        pt(0.0, 250.0, false),
+        pt(20.0, 120.0, true),
+        pt(40.0, 150.0, false),
+    ])
+    .unwrap();
+    let scenario = Scenario {
+        schedule,
+        ..constant_150(600.0)
+    };
+    let a = simulate(&mut field, &every_step, &scenario).unwrap();
+    let b = simulate(&mut field, &interp, &scenario).unwrap();
+    assert!(b.health.mass_balance_rel_error < 1e-10);
+    assert!(b.health.min_count >= 0.0);
+    assert!(b.health.transport_interpolated > 0);
+    assert!(
+        5 * b.health.field_evaluations < 2 * a.health.field_evaluations,
+        "{} against {}",
+        b.health.field_evaluations,
+        a.health.field_evaluations
+    );
+    assert!(a.health.transport_interp_error.to_bits() == 0f64.to_bits());
+    let e = b.health.transport_interp_error;
+    assert!(e.is_finite() && e >= 0.0, "{e}");
+    let rel = (b.health.holdup - expected).abs() / expected;
+    assert!(rel < 1e-4, "hold-up {} against {expected}", b.health.holdup);
+    let total = |r: &pbm::Record| r.holdup[0] + r.holdup[1];
+    let worst = a
+        .records
+        .iter()
+        .zip(&b.records)
+        .map(|(x, y)| (total(x) - total(y)).abs() / total(x).max(1.0))
+        .fold(0.0f64, f64::max);
+    assert!(worst < 0.02, "largest hold-up difference {worst}");
+}
+
 #[test]
 fn stiff_schedule_stays_conservative_and_non_negative() {
     let mut field = blender_with_counts(5);

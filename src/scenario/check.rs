@@ -143,10 +143,16 @@ impl Loaded {
                 "must be >= 1 (inf: no bound)",
             ));
         }
+        if let Some(e) = self.file.pbm.transport_every_s {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(self.err("pbm.transport_every_s", e, "must be finite and > 0 (s)"));
+            }
+        }
         Ok(pbm::flux_closure::FluxClosureParams {
             exchange_m2_s: d,
             max_rate_per_s: self.file.pbm.max_rate_per_s,
             outlet_saturation: saturation,
+            transport_every_s: self.file.pbm.transport_every_s,
         })
     }
 

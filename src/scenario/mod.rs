@@ -220,6 +220,10 @@ pub struct PbmSpec {
     /// Flux closure: outlet saturation `β` (`pbm::flux_closure::FluxClosureParams::
     /// outlet_saturation`; default 2, `inf` for none).
     pub outlet_saturation: Option<f64>,
+    /// Flux closure: interval (s) between transport evaluations while the fields change,
+    /// the rates interpolated in between (`pbm::flux_closure::FluxClosureParams::
+    /// transport_every_s`; default every step).
+    pub transport_every_s: Option<f64>,
     /// Slow-stay reservoirs: a table written by `derom dem phases` (TOML, path relative to
     /// the scenario; default none; see `pbm::phases`).
     pub stay_phases: Option<PathBuf>,
@@ -266,6 +270,7 @@ impl Default for PbmSpec {
             exchange_m2_s: None,
             max_rate_per_s: None,
             outlet_saturation: None,
+            transport_every_s: None,
             stay_phases: None,
             mesh: None,
             housing_radius_m: None,
