@@ -176,6 +176,11 @@ fn bad_scenarios_exit_2_naming_the_key_and_keep_the_earlier_result() {
             "pbm.max_rate_per_s",
         ),
         (
+            "bad_transport_interval",
+            format!("t_end_s = 10.0\n[pbm]\ntransport_every_s = -0.5\n{sched}"),
+            "pbm.transport_every_s",
+        ),
+        (
             "missing_phases",
             format!("t_end_s = 10.0\n[pbm]\nstay_phases = \"nope.toml\"\n{sched}"),
             "pbm.stay_phases",
