@@ -123,9 +123,9 @@ pub struct FluxClosureParams {
 /// hold-up RMSE in % of the DEM mean): `full-v2-low` in-sample 17.9 % without a bound,
 /// 2.8 % at 1.5, 3.6 % at 2. Since the rate bound keeps the projected shares and the
 /// discharge passes on what flows in (2026-12-18), every window of the nine stored
-/// campaigns and of `full-v2-low` is the same to the printed digits at 1, 2 and without a
-/// bound: the excess it was chosen for no longer arises there, and the bound stays as a
-/// guard that cannot trap.
+/// campaigns and of `full-v2-low` is the same to the printed digits at 2 and without a
+/// bound, and within one particle at 1: the excess it was chosen for no longer arises
+/// there, and the bound stays as a guard that cannot trap.
 pub const OUTLET_SATURATION: f64 = 2.0;
 
 fn default_saturation() -> f64 {
