@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Statistics of a stored derom dataset (.drds v1, v2 or v3) quoted in docs/ and data/dem/README.md.
+"""Statistics of a stored derom dataset (.drds v1 to v4) quoted in docs/ and data/dem/README.md.
 
     python3 scripts/dataset_stats.py data/dem/periodic-case1.drds
 
@@ -21,8 +21,8 @@ import numpy as np
 def read(path):
     b = open(path, "rb").read()
     version = struct.unpack("<I", b[8:12])[0]
-    if b[:8] != b"DEROMDS\n" or version not in (1, 2, 3):
-        sys.exit(f"{path}: not a derom dataset of version 1, 2 or 3")
+    if b[:8] != b"DEROMDS\n" or version not in (1, 2, 3, 4):
+        sys.exit(f"{path}: not a derom dataset of version 1 to 4")
     d = gzip.decompress(b[12:])
     n = struct.unpack("<Q", d[:8])[0]
     h = json.loads(d[8 : 8 + n])
@@ -33,6 +33,8 @@ def read(path):
     averaged = "frames_per_sample" in h
     if averaged:
         fields += [("m1", "<f4"), ("m2", "<f4")]
+    if version >= 4:
+        return read_packed(h, d, 8 + n, ns, nc, np.dtype(fields), averaged)
     size = 40 if averaged else 32
     off = 8 + n + ns * nc * size
     rec = np.frombuffer(d[8 + n : off], dtype=np.dtype(fields)).reshape(ns, nc)
@@ -49,6 +51,81 @@ def read(path):
             if h.get("transport_stays"):  # version 3: u32 n_stays, then 12-byte records
                 (nst,) = struct.unpack("<I", d[off : off + 4])
                 off += 4 + 12 * nst
+        h["_moves"] = moves
+    return h, rec
+
+
+def varint(d, off):
+    v, shift = 0, 0
+    while True:
+        b = d[off]
+        off += 1
+        v |= (b & 0x7F) << shift
+        shift += 7
+        if b < 0x80:
+            return v, off
+
+
+def unzigzag(v):
+    return (v >> 1) ^ -(v & 1)
+
+
+def read_packed(h, d, off, ns, nc, dtype, averaged):
+    """Version 4: packed cell records and transport (layout in dem/src/dataset/packed.rs)."""
+    rec = np.zeros((ns, nc), dtype=dtype)
+    fps = h.get("frames_per_sample")
+    for s in range(ns):
+        f = max(fps[s], 1) if averaged else 1
+        for c in range(nc):
+            tag, off = varint(d, off)
+            if tag == 0:
+                continue
+            r = rec[s, c]
+            if tag == 1:
+                s1, off = varint(d, off)
+                s2, off = varint(d, off)
+                if averaged:
+                    m = np.float32(s1 / f), np.float32(s2 / f)
+                    r["m1"], r["m2"] = m
+                    r["n1"], r["n2"] = round(float(m[0])), round(float(m[1]))
+                else:
+                    r["n1"], r["n2"] = s1, s2
+            else:
+                r["n1"], r["n2"] = struct.unpack("<II", d[off : off + 8])
+                off += 8
+            st = struct.unpack("<6f", d[off : off + 24])
+            off += 24
+            r["u"], r["v"] = st[:3], st[3:]
+            if tag == 2 and averaged:
+                r["m1"], r["m2"] = struct.unpack("<2f", d[off : off + 8])
+                off += 8
+    h["_moves"] = None
+    if h.get("transport"):
+        off += 24 * sum(c.get("n_exits", 0) for c in h["campaigns"])
+        moves = []
+        for _ in range(ns):
+            off += 8
+            _iv, off = varint(d, off)
+            nm, off = varint(d, off)
+            for _ in range(nc):
+                code, off = varint(d, off)
+                off += 4 if code == 1 else 0
+                for _ in range(3):
+                    _, off = varint(d, off)
+            mv = np.zeros((nm, 3), dtype="<u4")
+            prev = 0
+            for k in range(nm):
+                a, off = varint(d, off)
+                b, off = varint(d, off)
+                cnt, off = varint(d, off)
+                fr = prev + unzigzag(a)
+                mv[k] = (fr, fr + unzigzag(b), cnt)
+                prev = fr
+            moves.append(mv)
+            if h.get("transport_stays"):
+                nst, off = varint(d, off)
+                for _ in range(3 * nst):
+                    _, off = varint(d, off)
         h["_moves"] = moves
     return h, rec
 

@@ -25,7 +25,7 @@ pub enum DemCmd {
     Join(MergeArgs),
     /// Hold-up per constant-rpm segment of a dataset, and whether it settled.
     Levels(levels_cmd::LevelsArgs),
-    /// How long particles stay in each cell over a time window (format version 3).
+    /// How long particles stay in each cell over a time window (format version 3 and later).
     Stays(stays_cmd::StaysArgs),
     /// Slow-stay table of the PBM's reservoirs from the stay lengths of settled segments.
     Phases(phases_cmd::PhasesArgs),

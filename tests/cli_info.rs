@@ -39,7 +39,7 @@ fn info_of_an_ingested_dataset_and_bad_arguments() {
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success());
     for want in [
-        "format version 3",
+        "format version 4",
         "stays by length: recorded",
         "periodic-section 4x8x8",
         "frames averaged per sample: 1–1",

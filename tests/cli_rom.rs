@@ -180,9 +180,9 @@ fn files_of_another_format_version_name_both_versions() {
         std::fs::write(&q, b).unwrap();
         q
     };
-    // Datasets: this build writes version 3 and also reads versions 1 and 2.
-    for v in [0u32, 4] {
-        let newer_or_older = if v > 3 { "newer" } else { "older" };
+    // Datasets: this build writes version 4 and also reads versions 1 to 3.
+    for v in [0u32, 5] {
+        let newer_or_older = if v > 4 { "newer" } else { "older" };
         let bad_ds = bump(&ds, v);
         let o = derom()
             .args(["validate", "--folds", "3"])
@@ -194,7 +194,7 @@ fn files_of_another_format_version_name_both_versions() {
         assert_eq!(err.trim().lines().count(), 1, "{err}");
         assert!(
             err.contains(&format!("format version {v}"))
-                && err.contains("reads version 3")
+                && err.contains("reads version 4")
                 && err.contains(newer_or_older),
             "{err}"
         );

@@ -497,7 +497,7 @@ fn tiny_deck_with_fine_frames_averages_and_counts_transport() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stdout.contains("format version 3"), "{stdout}");
+    assert!(stdout.contains("format version 4"), "{stdout}");
     assert!(stdout.contains("stays by length: recorded"), "{stdout}");
     assert!(
         stdout.contains("frames averaged per sample: 1–5"),

@@ -48,11 +48,17 @@
 //!               n_moves x 12 bytes: u32 from, u32 to, u32 count (sorted by (from, to))
 //! ```
 //!
-//! # On-disk format, version 3 (written by this build; versions 1 and 2 are still read)
+//! # On-disk format, version 3
 //! As version 2 (format version = 3), plus the optional header key
 //! `"transport_stays": bool` (default false). With it, each sample's transport record
 //! ends with `u32 n_stays` and `n_stays x 12 bytes: u32 cell, u32 bin, u32 count`
 //! (sorted by (cell, bin); [`Stay`]).
+//!
+//! # On-disk format, version 4 (written by this build; versions 1 to 3 are still read)
+//! The header and the exit records as version 3; the cell records and the transport
+//! section packed: integer sums for time-averaged counts, one byte for an empty cell,
+//! varints and cell deltas for the transport counts. Lossless: every value reads back bit
+//! for bit as the version-3 form would give it (the layout is in `dataset/packed.rs`).
 //!
 //! A version-1 file reads as one frame per sample ([`Dataset::averaging`] `None`: the
 //! integer counts are the means) without transport ([`Dataset::transport`] `None`), a
@@ -71,6 +77,7 @@ use field::{rsd, Mesh, RpmPoint};
 mod averaging;
 mod format;
 mod join;
+mod packed;
 mod transport;
 
 pub use averaging::{se_fraction, se_mean, Averaging};
@@ -81,7 +88,7 @@ pub use transport::{
 /// File magic of a dataset.
 pub const MAGIC: &[u8; 8] = b"DEROMDS\n";
 /// The dataset format version this build writes (it reads this and [`MIN_FORMAT_VERSION`]).
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 /// The oldest dataset format version this build reads.
 pub const MIN_FORMAT_VERSION: u32 = 1;
 /// Largest JSON header accepted (bytes); a bigger claim is refused before allocating.

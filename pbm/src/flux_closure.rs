@@ -195,6 +195,10 @@ pub struct FluxClosure {
     diag: Vec<f64>,
     /// Bandwidth of `L` in the compartments' order, when the direct solve applies.
     band_width: Option<usize>,
+    /// Per row of the slice order, the first column of its envelope: the Cholesky factor of
+    /// the band matrix has no entry left of it (no fill-in outside the envelope), so the
+    /// factorisation and the substitutions skip the band's leading zeros.
+    env: Vec<usize>,
     /// Banded Cholesky factor, `n × (b + 1)`: row `i` holds columns `i − b ..= i`.
     band: Vec<f64>,
     /// `1 / L_ii` of the factor.
@@ -248,8 +252,16 @@ impl FluxClosure {
             .unwrap_or(0);
         let first_outlet_row = outlet.iter().map(|&i| pos[i as usize]).min().unwrap_or(n);
         let band_width = (n.saturating_mul(b * b) / 2 <= DIRECT_MAX_WORK).then_some(b);
+        // The envelope: row r's first column coupled to it by a face (r itself if none).
+        let mut env: Vec<usize> = (0..n).collect();
+        for f in &faces {
+            let (rp, rq) = (pos[f.0 as usize], pos[f.1 as usize]);
+            let (hi, lo) = if rp > rq { (rp, rq) } else { (rq, rp) };
+            env[hi] = env[hi].min(lo);
+        }
         Self {
             band_width,
+            env,
             band: vec![0.0; band_width.map_or(0, |b| n * (b + 1))],
             inv_diag: vec![0.0; n],
             pos,
@@ -479,11 +491,13 @@ impl FluxClosure {
         for i in from..n {
             band[at(i, i)] += ridge;
         }
-        // L Lᵀ = A in place (row-oriented, band of half-width b), rows `from..n`.
+        // L Lᵀ = A in place (row-oriented, band of half-width b, within the envelope),
+        // rows `from..n`.
+        let env = &self.env;
         for i in from..n {
-            let j0 = i.saturating_sub(b);
+            let j0 = env[i];
             for j in j0..=i {
-                let k0 = j0.max(j.saturating_sub(b));
+                let k0 = j0.max(env[j]);
                 // Σ_k L_ik L_jk over k0..j: both rows are contiguous in the band.
                 let s =
                     band[at(i, j)] - dot(&band[at(i, k0)..at(i, j)], &band[at(j, k0)..at(j, j)]);
@@ -507,7 +521,7 @@ impl FluxClosure {
         for (i, &p) in self.pos.iter().enumerate() {
             y[p] = self.r[i];
         }
-        band_solve(&self.band, &self.inv_diag, b, &mut y);
+        band_solve(&self.band, &self.inv_diag, &self.env, b, &mut y);
         for (m, &p) in self.mu.iter_mut().zip(&self.pos) {
             *m = y[p];
         }
@@ -528,7 +542,7 @@ impl FluxClosure {
                 ok = true;
                 break;
             }
-            band_solve(&self.band, &self.inv_diag, b, &mut y);
+            band_solve(&self.band, &self.inv_diag, &self.env, b, &mut y);
             for (m, &p) in self.mu.iter_mut().zip(&self.pos) {
                 *m += y[p];
             }
@@ -705,21 +719,21 @@ pub fn count_weighted_shares(base: &[f64], inlet: &[u32], n: &[f64], out: &mut [
 }
 
 /// Solve `L Lᵀ x = y` in place for the banded factor `band` (half-width `b`, the inverses
-/// of its diagonal in `inv_diag`; see
+/// of its diagonal in `inv_diag`, row `i`'s first entry in column `env[i]`; see
 /// [`FluxClosure::solve_direct`]).
-fn band_solve(band: &[f64], inv_diag: &[f64], b: usize, x: &mut [f64]) {
+fn band_solve(band: &[f64], inv_diag: &[f64], env: &[usize], b: usize, x: &mut [f64]) {
     let n = x.len();
     let w = b + 1;
     let at = |i: usize, j: usize| i * w + (j + b - i);
     for i in 0..n {
-        let j0 = i.saturating_sub(b);
+        let j0 = env[i];
         let s = x[i] - dot(&band[at(i, j0)..at(i, i)], &x[j0..i]);
         x[i] = s * inv_diag[i];
     }
     for i in (0..n).rev() {
         x[i] *= inv_diag[i];
         let v = x[i];
-        for j in i.saturating_sub(b)..i {
+        for j in env[i]..i {
             x[j] -= band[at(i, j)] * v;
         }
     }

@@ -284,7 +284,9 @@ impl Hybrid {
 
     /// `out_s = D x_s + P_off x_s` for every species block `s` of the species-major `x`
     /// (`n` rows each); each species sums the same terms in the same order as the
-    /// compressed-row product.
+    /// compressed-row product. Up to four species share one pass over a row's columns and
+    /// values: their sums are independent chains of additions, which the processor
+    /// overlaps (one species alone is bound by the latency of one addition after another).
     #[allow(clippy::too_many_arguments)]
     fn matvec(
         &self,
@@ -297,26 +299,59 @@ impl Hybrid {
         x: &[f64],
         out: &mut [f64],
     ) {
-        for (xs, os) in x.chunks_exact(n).zip(out.chunks_exact_mut(n)).take(ns) {
-            let (head, tail) = os.split_at_mut(self.ell_rows);
-            for (i, ((o, c), v)) in head
-                .iter_mut()
-                .zip(self.ell_col.chunks_exact(ELL_WIDTH))
-                .zip(self.ell_val.chunks_exact(ELL_WIDTH))
-                .enumerate()
-            {
-                let mut y = d[i] * xs[i];
-                for k in 0..ELL_WIDTH {
-                    y += v[k] * xs[c[k] as usize];
-                }
-                *o = y;
+        let mut s0 = 0;
+        while s0 < ns {
+            let k = (ns - s0).min(4);
+            let (xs, os) = (&x[s0 * n..(s0 + k) * n], &mut out[s0 * n..(s0 + k) * n]);
+            match k {
+                4 => self.matvec_block::<4>(d, row_ptr, col, val, n, xs, os),
+                3 => self.matvec_block::<3>(d, row_ptr, col, val, n, xs, os),
+                2 => self.matvec_block::<2>(d, row_ptr, col, val, n, xs, os),
+                _ => self.matvec_block::<1>(d, row_ptr, col, val, n, xs, os),
             }
-            for (o, i) in tail.iter_mut().zip(self.ell_rows..n) {
-                let mut y = d[i] * xs[i];
-                for j in row_ptr[i]..row_ptr[i + 1] {
-                    y += val[j] * xs[col[j] as usize];
+            s0 += k;
+        }
+    }
+
+    /// [`matvec`](Self::matvec) for `K` consecutive species blocks of `x` and `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn matvec_block<const K: usize>(
+        &self,
+        d: &[f64],
+        row_ptr: &[usize],
+        col: &[u32],
+        val: &[f64],
+        n: usize,
+        x: &[f64],
+        out: &mut [f64],
+    ) {
+        let xs: [&[f64]; K] = std::array::from_fn(|s| &x[s * n..(s + 1) * n]);
+        let ell = self
+            .ell_col
+            .chunks_exact(ELL_WIDTH)
+            .zip(self.ell_val.chunks_exact(ELL_WIDTH));
+        for (i, (c, v)) in ell.enumerate().take(self.ell_rows) {
+            let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xs[s][i]);
+            for k in 0..ELL_WIDTH {
+                let (ck, vk) = (c[k] as usize, v[k]);
+                for s in 0..K {
+                    y[s] += vk * xs[s][ck];
                 }
-                *o = y;
+            }
+            for s in 0..K {
+                out[s * n + i] = y[s];
+            }
+        }
+        for i in self.ell_rows..n {
+            let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xs[s][i]);
+            for j in row_ptr[i]..row_ptr[i + 1] {
+                let (cj, vj) = (col[j] as usize, val[j]);
+                for s in 0..K {
+                    y[s] += vj * xs[s][cj];
+                }
+            }
+            for s in 0..K {
+                out[s * n + i] = y[s];
             }
         }
     }

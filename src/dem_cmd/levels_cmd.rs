@@ -59,7 +59,7 @@ pub struct Level {
     /// without transport counts or when the window cannot form a chain.
     pub chain: Option<dem::chain::ChainAges>,
     /// The semi-Markov chain with the measured stay lengths over the same window
-    /// ([`dem::chain::SemiMarkov`]; format version 3), [`SEMI_MARKOV_PARTICLES`] particles.
+    /// ([`dem::chain::SemiMarkov`]; format version 3 and later), [`SEMI_MARKOV_PARTICLES`] particles.
     pub semi_markov: Option<dem::chain::SemiMarkovAges>,
 }
 

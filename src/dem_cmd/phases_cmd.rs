@@ -1,5 +1,5 @@
 //! `derom dem phases DATASET... -o TABLE.toml`: the slow-stay table of the PBM's reservoirs
-//! (`pbm::phases`) from the stay lengths of datasets of format version 3.
+//! (`pbm::phases`) from the stay lengths of datasets of format version 3 and later.
 //!
 //! Per settled segment (`derom dem levels`: ±`tolerance` over the last `drift_window_s`),
 //! the stays that ended in its last `drift_window_s` are fitted per cell (`dem::phases`:
@@ -15,7 +15,7 @@ use anyhow::Context;
 /// Arguments of `derom dem phases`.
 #[derive(clap::Args)]
 pub struct PhasesArgs {
-    /// Datasets (`.drds`, format version 3: stay lengths recorded).
+    /// Datasets (`.drds`, format version 3 or 4: stay lengths recorded).
     #[arg(required = true, value_name = "DATASET.drds")]
     pub datasets: Vec<PathBuf>,
     /// Output table (TOML; `[pbm] stay_phases` of a scenario).
@@ -63,7 +63,7 @@ pub fn run(a: PhasesArgs) -> anyhow::Result<()> {
             .with_context(|| format!("reading dataset {}", path.display()))?;
         if !ds.stays_recorded() {
             anyhow::bail!(
-                "{}: no stay lengths recorded (dataset format version 3 has them)",
+                "{}: no stay lengths recorded (dataset format versions 3 and 4 have them)",
                 path.display()
             );
         }

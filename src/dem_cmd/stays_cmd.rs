@@ -1,5 +1,5 @@
 //! `derom dem stays DATASET --from-s T0 --to-s T1`: how long particles stay in each cell
-//! (dataset format version 3), against the geometric stays a cell-level rate implies.
+//! (dataset format version 3 and later), against the geometric stays a cell-level rate implies.
 //!
 //! Over the samples with `T0 < t ≤ T1`, per cell: the mean count `N̄`, the stays that ended
 //! (censored ones left out), the mean stay `Δ · Σ_intervals N / ended` (s), and the share of
@@ -15,7 +15,7 @@ use dem::dataset::CENSORED_BIN;
 /// Arguments of `derom dem stays`.
 #[derive(clap::Args)]
 pub struct StaysArgs {
-    /// Dataset (`.drds`, format version 3).
+    /// Dataset (`.drds`, format version 3 or 4).
     #[arg(value_name = "DATASET.drds")]
     pub dataset: PathBuf,
     /// Samples after this time (s).
@@ -41,7 +41,7 @@ pub fn run(a: StaysArgs) -> anyhow::Result<()> {
         .with_context(|| format!("reading dataset {}", a.dataset.display()))?;
     if !ds.stays_recorded() {
         anyhow::bail!(
-            "{}: no stay lengths recorded (dataset format version 3 has them)",
+            "{}: no stay lengths recorded (dataset format versions 3 and 4 have them)",
             a.dataset.display()
         );
     }

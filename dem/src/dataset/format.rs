@@ -5,7 +5,7 @@
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
-use super::transport;
+use super::{packed, transport};
 use super::{
     Averaging, Campaign, CellStats, Dataset, ExitRecord, Header, SampleMeta, FORMAT_VERSION, MAGIC,
     MAX_CELL_RECORDS, MAX_HEADER_BYTES, MIN_FORMAT_VERSION,
@@ -285,28 +285,47 @@ impl Dataset {
         crate::io::write_atomic(path, |w| self.write_to(w))
     }
 
+    /// Write the current format ([`FORMAT_VERSION`], packed records).
     pub(super) fn write_to(&self, w: &mut dyn Write) -> std::io::Result<()> {
+        self.write_to_version(w, FORMAT_VERSION)
+    }
+
+    /// Write format `version`: 4 packs the records (`packed.rs`); 1 to 3 share the
+    /// fixed-width records (kept for tests of the older readers), and the caller sees to
+    /// it that the content fits the version.
+    pub(super) fn write_to_version(&self, w: &mut dyn Write, version: u32) -> std::io::Result<()> {
         w.write_all(MAGIC)?;
-        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
+        w.write_all(&version.to_le_bytes())?;
         let mut gz = flate2::write::GzEncoder::new(BufWriter::new(w), flate2::Compression::new(6));
         let header = serde_json::to_vec(&self.header()).map_err(std::io::Error::other)?;
         gz.write_all(&(header.len() as u64).to_le_bytes())?;
         gz.write_all(&header)?;
-        let mut rec = [0u8; 40];
         let means = self.averaging.as_ref().map(|a| &a.mean_count);
-        let len = if means.is_some() { 40 } else { 32 };
-        for (i, c) in self.cells.iter().enumerate() {
-            rec[0..4].copy_from_slice(&c.count[0].to_le_bytes());
-            rec[4..8].copy_from_slice(&c.count[1].to_le_bytes());
-            for k in 0..3 {
-                rec[8 + 4 * k..12 + 4 * k].copy_from_slice(&c.mean_u[k].to_le_bytes());
-                rec[20 + 4 * k..24 + 4 * k].copy_from_slice(&c.var_u[k].to_le_bytes());
+        if version >= 4 {
+            let n = self.n_cells().max(1);
+            for (s, cells) in self.cells.chunks(n).enumerate() {
+                let averaged = self.averaging.as_ref().map(|a| {
+                    let f = a.frames_per_sample.get(s).copied().unwrap_or(1);
+                    (f, a.mean_count.get(s * n..(s + 1) * n).unwrap_or(&[]))
+                });
+                packed::write_cells(&mut gz, cells, averaged)?;
             }
-            if let Some(m) = means {
-                rec[32..36].copy_from_slice(&m[i][0].to_le_bytes());
-                rec[36..40].copy_from_slice(&m[i][1].to_le_bytes());
+        } else {
+            let mut rec = [0u8; 40];
+            let len = if means.is_some() { 40 } else { 32 };
+            for (i, c) in self.cells.iter().enumerate() {
+                rec[0..4].copy_from_slice(&c.count[0].to_le_bytes());
+                rec[4..8].copy_from_slice(&c.count[1].to_le_bytes());
+                for k in 0..3 {
+                    rec[8 + 4 * k..12 + 4 * k].copy_from_slice(&c.mean_u[k].to_le_bytes());
+                    rec[20 + 4 * k..24 + 4 * k].copy_from_slice(&c.var_u[k].to_le_bytes());
+                }
+                if let Some(m) = means {
+                    rec[32..36].copy_from_slice(&m[i][0].to_le_bytes());
+                    rec[36..40].copy_from_slice(&m[i][1].to_le_bytes());
+                }
+                gz.write_all(&rec[..len])?;
             }
-            gz.write_all(&rec[..len])?;
         }
         let mut rec = [0u8; 24];
         for e in &self.exits {
@@ -317,7 +336,11 @@ impl Dataset {
             gz.write_all(&rec)?;
         }
         if let Some(tr) = &self.transport {
-            transport::write_section(tr, self.stays_recorded(), &mut gz)?;
+            if version >= 4 {
+                packed::write_transport(&mut gz, tr, self.stays_recorded())?;
+            } else {
+                transport::write_section(tr, self.stays_recorded(), &mut gz)?;
+            }
         }
         gz.finish()?.flush()
     }
@@ -455,24 +478,43 @@ impl Dataset {
         }
         let mut cells = Vec::new();
         let mut mean_count = Vec::new();
-        // One cell record: eight little-endian 4-byte words, ten with mean counts.
-        let mut rec = [[0u8; 4]; 10];
-        let words = if averaged { 10 } else { 8 };
-        for k in 0..n_rec {
-            let buf = rec
-                .as_flattened_mut()
-                .get_mut(..4 * words)
-                .ok_or_else(|| fmt("cells", "record size".into()))?;
-            gz.read_exact(buf)
-                .map_err(|e| fmt("cells", format!("record {k} of {n_rec}: {e}")))?;
-            let [n1, n2, mx, my, mz, vx, vy, vz, m1, m2] = rec;
-            cells.push(CellStats {
-                count: [u32::from_le_bytes(n1), u32::from_le_bytes(n2)],
-                mean_u: [mx, my, mz].map(f32::from_le_bytes),
-                var_u: [vx, vy, vz].map(f32::from_le_bytes),
-            });
-            if averaged {
-                mean_count.push([m1, m2].map(f32::from_le_bytes));
+        if version >= 4 {
+            let n = h.mesh.n_cells();
+            for s in 0..h.samples.len() {
+                let frames = h
+                    .frames_per_sample
+                    .as_ref()
+                    .map(|f| f.get(s).copied().unwrap_or(1));
+                packed::read_cells(
+                    &mut gz,
+                    n,
+                    frames,
+                    &mut cells,
+                    &mut mean_count,
+                    (s * n, n_rec),
+                    path,
+                )?;
+            }
+        } else {
+            // One cell record: eight little-endian 4-byte words, ten with mean counts.
+            let mut rec = [[0u8; 4]; 10];
+            let words = if averaged { 10 } else { 8 };
+            for k in 0..n_rec {
+                let buf = rec
+                    .as_flattened_mut()
+                    .get_mut(..4 * words)
+                    .ok_or_else(|| fmt("cells", "record size".into()))?;
+                gz.read_exact(buf)
+                    .map_err(|e| fmt("cells", format!("record {k} of {n_rec}: {e}")))?;
+                let [n1, n2, mx, my, mz, vx, vy, vz, m1, m2] = rec;
+                cells.push(CellStats {
+                    count: [u32::from_le_bytes(n1), u32::from_le_bytes(n2)],
+                    mean_u: [mx, my, mz].map(f32::from_le_bytes),
+                    var_u: [vx, vy, vz].map(f32::from_le_bytes),
+                });
+                if averaged {
+                    mean_count.push([m1, m2].map(f32::from_le_bytes));
+                }
             }
         }
         let n_exits = n_exits_total(&h.campaigns)
@@ -491,16 +533,11 @@ impl Dataset {
                 campaign: u32::from_le_bytes(campaign),
             });
         }
-        let transport = if h.transport {
-            Some(transport::read_section(
-                &mut gz,
-                h.samples.len(),
-                h.mesh.n_cells(),
-                h.transport_stays,
-                path,
-            )?)
-        } else {
-            None
+        let (ns, nc, stays) = (h.samples.len(), h.mesh.n_cells(), h.transport_stays);
+        let transport = match (h.transport, version >= 4) {
+            (false, _) => None,
+            (true, true) => Some(packed::read_transport(&mut gz, ns, nc, stays, path)?),
+            (true, false) => Some(transport::read_section(&mut gz, ns, nc, stays, path)?),
         };
         let mut rest = [0u8; 1];
         match gz.read(&mut rest) {

@@ -30,7 +30,15 @@ fn small() -> Dataset {
     ds
 }
 
+/// The fixed-width form (version 3), which the tests of the older readers patch.
 fn bytes(ds: &Dataset) -> Vec<u8> {
+    let mut v = Vec::new();
+    ds.write_to_version(&mut v, 3).unwrap();
+    v
+}
+
+/// The current form (version 4, packed).
+fn packed(ds: &Dataset) -> Vec<u8> {
     let mut v = Vec::new();
     ds.write_to(&mut v).unwrap();
     v
@@ -432,4 +440,152 @@ fn mesh_locate_wraps_periodic_x_and_rejects_outside() {
     assert_eq!(m.locate([-1e-6, -0.5, 0.5]), Some(m.index(3, 0, 1)));
     assert_eq!(m.locate([0.01, 1.5, 0.0]), None);
     assert_eq!(m.locate([0.01, 1.0, 1.0]), Some(m.index(1, 1, 1)));
+}
+
+#[test]
+fn packed_records_read_back_bit_for_bit_with_every_escape() {
+    let mut ds = small_v2();
+    // Stays, so that the packed stay records are exercised too.
+    for (s, t) in ds.transport.as_mut().unwrap().iter_mut().enumerate() {
+        t.stays = Some(if s % 2 == 0 {
+            vec![
+                Stay {
+                    cell: 0,
+                    bin: 0,
+                    count: 1,
+                },
+                Stay {
+                    cell: 0,
+                    bin: CENSORED_BIN,
+                    count: 2,
+                },
+            ]
+        } else {
+            vec![]
+        });
+    }
+    let n = ds.n_cells();
+    let av = ds.averaging.as_mut().unwrap();
+    // A mean that is no integer sum over the sample's 5 frames (2.7 · 5 = 13.5): raw.
+    av.mean_count[n + 2] = [2.7, 1.0];
+    ds.cells[n + 2].count = [3, 1];
+    // An empty cell whose statistics are not +0.0: not the one-byte form.
+    ds.cells[n + 3] = CellStats {
+        count: [0, 0],
+        mean_u: [-0.0, 0.0, 0.0],
+        var_u: [0.0; 3],
+    };
+    av.mean_count[n + 3] = [0.0, 0.0];
+    // A truly empty cell.
+    ds.cells[n + 4] = CellStats {
+        count: [0, 0],
+        mean_u: [0.0; 3],
+        var_u: [0.0; 3],
+    };
+    av.mean_count[n + 4] = [0.0, 0.0];
+    // A source count one ulp off its integer sum (within the accounting tolerance): raw.
+    let t1 = &mut ds.transport.as_mut().unwrap()[1];
+    t1.source[4] = f32::from_bits(2.0f32.to_bits() + 1);
+    // A window without intervals carries no source count.
+    let t2 = &mut ds.transport.as_mut().unwrap()[2];
+    t2.intervals = 0;
+    t2.source.fill(0.0);
+    t2.stay.fill(0);
+    t2.exits.fill(0);
+    t2.moves.clear();
+    t2.stays = Some(vec![]);
+    ds.validate(Path::new("edge")).unwrap();
+    let b = packed(&ds);
+    assert_eq!(b[8..12], FORMAT_VERSION.to_le_bytes());
+    assert_eq!(FORMAT_VERSION, 4);
+    let back = Dataset::read_from(&b[..], Path::new("v4")).unwrap();
+    // Bit for bit: compare the bits of every float, not only their values.
+    let bits = |d: &Dataset| {
+        let cells: Vec<_> = d
+            .cells
+            .iter()
+            .map(|c| {
+                (
+                    c.count,
+                    c.mean_u.map(f32::to_bits),
+                    c.var_u.map(f32::to_bits),
+                )
+            })
+            .collect();
+        let means: Vec<_> = d
+            .averaging
+            .as_ref()
+            .unwrap()
+            .mean_count
+            .iter()
+            .map(|m| m.map(f32::to_bits))
+            .collect();
+        let src: Vec<Vec<u32>> = d
+            .transport
+            .as_ref()
+            .unwrap()
+            .iter()
+            .map(|t| t.source.iter().map(|x| x.to_bits()).collect())
+            .collect();
+        (cells, means, src)
+    };
+    assert_eq!(back, ds);
+    assert_eq!(bits(&back), bits(&ds));
+    assert_eq!(packed(&back), b);
+    // The same content in the fixed-width form (version 3) reads back equal, and the
+    // packed form is smaller.
+    let fixed = bytes(&ds);
+    assert_eq!(Dataset::read_from(&fixed[..], Path::new("v3")).unwrap(), ds);
+    let raw_len = |v: &[u8]| {
+        let mut r = Vec::new();
+        flate2::read::GzDecoder::new(&v[12..])
+            .read_to_end(&mut r)
+            .unwrap();
+        r.len()
+    };
+    assert!(
+        raw_len(&b) < raw_len(&fixed),
+        "{} {}",
+        raw_len(&b),
+        raw_len(&fixed)
+    );
+    // A one-frame dataset (no averaging, no transport) packs too.
+    let v1 = small();
+    assert_eq!(
+        Dataset::read_from(&packed(&v1)[..], Path::new("v1")).unwrap(),
+        v1
+    );
+}
+
+#[test]
+fn every_truncation_of_a_packed_file_is_refused() {
+    let ds = small_v2();
+    let b = packed(&ds);
+    let mut raw = Vec::new();
+    flate2::read::GzDecoder::new(&b[12..])
+        .read_to_end(&mut raw)
+        .unwrap();
+    let body = 8 + raw_header_len(&raw);
+    for cut in body..raw.len() {
+        let mut v = b[..12].to_vec();
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        enc.write_all(&raw[..cut]).unwrap();
+        v.extend(enc.finish().unwrap());
+        assert!(
+            Dataset::read_from(&v[..], Path::new("t.drds")).is_err(),
+            "cut at {cut} of {}",
+            raw.len()
+        );
+    }
+    // An unknown record tag names the record.
+    let mut bad = raw.clone();
+    bad[body] = 9;
+    let mut v = b[..12].to_vec();
+    let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    enc.write_all(&bad).unwrap();
+    v.extend(enc.finish().unwrap());
+    let e = Dataset::read_from(&v[..], Path::new("t.drds"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("record 0") && e.contains("tag 9"), "{e}");
 }
