@@ -4,7 +4,7 @@
 #
 #   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
 #       [TRANSPORT_MAX_EXACT=N] [TRANSPORT_W_STEP=D] [OUTLET_SATURATION=B] [STAY_PHASES=FILE|none] \
-#       [TRANSPORT_EVERY_S=H] \
+#       [TRANSPORT_EVERY_S=H] [RESIDENCE_FRACTION=F] \
 #       bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
@@ -17,7 +17,8 @@
 # the scenarios' `rom.transport_w_step` (0: the training inputs unbinned); OUTLET_SATURATION:
 # the scenarios' `pbm.outlet_saturation` (default: the scenario default); STAY_PHASES: the
 # slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs);
-# TRANSPORT_EVERY_S: the scenarios' `pbm.transport_every_s` (default: every step).
+# TRANSPORT_EVERY_S: the scenarios' `pbm.transport_every_s` (default: every step);
+# RESIDENCE_FRACTION: the scenarios' `rom.transport_residence_fraction` (default 1).
 # Prints a Markdown table (with, per window, the exit ages of its last 15 s: τ and σ²/τ², DEM
 # beside PBM, the outlet fraction and the stream RSD) and, per campaign, the hold-up RMSE over the whole run relative
 # to the DEM mean.
@@ -43,6 +44,7 @@ active_fraction = 0.3
 inputs = "${INPUTS:-history}"
 $( [ -n "${TRANSPORT_MAX_EXACT:-}" ] && echo "transport_max_exact = $TRANSPORT_MAX_EXACT" )
 $( [ -n "${TRANSPORT_W_STEP:-}" ] && echo "transport_w_step = $TRANSPORT_W_STEP" )
+$( [ -n "${RESIDENCE_FRACTION:-}" ] && echo "transport_residence_fraction = $RESIDENCE_FRACTION" )
 $( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
    [ -n "${EX// /}" ] && printf 'exclude_campaigns = [%s]\nallow_extrapolation = true' \
        "$(for e in $EX; do printf '"%s", ' "$e"; done | sed 's/, $//')" )

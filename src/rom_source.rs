@@ -98,6 +98,12 @@ pub fn params(sc: &Loaded) -> Result<RomParams, ScenarioError> {
         }
         p.transport.w_step = w;
     }
+    if let Some(f) = r.transport_residence_fraction {
+        if !rom::transport::valid_residence_fraction(f) {
+            return Err(sc.err("rom.transport_residence_fraction", f, "must lie in (0, 10]"));
+        }
+        p.transport.residence_fraction = f;
+    }
     p.allow_extrapolation = r.allow_extrapolation;
     Ok(p)
 }

@@ -23,11 +23,14 @@ fn full_blender() -> String {
 }
 
 /// A scenario on the stored full-blender data with `body` appended.
+/// The scenario `body` with a `[rom]` section on the stored dataset; lines of `body` after
+/// a line `#rom` go into that section.
 fn write_scenario(dir: &Path, name: &str, body: &str) -> PathBuf {
     let p = dir.join(format!("{name}.toml"));
+    let (body, rom) = body.split_once("\n#rom\n").unwrap_or((body, ""));
     std::fs::write(
         &p,
-        format!("{body}\n[rom]\ndataset = {:?}\n", full_blender()),
+        format!("{body}\n[rom]\ndataset = {:?}\n{rom}", full_blender()),
     )
     .unwrap();
     p
@@ -179,6 +182,11 @@ fn bad_scenarios_exit_2_naming_the_key_and_keep_the_earlier_result() {
             "bad_transport_interval",
             format!("t_end_s = 10.0\n[pbm]\ntransport_every_s = -0.5\n{sched}"),
             "pbm.transport_every_s",
+        ),
+        (
+            "bad_residence_fraction",
+            format!("t_end_s = 10.0\n{sched}\n#rom\ntransport_residence_fraction = 0.0\n"),
+            "rom.transport_residence_fraction",
         ),
         (
             "missing_phases",

@@ -73,8 +73,10 @@
 //! With [`TransportParams::settle_by_residence`] (the default) `τ_s` depends on the rpm:
 //!
 //! ```text
-//! τ_s(rpm) = max( settling_tau_s,  H∞(rpm) / F )
+//! τ_s(rpm) = max( settling_tau_s,  f · H∞(rpm) / F )
 //! ```
+//!
+//! (`f` = [`TransportParams::residence_fraction`], 1 by default)
 //!
 //! with `H∞(rpm)` the settled hold-up the ROM itself predicts at `(rpm, 0, 0)` and `F` the
 //! training campaigns' feed rate (particles/s): `H∞/F` is the level's mean residence time,
@@ -170,6 +172,13 @@ pub struct TransportParams {
     /// settings written before the choice existed: no).
     #[serde(default)]
     pub settle_by_residence: bool,
+    /// With [`settle_by_residence`](Self::settle_by_residence): `τ_s(rpm) =
+    /// max(settling_tau_s, f · H∞(rpm)/F)` with this `f` (default 1, as in settings written
+    /// before the choice existed). The DEM's hold-up relaxes with an e-folding time of
+    /// 0.5–0.6 residence times at 61–110 rpm and 1.0–1.5 at 138–194 rpm (docs/transport.md,
+    /// "The settling time").
+    #[serde(default = "default_residence_fraction")]
+    pub residence_fraction: f64,
     /// Step of the relaxation weight `w` on which the training inputs are binned (see
     /// "Binned training inputs" in the module docs; 0: none, as in settings written before
     /// the choice existed).
@@ -187,6 +196,16 @@ pub fn valid_w_step(w: f64) -> bool {
 
 fn default_tau() -> f64 {
     10.0
+}
+
+fn default_residence_fraction() -> f64 {
+    1.0
+}
+
+/// Whether `f` is a [`TransportParams::residence_fraction`] the fit takes: finite, in
+/// `(0, 10]`.
+pub fn valid_residence_fraction(f: f64) -> bool {
+    f.is_finite() && f > 0.0 && f <= 10.0
 }
 
 fn default_max_exact() -> usize {
@@ -228,6 +247,7 @@ impl Default for TransportParams {
             rank: TRANSPORT_RANK,
             scale: TransportScale::Holdup,
             settle_by_residence: true,
+            residence_fraction: default_residence_fraction(),
             w_step: W_STEP,
         }
     }
@@ -402,6 +422,12 @@ impl TransportRom {
                 msg: format!("{}: need a finite value > 0", tp.settling_tau_s),
             });
         }
+        if !valid_residence_fraction(tp.residence_fraction) {
+            return Err(RomError::InvalidParameter {
+                name: "transport.residence_fraction",
+                msg: format!("{}: need a finite value in (0, 10]", tp.residence_fraction),
+            });
+        }
         if !valid_w_step(tp.w_step) {
             return Err(RomError::InvalidParameter {
                 name: "transport.w_step",
@@ -468,7 +494,8 @@ impl TransportRom {
             for rpm in rpms {
                 h[0].predict_into(&[rpm, 0.0, 0.0], &mut ws, &mut lng);
                 let holdup = (lng[0].exp() - 1.0).max(0.0);
-                settling.push([rpm, tp.settling_tau_s.max(holdup / feed_rate_per_s)]);
+                let tau = tp.residence_fraction * holdup / feed_rate_per_s;
+                settling.push([rpm, tp.settling_tau_s.max(tau)]);
             }
         }
         let kriging = OrdinaryKriging::fit_groups(&inputs(&settling), d, &parts, &kp)?;
@@ -827,6 +854,21 @@ mod tests {
             .map(|p| p[1])
             .fold(rom.settling_tau_s, f64::max);
         assert_eq!(longest.to_bits(), at(40.0).to_bits());
+        // A residence fraction scales every point above the floor: the first pass's
+        // settled hold-up does not depend on it, so τ_s doubles exactly at f = 2 and stays
+        // at the floor where f H∞/F is under it.
+        let tp = |f: f64| TransportParams {
+            scale: TransportScale::Holdup,
+            residence_fraction: f,
+            ..TransportParams::default()
+        };
+        let twice = fit_with(&ds, &tp(2.0)).unwrap();
+        assert!((twice.settling_tau_s_at(40.0) / at(40.0) - 2.0).abs() < 1e-12);
+        assert_eq!(twice.settling_tau_s_at(250.0).to_bits(), 10.0f64.to_bits());
+        for f in [0.0, -1.0, f64::NAN, 11.0] {
+            let e = fit_with(&ds, &tp(f)).unwrap_err().to_string();
+            assert!(e.contains("residence_fraction"), "{e}");
+        }
         // Kept by the model file.
         let back = TransportRom::assemble(rom.parts(), ds.n_cells(), 3).unwrap();
         assert_eq!(back.settling, rom.settling);

@@ -158,6 +158,9 @@ pub struct RomSpec {
     /// Step of the relaxation weight on which the transport fields' training inputs are
     /// binned (default 0.01, `rom::transport::W_STEP`; 0: none).
     pub transport_w_step: Option<f64>,
+    /// The transport settling time as a fraction of the residence time (default 1,
+    /// `rom::transport::TransportParams::residence_fraction`).
+    pub transport_residence_fraction: Option<f64>,
     /// Savitzky–Golay `[window, order]`; `[]` turns smoothing off (default `[7, 2]`).
     pub savgol: Option<Vec<usize>>,
     /// Fraction of training samples in which a cell must hold ≥ 10 particles to be active
