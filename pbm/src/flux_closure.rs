@@ -245,20 +245,22 @@ impl FluxClosure {
         for (row, &i) in order.iter().enumerate() {
             pos[i] = row;
         }
-        let b = faces
-            .iter()
-            .map(|f| pos[f.0 as usize].abs_diff(pos[f.1 as usize]))
-            .max()
-            .unwrap_or(0);
-        let first_outlet_row = outlet.iter().map(|&i| pos[i as usize]).min().unwrap_or(n);
-        let band_width = (n.saturating_mul(b * b) / 2 <= DIRECT_MAX_WORK).then_some(b);
-        // The envelope: row r's first column coupled to it by a face (r itself if none).
+        // The envelope: row r's first column coupled to it by a face (r itself if none);
+        // the bandwidth is the widest row of it.
         let mut env: Vec<usize> = (0..n).collect();
         for f in &faces {
             let (rp, rq) = (pos[f.0 as usize], pos[f.1 as usize]);
             let (hi, lo) = if rp > rq { (rp, rq) } else { (rq, rp) };
             env[hi] = env[hi].min(lo);
         }
+        let b = env
+            .iter()
+            .enumerate()
+            .map(|(r, &e)| r - e)
+            .max()
+            .unwrap_or(0);
+        let first_outlet_row = outlet.iter().map(|&i| pos[i as usize]).min().unwrap_or(n);
+        let band_width = (n.saturating_mul(b * b) / 2 <= DIRECT_MAX_WORK).then_some(b);
         Self {
             band_width,
             env,

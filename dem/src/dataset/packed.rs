@@ -35,8 +35,8 @@
 use std::io::{Read, Write};
 use std::path::Path;
 
-use super::transport::{Move, SampleTransport, Stay, CENSORED_BIN};
-use super::{CellStats, MAX_CELL_RECORDS};
+use super::transport::{Move, RecordBudget, SampleTransport, Stay, CENSORED_BIN};
+use super::CellStats;
 use crate::error::{DemError, Result};
 
 /// Write `v` as an LEB128 varint.
@@ -303,7 +303,7 @@ pub(super) fn write_transport(
 }
 
 /// Read the packed transport section of `n_samples` samples on `n_cells` cells, with the
-/// bounds of the fixed-width reader (`transport::read_section`).
+/// bounds of the fixed-width reader ([`RecordBudget`]).
 #[cfg_attr(
     not(test),
     deny(
@@ -321,12 +321,7 @@ pub(super) fn read_transport(
     path: &Path,
 ) -> Result<Vec<SampleTransport>> {
     let fmt = |s: usize, msg: String| DemError::format(path, format!("transport[{s}]"), msg);
-    let limit = MAX_CELL_RECORDS;
-    if (n_samples as u64).saturating_mul(n_cells as u64) > limit {
-        return Err(fmt(0, format!("more than {limit} cell records")));
-    }
-    let max_moves = (n_cells as u64).saturating_mul((n_cells as u64).saturating_sub(1));
-    let mut total = 0u64;
+    let mut budget = RecordBudget::new(n_samples, n_cells, path)?;
     let mut out = Vec::new();
     for s in 0..n_samples {
         let io = |what: &str, e: std::io::Error| fmt(s, format!("{what}: {e}"));
@@ -334,16 +329,7 @@ pub(super) fn read_transport(
         r.read_exact(&mut d).map_err(|e| io("sample header", e))?;
         let intervals = get32(r).map_err(|e| io("sample header", e))?;
         let n_moves = get(r).map_err(|e| io("sample header", e))?;
-        if n_moves > max_moves {
-            return Err(fmt(
-                s,
-                format!("{n_moves} moves exceed the {max_moves} cell pairs"),
-            ));
-        }
-        total += n_moves;
-        if total > limit {
-            return Err(fmt(s, format!("more than {limit} move records in all")));
-        }
+        budget.moves(s, n_moves)?;
         let mut t = SampleTransport {
             intervals,
             duration_s: f64::from_le_bytes(d),
@@ -379,17 +365,7 @@ pub(super) fn read_transport(
         }
         if stays {
             let n = get(r).map_err(|e| io("stay count", e))?;
-            // At most one record per cell and bin (64 bins and the censored one).
-            if n > (n_cells as u64).saturating_mul(65) {
-                return Err(fmt(s, format!("{n} stay records exceed 65 per cell")));
-            }
-            total += n;
-            if total > limit {
-                return Err(fmt(
-                    s,
-                    format!("more than {limit} move and stay records in all"),
-                ));
-            }
+            budget.stays(s, n)?;
             let mut v = Vec::new();
             let mut prev = 0u32;
             for k in 0..n {

@@ -298,6 +298,65 @@ pub(super) fn write_section(
     Ok(())
 }
 
+/// The bounds both transport readers check before reading a sample's records: the cell
+/// records and, summed over the samples, the move and stay records, each at most
+/// [`MAX_CELL_RECORDS`](super::MAX_CELL_RECORDS); a sample's moves at most
+/// `n_cells · (n_cells − 1)` and its stays 65 per cell (64 bins and the censored one).
+pub(super) struct RecordBudget<'a> {
+    path: &'a Path,
+    n_cells: u64,
+    total: u64,
+}
+
+impl<'a> RecordBudget<'a> {
+    /// The budget of `n_samples` samples on `n_cells` cells; `path` names the file.
+    pub(super) fn new(n_samples: usize, n_cells: usize, path: &'a Path) -> Result<Self> {
+        let b = RecordBudget {
+            path,
+            n_cells: n_cells as u64,
+            total: 0,
+        };
+        if (n_samples as u64).saturating_mul(b.n_cells) > super::MAX_CELL_RECORDS {
+            return Err(b.err(
+                0,
+                format!("more than {} cell records", super::MAX_CELL_RECORDS),
+            ));
+        }
+        Ok(b)
+    }
+
+    fn err(&self, s: usize, msg: String) -> DemError {
+        DemError::format(self.path, format!("transport[{s}]"), msg)
+    }
+
+    /// Sample `s` claims `n` moves.
+    pub(super) fn moves(&mut self, s: usize, n: u64) -> Result<()> {
+        let max = self.n_cells.saturating_mul(self.n_cells.saturating_sub(1));
+        if n > max {
+            return Err(self.err(s, format!("{n} moves exceed the {max} cell pairs")));
+        }
+        self.total += n;
+        if self.total > super::MAX_CELL_RECORDS {
+            let limit = super::MAX_CELL_RECORDS;
+            return Err(self.err(s, format!("more than {limit} move records in all")));
+        }
+        Ok(())
+    }
+
+    /// Sample `s` claims `n` stays.
+    pub(super) fn stays(&mut self, s: usize, n: u64) -> Result<()> {
+        if n > self.n_cells.saturating_mul(65) {
+            return Err(self.err(s, format!("{n} stay records exceed 65 per cell")));
+        }
+        self.total += n;
+        if self.total > super::MAX_CELL_RECORDS {
+            let limit = super::MAX_CELL_RECORDS;
+            return Err(self.err(s, format!("more than {limit} move and stay records in all")));
+        }
+        Ok(())
+    }
+}
+
 /// Read the transport section of `n_samples` samples on `n_cells` cells. Records are read
 /// one at a time; the cell records and the moves are each bounded by
 /// [`MAX_CELL_RECORDS`](super::MAX_CELL_RECORDS) in all, and a sample's moves by
@@ -319,12 +378,7 @@ pub(super) fn read_section(
     path: &Path,
 ) -> Result<Vec<SampleTransport>> {
     let fmt = |s: usize, msg: String| DemError::format(path, format!("transport[{s}]"), msg);
-    let limit = super::MAX_CELL_RECORDS;
-    if (n_samples as u64).saturating_mul(n_cells as u64) > limit {
-        return Err(fmt(0, format!("more than {limit} cell records")));
-    }
-    let max_moves = (n_cells as u64).saturating_mul((n_cells as u64).saturating_sub(1));
-    let mut total_moves = 0u64;
+    let mut budget = RecordBudget::new(n_samples, n_cells, path)?;
     let mut out = Vec::new();
     for s in 0..n_samples {
         let mut head = [0u8; 16];
@@ -334,16 +388,7 @@ pub(super) fn read_section(
         let duration_s = f64::from_le_bytes([d0, d1, d2, d3, d4, d5, d6, d7]);
         let intervals = u32::from_le_bytes([i0, i1, i2, i3]);
         let n_moves = u64::from(u32::from_le_bytes([m0, m1, m2, m3]));
-        if n_moves > max_moves {
-            return Err(fmt(
-                s,
-                format!("{n_moves} moves exceed the {max_moves} cell pairs"),
-            ));
-        }
-        total_moves += n_moves;
-        if total_moves > limit {
-            return Err(fmt(s, format!("more than {limit} move records in all")));
-        }
+        budget.moves(s, n_moves)?;
         let mut t = SampleTransport {
             intervals,
             duration_s,
@@ -372,16 +417,7 @@ pub(super) fn read_section(
                 .map_err(|e| fmt(s, format!("stay count: {e}")))?;
             // At most one record per cell and bin (64 bins and the censored one).
             let n = u64::from(u32::from_le_bytes(n));
-            if n > (n_cells as u64).saturating_mul(65) {
-                return Err(fmt(s, format!("{n} stay records exceed 65 per cell")));
-            }
-            total_moves += n;
-            if total_moves > limit {
-                return Err(fmt(
-                    s,
-                    format!("more than {limit} move and stay records in all"),
-                ));
-            }
+            budget.stays(s, n)?;
             let mut v = Vec::new();
             for k in 0..n {
                 r.read_exact(rec.as_flattened_mut())
