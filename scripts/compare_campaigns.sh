@@ -4,7 +4,7 @@
 #
 #   [LOCO=1] [INPUTS=history|paper] [CAMPAIGNS="A B"] [FIT_EXCLUDE="C D"] \
 #       [TRANSPORT_MAX_EXACT=N] [TRANSPORT_W_STEP=D] [OUTLET_SATURATION=B] [STAY_PHASES=FILE|none] \
-#       [TRANSPORT_EVERY_S=H] [RESIDENCE_FRACTION=F] \
+#       [TRANSPORT_EVERY_S=H] [TRANSPORT_HOLD=1] [RESIDENCE_FRACTION=F] \
 #       bash scripts/compare_campaigns.sh [CLOSURE] [ROM_DATASET]
 #
 # CLOSURE: flux (default) or velocity. The ROM is fitted on all campaigns (in-sample: this
@@ -18,6 +18,7 @@
 # the scenarios' `pbm.outlet_saturation` (default: the scenario default); STAY_PHASES: the
 # slow-stay table `pbm.stay_phases` (default data/dem/stay-phases.toml; `none`: no reservoirs);
 # TRANSPORT_EVERY_S: the scenarios' `pbm.transport_every_s` (default: every step);
+# TRANSPORT_HOLD=1: the scenarios' `pbm.transport_hold = true` (with TRANSPORT_EVERY_S);
 # RESIDENCE_FRACTION: the scenarios' `rom.transport_residence_fraction` (default 1).
 # Prints a Markdown table (with, per window, the exit ages of its last 15 s: τ and σ²/τ², DEM
 # beside PBM, the outlet fraction and the stream RSD) and, per campaign, the hold-up RMSE over the whole run relative
@@ -52,6 +53,7 @@ $( EX="${FIT_EXCLUDE:-}"; [ "${LOCO:-0}" = 1 ] && EX="$EX $c"
 closure = "$CLOSURE"
 $( [ -n "${OUTLET_SATURATION:-}" ] && echo "outlet_saturation = $OUTLET_SATURATION" )
 $( [ -n "${TRANSPORT_EVERY_S:-}" ] && echo "transport_every_s = $TRANSPORT_EVERY_S" )
+$( [ "${TRANSPORT_HOLD:-0}" = 1 ] && echo "transport_hold = true" )
 $( SP=${STAY_PHASES:-data/dem/stay-phases.toml}; [ "$SP" != none ] && echo "stay_phases = \"$(realpath "$SP")\"" )
 [reports]
 outlet_rsd = true

@@ -184,6 +184,11 @@ fn bad_scenarios_exit_2_naming_the_key_and_keep_the_earlier_result() {
             "pbm.transport_every_s",
         ),
         (
+            "hold_without_interval",
+            format!("t_end_s = 10.0\n[pbm]\ntransport_hold = true\n{sched}"),
+            "pbm.transport_hold",
+        ),
+        (
             "bad_residence_fraction",
             format!("t_end_s = 10.0\n{sched}\n#rom\ntransport_residence_fraction = 0.0\n"),
             "rom.transport_residence_fraction",

@@ -115,6 +115,21 @@ pub struct FluxClosureParams {
     /// [`crate::Health::transport_interp_error`].
     #[serde(default)]
     pub transport_every_s: Option<f64>,
+    /// With [`Self::transport_every_s`] `= H`: hold each evaluation over its interval
+    /// instead of interpolating. The transport, the slow-stay phases, the outlet saturation
+    /// and the feed are read once, at the midpoint of each interval of `H` (a whole number
+    /// of steps, cut at the schedule's breakpoints), the generator is held over it, and one
+    /// uniformization series gives the state at every step of the interval
+    /// ([`crate::integrate::Stepper::advance_dense`]): the records stay one a step, the
+    /// products are those of one step of `H`. The rates of a held interval are off by at
+    /// most half their change to the next interval; that change, as the flux it moves at
+    /// the counts of the later evaluation relative to the flux carried there,
+    /// `Σ |k_{j+1} − k_j| N / (2 Σ k_{j+1} N)` over every face direction and outlet, is
+    /// reported (largest over the run) as [`crate::Health::transport_hold_error`]. Needs the
+    /// uniformization integrator and no capacity closure (whose gate follows the state at
+    /// every step).
+    #[serde(default)]
+    pub transport_hold: bool,
 }
 
 /// Default of [`FluxClosureParams::outlet_saturation`]: 2. Chosen on the stored DEM when
@@ -139,6 +154,7 @@ impl Default for FluxClosureParams {
             max_rate_per_s: None,
             outlet_saturation: OUTLET_SATURATION,
             transport_every_s: None,
+            transport_hold: false,
         }
     }
 }

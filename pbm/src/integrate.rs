@@ -229,7 +229,23 @@ pub struct Stepper {
     w: Vec<f64>,
     acc: Vec<f64>,
     feed: Vec<f64>,
+    /// The Poisson weights of each output of a dense step.
+    outs: Vec<Weights>,
+    /// The output of a single uniformization step.
+    dense: Vec<f64>,
     ageing: Option<Ageing>,
+}
+
+/// The Poisson weights `π_k(λ)` of one output of the uniformization series.
+#[derive(Debug, Clone, Copy)]
+struct Weights {
+    lam: f64,
+    ln_lam: f64,
+    /// `ln π_k(λ)` of the current term.
+    lw: f64,
+    /// Sum of the weights kept.
+    wsum: f64,
+    done: bool,
 }
 
 /// The age-moment species of a state ([`Stepper::set_ageing`]).
@@ -282,11 +298,13 @@ impl Hybrid {
         }
     }
 
-    /// `out_s = D x_s + P_off x_s` for every species block `s` of the species-major `x`
-    /// (`n` rows each); each species sums the same terms in the same order as the
-    /// compressed-row product. Up to four species share one pass over a row's columns and
-    /// values: their sums are independent chains of additions, which the processor
-    /// overlaps (one species alone is bound by the latency of one addition after another).
+    /// `out_s = D x_s + P_off x_s` for every species `s` of the row-major `x`
+    /// (`x[i · ns + s]`, `n` rows of `ns` species); each species sums the same terms in the
+    /// same order as the compressed-row product. The species of a row sit side by side, so
+    /// one load of a neighbour's row serves every species and the additions of the species
+    /// are independent chains that the processor overlaps and packs into vector
+    /// instructions (one species alone is bound by the latency of one addition after
+    /// another).
     #[allow(clippy::too_many_arguments)]
     fn matvec(
         &self,
@@ -299,23 +317,31 @@ impl Hybrid {
         x: &[f64],
         out: &mut [f64],
     ) {
-        let mut s0 = 0;
-        while s0 < ns {
-            let k = (ns - s0).min(4);
-            let (xs, os) = (&x[s0 * n..(s0 + k) * n], &mut out[s0 * n..(s0 + k) * n]);
-            match k {
-                4 => self.matvec_block::<4>(d, row_ptr, col, val, n, xs, os),
-                3 => self.matvec_block::<3>(d, row_ptr, col, val, n, xs, os),
-                2 => self.matvec_block::<2>(d, row_ptr, col, val, n, xs, os),
-                _ => self.matvec_block::<1>(d, row_ptr, col, val, n, xs, os),
+        match ns {
+            1 => self.matvec_rows::<1>(d, row_ptr, col, val, n, x, out),
+            2 => self.matvec_rows::<2>(d, row_ptr, col, val, n, x, out),
+            3 => self.matvec_rows::<3>(d, row_ptr, col, val, n, x, out),
+            4 => self.matvec_rows::<4>(d, row_ptr, col, val, n, x, out),
+            5 => self.matvec_rows::<5>(d, row_ptr, col, val, n, x, out),
+            6 => self.matvec_rows::<6>(d, row_ptr, col, val, n, x, out),
+            // Any number of species, through the compressed rows.
+            _ => {
+                for i in 0..n {
+                    for s in 0..ns {
+                        let mut y = d[i] * x[i * ns + s];
+                        for j in row_ptr[i]..row_ptr[i + 1] {
+                            y += val[j] * x[col[j] as usize * ns + s];
+                        }
+                        out[i * ns + s] = y;
+                    }
+                }
             }
-            s0 += k;
         }
     }
 
-    /// [`matvec`](Self::matvec) for `K` consecutive species blocks of `x` and `out`.
+    /// [`matvec`](Self::matvec) for `K` species.
     #[allow(clippy::too_many_arguments)]
-    fn matvec_block<const K: usize>(
+    fn matvec_rows<const K: usize>(
         &self,
         d: &[f64],
         row_ptr: &[usize],
@@ -325,34 +351,37 @@ impl Hybrid {
         x: &[f64],
         out: &mut [f64],
     ) {
-        let xs: [&[f64]; K] = std::array::from_fn(|s| &x[s * n..(s + 1) * n]);
+        let row = |i: usize| -> [f64; K] {
+            let mut r = [0.0; K];
+            r.copy_from_slice(&x[i * K..(i + 1) * K]);
+            r
+        };
         let ell = self
             .ell_col
             .chunks_exact(ELL_WIDTH)
             .zip(self.ell_val.chunks_exact(ELL_WIDTH));
-        for (i, (c, v)) in ell.enumerate().take(self.ell_rows) {
-            let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xs[s][i]);
+        let (head, tail) = out.split_at_mut(self.ell_rows * K);
+        for (i, ((c, v), o)) in ell.zip(head.chunks_exact_mut(K)).enumerate() {
+            let xi = row(i);
+            let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xi[s]);
             for k in 0..ELL_WIDTH {
-                let (ck, vk) = (c[k] as usize, v[k]);
+                let (xk, vk) = (row(c[k] as usize), v[k]);
                 for s in 0..K {
-                    y[s] += vk * xs[s][ck];
+                    y[s] += vk * xk[s];
                 }
             }
-            for s in 0..K {
-                out[s * n + i] = y[s];
-            }
+            o.copy_from_slice(&y);
         }
-        for i in self.ell_rows..n {
-            let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xs[s][i]);
+        for (i, o) in (self.ell_rows..n).zip(tail.chunks_exact_mut(K)) {
+            let xi = row(i);
+            let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xi[s]);
             for j in row_ptr[i]..row_ptr[i + 1] {
-                let (cj, vj) = (col[j] as usize, val[j]);
+                let (xj, vj) = (row(col[j] as usize), val[j]);
                 for s in 0..K {
-                    y[s] += vj * xs[s][cj];
+                    y[s] += vj * xj[s];
                 }
             }
-            for s in 0..K {
-                out[s * n + i] = y[s];
-            }
+            o.copy_from_slice(&y);
         }
     }
 }
@@ -382,6 +411,8 @@ impl Stepper {
             w: Vec::new(),
             acc: Vec::new(),
             feed: Vec::new(),
+            outs: Vec::new(),
+            dense: Vec::new(),
             ageing: None,
         }
     }
@@ -410,12 +441,29 @@ impl Stepper {
         h: f64,
         t_s: f64,
     ) -> Result<StepStats> {
+        self.check_step(gen, src, state.len(), h)?;
+        match self.integrator {
+            Integrator::Uniformization => self.uniformization(gen, gen_id, src, state, h),
+            Integrator::BackwardEuler { max_step_s } => {
+                let m = max_step_s.map_or(1, |hm| (h / hm - 1e-9).ceil().max(1.0) as u64);
+                self.backward_euler(gen, gen_id, src, state, h / m as f64, m, t_s)
+            }
+            Integrator::ExplicitEuler { max_step_s } => {
+                let m = (h / max_step_s - 1e-9).ceil().max(1.0) as u64;
+                Ok(self.explicit_euler(gen, src, state, h / m as f64, m))
+            }
+            Integrator::Dopri5 { rtol, atol } => dopri5(gen, src, state, h, rtol, atol, t_s),
+        }
+    }
+
+    /// The checks of a step: state length, step, feed, and the age-moment species.
+    fn check_step(&self, gen: &Generator, src: Source<'_>, state_len: usize, h: f64) -> Result<()> {
         let n = gen.n_rows();
-        if state.len() != n * src.rates.len() {
+        if state_len != n * src.rates.len() {
             return Err(PbmError::DimensionMismatch {
                 what: "state length (rows x species)",
                 expected: n * src.rates.len(),
-                found: state.len(),
+                found: state_len,
             });
         }
         crate::error::positive("step (s)", h)?;
@@ -435,30 +483,42 @@ impl Stepper {
                 });
             }
         }
-        match self.integrator {
-            Integrator::Uniformization => Ok(self.uniformization(gen, gen_id, src, state, h)),
-            Integrator::BackwardEuler { max_step_s } => {
-                let m = max_step_s.map_or(1, |hm| (h / hm - 1e-9).ceil().max(1.0) as u64);
-                self.backward_euler(gen, gen_id, src, state, h / m as f64, m, t_s)
-            }
-            Integrator::ExplicitEuler { max_step_s } => {
-                let m = (h / max_step_s - 1e-9).ceil().max(1.0) as u64;
-                Ok(self.explicit_euler(gen, src, state, h / m as f64, m))
-            }
-            Integrator::Dopri5 { rtol, atol } => dopri5(gen, src, state, h, rtol, atol, t_s),
-        }
+        Ok(())
     }
 
-    fn uniformization(
+    /// Advance `state` under the uniformization by `m` consecutive steps of `h` seconds with
+    /// the same generator and feed, writing the state after each of them to `out` (`m`
+    /// blocks of `state.len()`, in order; `state` itself is left as it was). One series
+    /// serves every step: the terms `v_k` do not depend on the time, so
+    /// `N(t + j h) = Σ_k π_k(j Λ h) v_k` for every `j` (dense output), and the products are
+    /// those of one step of `m h` (about `mλ + 8 √(mλ) + 10`) instead of `m` times those of
+    /// one step (`m (λ + 8 √λ + 10)`). Each output keeps the truncation of
+    /// [`Stepper::advance`] (right tail below [`POISSON_TAIL`], the weights renormalised);
+    /// below its mean a term whose weight is under `1e-17` is left out (at most `K · 1e-17`
+    /// of the weight, renormalised away). Only [`Integrator::Uniformization`] has it; any
+    /// other integrator returns [`PbmError::InvalidParameter`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn advance_dense(
         &mut self,
         gen: &Generator,
         gen_id: u64,
         src: Source<'_>,
-        state: &mut [f64],
+        state: &[f64],
         h: f64,
-    ) -> StepStats {
+        m: usize,
+        out: &mut Vec<f64>,
+    ) -> Result<StepStats> {
+        if !matches!(self.integrator, Integrator::Uniformization) {
+            return Err(PbmError::InvalidParameter {
+                name: "integrator",
+                msg: "several steps from one series need the uniformization integrator".into(),
+            });
+        }
+        self.check_step(gen, src, state.len(), h)?;
+        let m = m.max(1);
         let n = gen.n_rows();
         let ns = src.rates.len();
+        let len = n * ns;
         let lambda_rate = gen.max_exit_rate().max(1.0 / h);
         if self.uni_key != Some(gen_id) || self.lambda.to_bits() != lambda_rate.to_bits() {
             let (_, _, val) = gen.csr();
@@ -472,36 +532,66 @@ impl Stepper {
             self.hybrid = Some(Hybrid::new(gen.csr().0, gen.csr().1, &self.pval));
             self.uni_key = Some(gen_id);
         }
-        let lam = lambda_rate * h;
-        let ln_lam = lam.ln();
         // b/Λ of every species and inlet row.
-        let m = src.inlet.len();
+        let mi = src.inlet.len();
         self.feed.clear();
         for s in 0..ns {
-            for k in 0..m {
+            for k in 0..mi {
                 self.feed.push(src.b(s, k, 1.0 / lambda_rate));
             }
         }
+        // The series runs on the state row by row (`v[i · ns + s]`), see `Hybrid::matvec`.
         self.v.clear();
-        self.v.extend_from_slice(state);
-        self.w.resize(n * ns, 0.0);
-        self.acc.clear();
-        self.acc.resize(n * ns, 0.0);
-        let mut lw = -lam;
-        let mut wsum = 0.0;
-        let mut k: u64 = 0;
-        let k_cap = (lam + 50.0 * lam.sqrt() + 100.0) as u64;
-        loop {
-            let wk = lw.exp();
-            if wk > 0.0 {
-                for (a, &x) in self.acc.iter_mut().zip(&self.v) {
-                    *a += wk * x;
-                }
-                wsum += wk;
+        self.v.resize(len, 0.0);
+        for (s, col) in state.chunks_exact(n).enumerate() {
+            for (i, &x) in col.iter().enumerate() {
+                self.v[i * ns + s] = x;
             }
-            let lw_next = lw + ln_lam - ((k + 1) as f64).ln();
-            let kk = (k + 2) as f64;
-            if (kk > lam && lw_next.exp() / (1.0 - lam / kk) < POISSON_TAIL) || k >= k_cap {
+        }
+        self.w.resize(len, 0.0);
+        self.acc.clear();
+        self.acc.resize(m * len, 0.0);
+        // Per output j: λ_j = j Λ h, ln λ_j, ln π_k(λ_j), the kept weight, and whether its
+        // series is complete.
+        self.outs.clear();
+        self.outs.extend((1..=m).map(|j| {
+            let lam = lambda_rate * h * j as f64;
+            Weights {
+                lam,
+                ln_lam: lam.ln(),
+                lw: -lam,
+                wsum: 0.0,
+                done: false,
+            }
+        }));
+        let lam_max = lambda_rate * h * m as f64;
+        let k_cap = (lam_max + 50.0 * lam_max.sqrt() + 100.0) as u64;
+        let mut k: u64 = 0;
+        loop {
+            let mut all_done = true;
+            for (j, o) in self.outs.iter_mut().enumerate() {
+                if o.done {
+                    continue;
+                }
+                let wk = o.lw.exp();
+                // Below the mean, weights under 1e-17 are left out (see the doc comment).
+                if wk > 0.0 && (m == 1 || wk >= 1e-17 || (k as f64) >= o.lam) {
+                    let acc = &mut self.acc[j * len..(j + 1) * len];
+                    for (a, &x) in acc.iter_mut().zip(&self.v) {
+                        *a += wk * x;
+                    }
+                    o.wsum += wk;
+                }
+                let lw_next = o.lw + o.ln_lam - ((k + 1) as f64).ln();
+                let kk = (k + 2) as f64;
+                if (kk > o.lam && lw_next.exp() / (1.0 - o.lam / kk) < POISSON_TAIL) || k >= k_cap {
+                    o.done = true;
+                } else {
+                    all_done = false;
+                }
+                o.lw = lw_next;
+            }
+            if all_done {
                 break;
             }
             // v ← P v + b/Λ
@@ -519,36 +609,61 @@ impl Stepper {
                 );
             }
             for s in 0..ns {
-                let vout = &mut self.w[s * n..(s + 1) * n];
-                for (&i, &b) in src.inlet.iter().zip(&self.feed[s * m..(s + 1) * m]) {
-                    vout[i as usize] += b;
+                for (&i, &b) in src.inlet.iter().zip(&self.feed[s * mi..(s + 1) * mi]) {
+                    self.w[i as usize * ns + s] += b;
                 }
             }
             if let Some(a) = &self.ageing {
                 // The ageing coupling of P_M, from the v of this term.
                 let inv = 1.0 / lambda_rate;
-                let (f1, f2) = (a.first * n, (a.first + 1) * n);
+                let f1 = a.first;
                 for r in a.rows.iter().cloned() {
                     for i in r {
-                        self.w[f1 + i] += (self.v[i] + self.v[n + i]) * inv;
-                        self.w[f2 + i] += 2.0 * self.v[f1 + i] * inv;
+                        let (v, w) = (&self.v[i * ns..(i + 1) * ns], &mut self.w[i * ns..]);
+                        w[f1] += (v[0] + v[1]) * inv;
+                        w[f1 + 1] += 2.0 * v[f1] * inv;
                     }
                 }
             }
             std::mem::swap(&mut self.v, &mut self.w);
-            lw = lw_next;
             k += 1;
         }
-        let inv = 1.0 / wsum;
-        for (x, a) in state.iter_mut().zip(&self.acc) {
-            *x = a * inv;
+        out.clear();
+        out.resize(m * len, 0.0);
+        for (j, o) in self.outs.iter().enumerate() {
+            let inv = 1.0 / o.wsum;
+            let acc = &self.acc[j * len..(j + 1) * len];
+            for (s, col) in out[j * len..(j + 1) * len].chunks_exact_mut(n).enumerate() {
+                for (i, x) in col.iter_mut().enumerate() {
+                    *x = acc[i * ns + s] * inv;
+                }
+            }
         }
-        StepStats {
-            substeps: 1,
+        Ok(StepStats {
+            substeps: m as u64,
             rejected: 0,
             matvecs: k,
             factorisations: 0,
+        })
+    }
+
+    /// One step of the uniformization (the series of [`Stepper::advance_dense`] with one
+    /// output).
+    fn uniformization(
+        &mut self,
+        gen: &Generator,
+        gen_id: u64,
+        src: Source<'_>,
+        state: &mut [f64],
+        h: f64,
+    ) -> Result<StepStats> {
+        let mut out = std::mem::take(&mut self.dense);
+        let st = self.advance_dense(gen, gen_id, src, state, h, 1, &mut out);
+        if st.is_ok() {
+            state.copy_from_slice(&out[..state.len()]);
         }
+        self.dense = out;
+        st
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -802,6 +917,71 @@ mod tests {
         }
     }
 
+    /// The outlet bin `bin` of a tank of rate `k` filled from empty by a feed `b` of
+    /// material 0, state `x` (species: the materials, `a₁`, `a₂`; `nr` rows), at `t`, against
+    /// the closed forms. With `E = e^{−kt}`:
+    ///   discharged `n(t) = b [t − (1 − E)/k]`,
+    ///   `Σ age  B₁(t) = (b/k) [t − (2 − E (2 + kt))/k]`,
+    ///   `Σ age² B₂(t) = (b/k²) [2t − k² I₂ − 2k I₁ − 2 I₀]`,
+    /// `I₀ = (1 − E)/k`, `I₁ = (1 − E(1 + kt))/k²`, `I₂ = (2 − E(k²t² + 2kt + 2))/k³`.
+    fn check_tank(x: &[f64], nr: usize, bin: usize, k: f64, b: f64, t: f64) {
+        let e = (-k * t).exp();
+        let (i0, i1) = ((1.0 - e) / k, (1.0 - e * (1.0 + k * t)) / (k * k));
+        let i2 = (2.0 - e * (k * k * t * t + 2.0 * k * t + 2.0)) / k.powi(3);
+        let n = b * (t - i0);
+        let b1 = b / k * (t - (2.0 - e * (2.0 + k * t)) / k);
+        let b2 = b / (k * k) * (2.0 * t - k * k * i2 - 2.0 * k * i1 - 2.0 * i0);
+        for (got, want) in [(x[bin], n), (x[2 * nr + bin], b1), (x[3 * nr + bin], b2)] {
+            assert!(
+                (got - want).abs() <= 1e-12 * want.abs().max(1.0),
+                "t = {t}: {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn one_series_equals_the_steps_taken_one_by_one_on_random_fields() {
+        for seed in 1..6u64 {
+            let (comp, g) = random_generator(4, seed, 0.5);
+            let nr = g.n_rows();
+            let rates = [30.0, 10.0, 0.0];
+            let shares = equal_shares(comp.inlet().len(), rates.len());
+            let src = Source {
+                inlet: comp.inlet(),
+                rates: &rates,
+                shares: &shares,
+            };
+            let mut x0 = vec![0.0; 3 * nr];
+            for (i, v) in x0.iter_mut().enumerate() {
+                *v = ((i * 7 + seed as usize) % 11) as f64;
+            }
+            let (h, m) = (0.1, 7);
+            let mut dense = Stepper::new(Integrator::Uniformization);
+            let mut out = Vec::new();
+            dense
+                .advance_dense(&g, 1, src, &x0, h, m, &mut out)
+                .unwrap();
+            let mut one = Stepper::new(Integrator::Uniformization);
+            let mut x = x0.clone();
+            let total0: f64 = x0.iter().sum();
+            for j in 1..=m {
+                one.advance(&g, 1, src, &mut x, h, 0.0).unwrap();
+                let y = &out[(j - 1) * 3 * nr..j * 3 * nr];
+                let scale = x.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for (a, b) in x.iter().zip(y) {
+                    assert!(*b >= 0.0);
+                    assert!(
+                        (a - b).abs() <= 1e-12 * scale,
+                        "seed {seed}, step {j}: {a} {b}"
+                    );
+                }
+                let fed = (rates[0] + rates[1]) * h * j as f64;
+                let total: f64 = y.iter().sum();
+                assert!((total - total0 - fed).abs() <= 1e-12 * (total0 + fed));
+            }
+        }
+    }
+
     #[test]
     fn age_moments_of_a_tank_filled_from_empty_match_the_closed_form() {
         // One tank, rate k, feed b of material 0 from t = 0. With E = e^{−kt}:
@@ -834,23 +1014,35 @@ mod tests {
                 shares: &shares,
             };
             st.advance(&g, 1, src, &mut x, h, 0.0).unwrap();
-            let t = step as f64 * h;
-            let e = (-k * t).exp();
-            let (i0, i1) = ((1.0 - e) / k, (1.0 - e * (1.0 + k * t)) / (k * k));
-            let i2 = (2.0 - e * (k * k * t * t + 2.0 * k * t + 2.0)) / k.powi(3);
-            let n = b * (t - i0);
-            let b1 = b / k * (t - (2.0 - e * (2.0 + k * t)) / k);
-            let b2 = b / (k * k) * (2.0 * t - k * k * i2 - 2.0 * k * i1 - 2.0 * i0);
-            let bin = comp.len();
-            for (got, want) in [(x[bin], n), (x[2 * nr + bin], b1), (x[3 * nr + bin], b2)] {
-                assert!(
-                    (got - want).abs() <= 1e-12 * want.abs().max(1.0),
-                    "t = {t}: {got} vs {want}"
-                );
-            }
+            check_tank(&x, nr, comp.len(), k, b, step as f64 * h);
         }
-        // Other integrators refuse the coupling.
+        // The same 40 steps from one series (`advance_dense`), each output against the
+        // closed forms, with the products of one step of 40 h (uniformization rate
+        // max(k, 1/h)), not 40 steps' worth.
+        let src = Source {
+            inlet: comp.inlet(),
+            rates: &rates,
+            shares: &shares,
+        };
+        let mut dense = Vec::new();
+        let m = 40;
+        let stats = st
+            .advance_dense(&g, 1, src, &vec![0.0; 4 * nr], h, m, &mut dense)
+            .unwrap();
+        assert_eq!(dense.len(), m * 4 * nr);
+        let lam = k.max(1.0 / h) * h * m as f64;
+        assert!((stats.matvecs as f64) < lam + 10.0 * lam.sqrt() + 30.0);
+        for (j, x) in dense.chunks_exact(4 * nr).enumerate() {
+            let t = (j + 1) as f64 * h;
+            check_tank(x, nr, comp.len(), k, b, t);
+            // Fed = held + discharged.
+            assert!((x[..=comp.len()].iter().sum::<f64>() - b * t).abs() <= 1e-12 * b * t);
+        }
+        // Other integrators refuse the coupling, and the series.
         let mut be = Stepper::new(Integrator::BackwardEuler { max_step_s: None });
+        assert!(be
+            .advance_dense(&g, 1, src, &vec![0.0; 4 * nr], h, m, &mut dense)
+            .is_err());
         be.set_ageing(Some(Ageing {
             first: 2,
             rows: g.holding_rows(),

@@ -77,6 +77,12 @@ pub struct Health {
     pub transport_interp_error: f64,
     /// Steps whose rates were interpolated between transport evaluations.
     pub transport_interpolated: u64,
+    /// Flux closure with `transport_hold`: the largest change of the held rates from one
+    /// interval to the next, as the flux it moves relative to the flux carried
+    /// ([`crate::flux_closure::FluxClosureParams::transport_hold`]); 0 without it.
+    pub transport_hold_error: f64,
+    /// Steps taken from the series of an earlier step (`transport_hold`).
+    pub transport_held: u64,
     /// Wall time (s).
     pub wall_s: f64,
 }

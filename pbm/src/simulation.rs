@@ -238,6 +238,30 @@ pub struct Simulation<'a> {
     slow: Vec<(f64, f64)>,
     /// Transport evaluations interpolated between (`transport_every_s`).
     interp: Option<Interp>,
+    /// The interval held under `transport_hold`, its states in `hold_buf`.
+    held: Option<Held>,
+    hold_buf: Vec<f64>,
+    /// The rates of the last held interval.
+    hold_last: Option<HeldRates>,
+}
+
+/// The rates of a held interval of piece `piece` that ends at step `end`.
+#[derive(Debug, Clone)]
+struct HeldRates {
+    piece: usize,
+    end: usize,
+    face_k: Vec<(f64, f64)>,
+    out_k: Vec<f64>,
+}
+
+/// Steps `k0..k1` of piece `piece`, held under one generator: the state after step `k` is
+/// block `k − k0` of the simulation's `hold_buf`.
+#[derive(Debug, Clone, Copy)]
+struct Held {
+    piece: usize,
+    k0: usize,
+    k1: usize,
+    frac: f64,
 }
 
 /// What one transport evaluation gives the generator: rates, counts, feed shares.
@@ -345,6 +369,23 @@ impl<'a> Simulation<'a> {
                 return Err(PbmError::InvalidParameter {
                     name: "flux.transport_every_s",
                     msg: format!("{e}: must be finite and > 0 (s)"),
+                });
+            }
+        }
+        if params.flux.transport_hold {
+            let why = if params.flux.transport_every_s.is_none() {
+                Some("needs flux.transport_every_s, the interval held")
+            } else if params.capacity.is_some() {
+                Some("cannot hold the generator under the capacity closure, whose gate follows the state at every step")
+            } else if !matches!(params.integrator, Integrator::Uniformization) {
+                Some("needs the uniformization integrator")
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                return Err(PbmError::InvalidParameter {
+                    name: "flux.transport_hold",
+                    msg: why.into(),
                 });
             }
         }
@@ -467,6 +508,9 @@ impl<'a> Simulation<'a> {
             slow_cells,
             comp,
             interp: None,
+            held: None,
+            hold_buf: Vec::new(),
+            hold_last: None,
         })
     }
 
@@ -834,26 +878,39 @@ impl<'a> Simulation<'a> {
         let h = (b - a) / m as f64;
         let k = self.k;
         let t0 = a + k as f64 * h;
-        let tm = t0 + 0.5 * h;
         let sc = self.scenario;
+        if let Some(hd) = self.held {
+            if hd.piece == self.piece && k > hd.k0 && k < hd.k1 {
+                return Ok(self.held_step(hd, t0, h, m, b));
+            }
+        }
+        let every = self
+            .params
+            .flux
+            .transport_every_s
+            .map_or(1, |e| ((e / h).round() as usize).max(1));
+        // Under `transport_hold` one evaluation serves the next `span` steps, read at their
+        // midpoint.
+        let hold = self.flux_mode && self.params.flux.transport_hold;
+        let span = if hold { every.min(m - k) } else { 1 };
+        let tm = t0 + 0.5 * span as f64 * h;
         let (q, in_ramp) = sc.schedule.query_at(tm);
         // Past this time since the change the last evaluation is reused.
         let horizon = self.transport_horizon(q.rpm);
         let reuse = !in_ramp
-            && q.t_since_change_s - 0.5 * h >= horizon
+            && q.t_since_change_s - (tm - t0) >= horizon
             && self.last_eval.is_some_and(|l| {
                 close(l.rpm, q.rpm)
                     && close(l.prev_rpm, q.prev_rpm)
                     && l.t_since_change_s >= horizon
             });
         let mut refilled = false;
-        let every = self
-            .params
-            .flux
-            .transport_every_s
-            .map_or(1, |e| ((e / h).round() as usize).max(1));
         if reuse {
             self.health.field_reuses += 1;
+        } else if hold {
+            self.evaluate(q, in_ramp, tm)?;
+            self.hold_change(k);
+            refilled = true;
         } else if self.flux_mode && every > 1 {
             self.interpolated(q, tm, a, h, m, every)?;
             refilled = true;
@@ -910,15 +967,41 @@ impl<'a> Simulation<'a> {
             rates: &self.rates,
             shares: &self.shares,
         };
-        self.stats += self
-            .stepper
-            .advance(&self.gen, self.gen_id, src, &mut self.state, h, t0)?;
+        if span > 1 {
+            self.stats += self.stepper.advance_dense(
+                &self.gen,
+                self.gen_id,
+                src,
+                &self.state,
+                h,
+                span,
+                &mut self.hold_buf,
+            )?;
+            let len = self.state.len();
+            self.state.copy_from_slice(&self.hold_buf[..len]);
+            self.held = Some(Held {
+                piece: self.piece,
+                k0: k,
+                k1: k + span,
+                frac,
+            });
+        } else {
+            self.stats +=
+                self.stepper
+                    .advance(&self.gen, self.gen_id, src, &mut self.state, h, t0)?;
+        }
+        self.finish_step(t0 + h, h, q.rpm, frac, m, b);
+        Ok(true)
+    }
+
+    /// The end of a step to `t1` (of `h`, at `rpm` and feed fraction `frac`, in a piece of
+    /// `m` steps ending at `b`): the feed counted, the record taken, the clock moved on.
+    fn finish_step(&mut self, t1: f64, h: f64, rpm: f64, frac: f64, m: usize, b: f64) {
         for s in 0..2 {
             self.fed[s] += self.rates[s] * h;
         }
         self.health.steps += 1;
-        let t1 = t0 + h;
-        let r = self.record(t1, q.rpm, frac);
+        let r = self.record(t1, rpm, frac);
         self.records.push(r);
         self.k += 1;
         if self.k == m {
@@ -928,7 +1011,77 @@ impl<'a> Simulation<'a> {
         } else {
             self.t = t1;
         }
-        Ok(true)
+    }
+
+    /// Step `k` of a held interval `hd` (steps of `h` from `t0`; the piece has `m` steps and
+    /// ends at `b`): its state is already in the interval's series.
+    fn held_step(&mut self, hd: Held, t0: f64, h: f64, m: usize, b: f64) -> bool {
+        let len = self.state.len();
+        let j = self.k - hd.k0;
+        self.state
+            .copy_from_slice(&self.hold_buf[j * len..(j + 1) * len]);
+        self.health.transport_held += 1;
+        let (q, _) = self.scenario.schedule.query_at(t0 + 0.5 * h);
+        self.finish_step(t0 + h, h, q.rpm, hd.frac, m, b);
+        true
+    }
+
+    /// Under `transport_hold`, after the evaluation of the interval starting at step `k`:
+    /// the change of the rates from the interval before it (same piece, ending at `k`), as
+    /// [`crate::flux_closure::FluxClosureParams::transport_hold`] states it.
+    fn hold_change(&mut self, k: usize) {
+        if let Some(last) = &self.hold_last {
+            if last.piece == self.piece && last.end == k {
+                let n = &self.cn;
+                let (mut carried, mut moved) = (0.0f64, 0.0f64);
+                let faces = last.face_k.iter().zip(&self.face_k);
+                for (f, (x, y)) in self.comp.faces().iter().zip(faces) {
+                    let (np, nq) = (n[f.p as usize].max(0.0), n[f.q as usize].max(0.0));
+                    carried += y.0 * np + y.1 * nq;
+                    moved += (y.0 - x.0).abs() * np + (y.1 - x.1).abs() * nq;
+                }
+                let outs = last.out_k.iter().zip(&self.out_k);
+                for (&i, (u, v)) in self.comp.outlet().iter().zip(outs) {
+                    let ni = n[i as usize].max(0.0);
+                    carried += v * ni;
+                    moved += (v - u).abs() * ni;
+                }
+                if carried > 0.0 {
+                    let e = moved / (2.0 * carried);
+                    self.health.transport_hold_error = self.health.transport_hold_error.max(e);
+                }
+            }
+        }
+        let every = self
+            .params
+            .flux
+            .transport_every_s
+            .map_or(1, |e| ((e / self.step_len()).round() as usize).max(1));
+        let end = (k + every).min(self.piece_steps());
+        let last = self.hold_last.get_or_insert_with(|| HeldRates {
+            piece: 0,
+            end: 0,
+            face_k: Vec::new(),
+            out_k: Vec::new(),
+        });
+        last.piece = self.piece;
+        last.end = end;
+        last.face_k.clone_from(&self.face_k);
+        last.out_k.clone_from(&self.out_k);
+    }
+
+    /// Steps of the current piece.
+    fn piece_steps(&self) -> usize {
+        steps_in(
+            self.cuts[self.piece],
+            self.cuts[self.piece + 1],
+            self.params.dt_s,
+        )
+    }
+
+    /// Step length (s) of the current piece.
+    fn step_len(&self) -> f64 {
+        (self.cuts[self.piece + 1] - self.cuts[self.piece]) / self.piece_steps() as f64
     }
 
     /// Step to the end, calling `observer` at `t = 0` and after every step, and return the

@@ -434,18 +434,7 @@ fn interpolating_the_transport_between_evaluations_keeps_the_steady_state() {
         transport_every_s: Some(0.5),
         ..Default::default()
     });
-    let pt = |t_s, rpm, ramp| RpmPoint { t_s, rpm, ramp };
-    // A change, a ramp and a settled end at 150 rpm.
-    let schedule = RpmSchedule::new(vec![
-        pt(0.0, 250.0, false),
-        pt(20.0, 120.0, true),
-        pt(40.0, 150.0, false),
-    ])
-    .unwrap();
-    let scenario = Scenario {
-        schedule,
-        ..constant_150(600.0)
-    };
+    let scenario = change_ramp_settle();
     let a = simulate(&mut field, &every_step, &scenario).unwrap();
     let b = simulate(&mut field, &interp, &scenario).unwrap();
     assert!(b.health.mass_balance_rel_error < 1e-10);
@@ -460,16 +449,7 @@ fn interpolating_the_transport_between_evaluations_keeps_the_steady_state() {
     assert!(a.health.transport_interp_error.to_bits() == 0f64.to_bits());
     let e = b.health.transport_interp_error;
     assert!(e.is_finite() && e >= 0.0, "{e}");
-    let rel = (b.health.holdup - expected).abs() / expected;
-    assert!(rel < 1e-4, "hold-up {} against {expected}", b.health.holdup);
-    let total = |r: &pbm::Record| r.holdup[0] + r.holdup[1];
-    let worst = a
-        .records
-        .iter()
-        .zip(&b.records)
-        .map(|(x, y)| (total(x) - total(y)).abs() / total(x).max(1.0))
-        .fold(0.0f64, f64::max);
-    assert!(worst < 0.02, "largest hold-up difference {worst}");
+    close_to_every_step(&a, &b, expected);
 }
 
 #[test]
@@ -640,4 +620,80 @@ fn reusing_the_evaluation_once_the_transport_fields_settle_changes_nothing() {
     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&plain.final_state), bits(&reused.final_state));
     assert!(plain.records == reused.records);
+}
+
+/// Holding each transport evaluation over 0.5 s and taking the interval's steps from one
+/// series keeps conservation, positivity, a record every step and the steady state, needs
+/// fewer products than the steps taken one by one, reports the held rates' change, and
+/// stays close to the run that evaluates every step; it refuses what it cannot hold.
+#[test]
+fn holding_the_transport_over_an_interval_keeps_the_steady_state() {
+    let (mut field, expected, every_step) = settled_case(FluxClosureParams::default());
+    let (_, _, held) = settled_case(FluxClosureParams {
+        transport_every_s: Some(0.5),
+        transport_hold: true,
+        ..Default::default()
+    });
+    let scenario = change_ramp_settle();
+    let a = simulate(&mut field, &every_step, &scenario).unwrap();
+    let b = simulate(&mut field, &held, &scenario).unwrap();
+    assert!(b.health.mass_balance_rel_error < 1e-10);
+    assert!(b.health.min_count >= 0.0);
+    assert_eq!(a.records.len(), b.records.len());
+    assert!(a
+        .records
+        .iter()
+        .zip(&b.records)
+        .all(|(x, y)| x.t_s == y.t_s));
+    assert!(b.health.transport_held > 0);
+    assert!(
+        b.health.matvecs < a.health.matvecs,
+        "{} against {}",
+        b.health.matvecs,
+        a.health.matvecs
+    );
+    assert!(5 * b.health.field_evaluations < 2 * a.health.field_evaluations);
+    let e = b.health.transport_hold_error;
+    assert!(e.is_finite() && e > 0.0, "{e}");
+    assert!(a.health.transport_hold_error.to_bits() == 0f64.to_bits());
+    close_to_every_step(&a, &b, expected);
+    // Without the interval, under the capacity closure or another integrator: refused.
+    let (_, _, mut bad) = settled_case(FluxClosureParams {
+        transport_hold: true,
+        ..Default::default()
+    });
+    assert!(simulate(&mut field, &bad, &scenario).is_err());
+    bad.flux.transport_every_s = Some(0.5);
+    bad.integrator = pbm::Integrator::BackwardEuler { max_step_s: None };
+    assert!(simulate(&mut field, &bad, &scenario).is_err());
+}
+
+/// A change, a ramp and a settled end at 150 rpm, 600 s.
+fn change_ramp_settle() -> Scenario {
+    let pt = |t_s, rpm, ramp| RpmPoint { t_s, rpm, ramp };
+    let schedule = RpmSchedule::new(vec![
+        pt(0.0, 250.0, false),
+        pt(20.0, 120.0, true),
+        pt(40.0, 150.0, false),
+    ])
+    .unwrap();
+    Scenario {
+        schedule,
+        ..constant_150(600.0)
+    }
+}
+
+/// Run `b` ends at the `expected` steady hold-up (to 1e-4) and stays within 2 % of run `a`
+/// (every step evaluated) at every record.
+fn close_to_every_step(a: &pbm::Run, b: &pbm::Run, expected: f64) {
+    let rel = (b.health.holdup - expected).abs() / expected;
+    assert!(rel < 1e-4, "hold-up {} against {expected}", b.health.holdup);
+    let total = |r: &pbm::Record| r.holdup[0] + r.holdup[1];
+    let worst = a
+        .records
+        .iter()
+        .zip(&b.records)
+        .map(|(x, y)| (total(x) - total(y)).abs() / total(x).max(1.0))
+        .fold(0.0f64, f64::max);
+    assert!(worst < 0.02, "largest hold-up difference {worst}");
 }

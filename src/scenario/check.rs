@@ -148,11 +148,19 @@ impl Loaded {
                 return Err(self.err("pbm.transport_every_s", e, "must be finite and > 0 (s)"));
             }
         }
+        if self.file.pbm.transport_hold == Some(true) && self.file.pbm.transport_every_s.is_none() {
+            return Err(self.err(
+                "pbm.transport_hold",
+                true,
+                "needs pbm.transport_every_s, the interval each evaluation is held over",
+            ));
+        }
         Ok(pbm::flux_closure::FluxClosureParams {
             exchange_m2_s: d,
             max_rate_per_s: self.file.pbm.max_rate_per_s,
             outlet_saturation: saturation,
             transport_every_s: self.file.pbm.transport_every_s,
+            transport_hold: self.file.pbm.transport_hold.unwrap_or(false),
         })
     }
 

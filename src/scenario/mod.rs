@@ -227,6 +227,10 @@ pub struct PbmSpec {
     /// the rates interpolated in between (`pbm::flux_closure::FluxClosureParams::
     /// transport_every_s`; default every step).
     pub transport_every_s: Option<f64>,
+    /// Flux closure: hold each transport evaluation over its `transport_every_s` interval
+    /// and take the interval's steps from one uniformization series
+    /// (`pbm::flux_closure::FluxClosureParams::transport_hold`; default false).
+    pub transport_hold: Option<bool>,
     /// Slow-stay reservoirs: a table written by `derom dem phases` (TOML, path relative to
     /// the scenario; default none; see `pbm::phases`).
     pub stay_phases: Option<PathBuf>,
@@ -274,6 +278,7 @@ impl Default for PbmSpec {
             max_rate_per_s: None,
             outlet_saturation: None,
             transport_every_s: None,
+            transport_hold: None,
             stay_phases: None,
             mesh: None,
             housing_radius_m: None,
