@@ -191,6 +191,19 @@ impl RsdTraining {
     }
 }
 
+/// The parts of a [`Rom`] that [`RomParams::fit_velocity`] fits.
+struct VelocityFit {
+    active: Vec<usize>,
+    t2_limit: Vec<f64>,
+    pca: Vec<Pca>,
+    groups: Vec<ScoreGroup>,
+    rsd: Option<OrdinaryKriging>,
+    pls: Option<(Pls, Vec<(usize, usize)>)>,
+    pls_skipped: Option<String>,
+    input_lo: Vec<f64>,
+    input_hi: Vec<f64>,
+}
+
 impl RomParams {
     /// Fit the ROM on the samples `rows` of `ds` (all samples when `None`).
     ///
@@ -210,6 +223,50 @@ impl RomParams {
             }
         };
         self.check_fit(rows.len())?;
+        // The transport fields do not depend on the velocity fields: both fits run side by
+        // side from the start (each one parallel inside too; the model is the same bit for
+        // bit either way).
+        let (velocity, transport) = rayon::join(
+            || self.fit_velocity(ds, rows),
+            || {
+                self.transport
+                    .enabled
+                    .then(|| {
+                        TransportRom::fit(
+                            ds,
+                            rows,
+                            &self.transport,
+                            self.savgol.as_ref(),
+                            &self.pca,
+                            &self.kriging,
+                        )
+                    })
+                    .transpose()
+            },
+        );
+        let (v, transport) = (velocity?, transport?);
+        Ok(Rom {
+            transport,
+            params: self.clone(),
+            mesh: ds.mesh.clone(),
+            active: v.active,
+            t2_limit: v.t2_limit,
+            pca: v.pca,
+            groups: v.groups,
+            rsd: v.rsd,
+            pls: v.pls,
+            pls_skipped: v.pls_skipped,
+            input_lo: v.input_lo,
+            input_hi: v.input_hi,
+            n_train: rows.len(),
+            dataset: ds.name.clone(),
+        })
+    }
+
+    /// Everything of the ROM but the transport fields: the training state, the PCA per
+    /// component, the leave-one-out shifts, the score surfaces and the RSD surface side by
+    /// side, the PLS, the T² limits and the input ranges.
+    fn fit_velocity(&self, ds: &Dataset, rows: &[usize]) -> Result<VelocityFit> {
         let loo_smoothing = self.loo_smoothing();
         let mut state = unsmoothed_training_state(ds, rows, self)?;
         impute(ds, rows, self, &mut state)?;
@@ -236,22 +293,7 @@ impl RomParams {
             Err(why) => (None, Some(why)),
         };
         let (input_lo, input_hi) = input_ranges(&x, d);
-        let transport = if self.transport.enabled {
-            Some(TransportRom::fit(
-                ds,
-                rows,
-                &self.transport,
-                self.savgol.as_ref(),
-                &self.pca,
-                &self.kriging,
-            )?)
-        } else {
-            None
-        };
-        Ok(Rom {
-            transport,
-            params: self.clone(),
-            mesh: ds.mesh.clone(),
+        Ok(VelocityFit {
             active: state.active,
             t2_limit: t2_limits(&pca, &scores),
             pca,
@@ -261,8 +303,6 @@ impl RomParams {
             pls_skipped,
             input_lo,
             input_hi,
-            n_train: rows.len(),
-            dataset: ds.name.clone(),
         })
     }
 
