@@ -2,6 +2,7 @@
 //! smoothing-aware leave-one-out shifts of training scores the Kriging nugget is chosen by.
 
 use faer::Mat;
+use rayon::prelude::*;
 
 use crate::error::Result;
 use crate::kriging::loo::LooShifts;
@@ -73,13 +74,14 @@ pub fn loo_smoothing_shifts(
     raw: &[Mat<f64>],
 ) -> Result<Vec<LooShifts>> {
     let w = sg.window;
-    let mut out: Vec<LooShifts> = raw
-        .iter()
-        .map(|t| LooShifts {
-            n_out: t.ncols(),
-            ..LooShifts::default()
-        })
-        .collect();
+    let empty = || -> Vec<LooShifts> {
+        raw.iter()
+            .map(|t| LooShifts {
+                n_out: t.ncols(),
+                ..LooShifts::default()
+            })
+            .collect()
+    };
     let apply = |t: &Mat<f64>, weights: &(usize, Vec<f64>), orig: &dyn Fn(usize) -> usize, c| {
         weights
             .1
@@ -88,41 +90,58 @@ pub fn loo_smoothing_shifts(
             .map(|(j, wj)| wj * t[(orig(weights.0 + j), c)])
             .sum::<f64>()
     };
-    for (start, end, times) in segment_runs(ds, rows) {
-        let full = sg.weights(&times)?;
-        for i in start..end {
-            // Rows whose window held i.
-            let moved: Vec<usize> = (i.saturating_sub(w).max(start)..(i + w + 1).min(end))
-                .filter(|&r| {
-                    let (first, wr) = &full[r - start];
-                    (start + first..start + first + wr.len()).contains(&i)
-                })
-                .filter(|&r| r != i)
-                .collect();
-            if moved.is_empty() {
-                continue;
-            }
-            let lo = i.saturating_sub(2 * w + 1).max(start);
-            let hi = (i + 2 * w + 2).min(end);
-            let kept: Vec<usize> = (lo..hi).filter(|&r| r != i).collect();
-            let t: Vec<f64> = kept.iter().map(|&r| times[r - start]).collect();
-            // Only the moved rows' windows are needed.
-            let local =
-                sg.weights_at(&t, moved.iter().map(|&r| kept.partition_point(|&q| q < r)))?;
-            for (&r, lw) in moved.iter().zip(&local) {
-                for (sh, tc) in out.iter_mut().zip(raw) {
-                    let delta: Vec<f64> = (0..tc.ncols())
-                        .map(|c| {
-                            apply(tc, lw, &|q| kept[q], c)
-                                - apply(tc, &full[r - start], &|q| start + q, c)
-                        })
-                        .collect();
-                    if delta.iter().any(|v| *v != 0.0) {
-                        sh.pairs.push((i as u32, r as u32));
-                        sh.delta.extend(delta);
+    // The segments are independent: each is worked out on its own (in parallel), and
+    // their shifts are concatenated in row order, so the pairs stay sorted by `i` and the
+    // result is the same, bit for bit, as one pass over the rows.
+    let runs = segment_runs(ds, rows);
+    let parts: Vec<Vec<LooShifts>> = runs
+        .par_iter()
+        .map(|(start, end, times)| -> Result<Vec<LooShifts>> {
+            let (start, end) = (*start, *end);
+            let mut out = empty();
+            let full = sg.weights(times)?;
+            for i in start..end {
+                // Rows whose window held i.
+                let moved: Vec<usize> = (i.saturating_sub(w).max(start)..(i + w + 1).min(end))
+                    .filter(|&r| {
+                        let (first, wr) = &full[r - start];
+                        (start + first..start + first + wr.len()).contains(&i)
+                    })
+                    .filter(|&r| r != i)
+                    .collect();
+                if moved.is_empty() {
+                    continue;
+                }
+                let lo = i.saturating_sub(2 * w + 1).max(start);
+                let hi = (i + 2 * w + 2).min(end);
+                let kept: Vec<usize> = (lo..hi).filter(|&r| r != i).collect();
+                let t: Vec<f64> = kept.iter().map(|&r| times[r - start]).collect();
+                // Only the moved rows' windows are needed.
+                let local =
+                    sg.weights_at(&t, moved.iter().map(|&r| kept.partition_point(|&q| q < r)))?;
+                for (&r, lw) in moved.iter().zip(&local) {
+                    for (sh, tc) in out.iter_mut().zip(raw) {
+                        let delta: Vec<f64> = (0..tc.ncols())
+                            .map(|c| {
+                                apply(tc, lw, &|q| kept[q], c)
+                                    - apply(tc, &full[r - start], &|q| start + q, c)
+                            })
+                            .collect();
+                        if delta.iter().any(|v| *v != 0.0) {
+                            sh.pairs.push((i as u32, r as u32));
+                            sh.delta.extend(delta);
+                        }
                     }
                 }
             }
+            Ok(out)
+        })
+        .collect::<Result<_>>()?;
+    let mut out = empty();
+    for part in parts {
+        for (sh, p) in out.iter_mut().zip(part) {
+            sh.pairs.extend(p.pairs);
+            sh.delta.extend(p.delta);
         }
     }
     Ok(out)
