@@ -27,6 +27,11 @@
 //!   every stored exponent `≤ 0`) do. The Gaussian family has no such form and keeps the
 //!   direct sum.
 //!
+//! **Replicated inputs.** Samples at one point of a line (the binned transport inputs put
+//! 4.5 training rows on each distinct input on average in the stored full blender) have the
+//! same correlation with every query, so they enter the sums once, with the sum of their
+//! coefficients: the sums and their memory run over the distinct points only.
+//!
 //! **When it is used** (`LineIndex::build`). Lines are runs of consecutive training rows
 //! that are collinear to `1e-12` (scaled units), runs on the same line merged. The index is
 //! built only when (a) the family is spherical or exponential, (b) at most three dimensions
@@ -232,7 +237,24 @@ impl LineIndex {
             if moving.len() > MAX_MOVING {
                 return None;
             }
-            let s: Vec<f64> = order.iter().map(|p| p.0).collect();
+            // Samples at one point of the line (replicated inputs: the binned transport
+            // inputs put several training rows on each distinct input) share every
+            // correlation, so they enter as one point with the sum of their coefficients:
+            // exact (the points are equal bit for bit), and the sums below run over the
+            // distinct points only.
+            let mut s: Vec<f64> = Vec::with_capacity(order.len());
+            let mut am: Vec<f64> = Vec::with_capacity(order.len() * n_out);
+            for &(sj, i) in &order {
+                if s.last() != Some(&sj) {
+                    s.push(sj);
+                    am.extend((0..n_out).map(|out| alpha[out * n + i]));
+                } else {
+                    let last = am.len() - n_out;
+                    for (out, v) in am[last..].iter_mut().enumerate() {
+                        *v += alpha[out * n + i];
+                    }
+                }
+            }
             let nl = s.len();
             let (n_sums, rates) = match model {
                 Model::Spherical => {
@@ -266,17 +288,14 @@ impl LineIndex {
             let mut cum = vec![0.0; (nl + 1) * stride];
             match model {
                 Model::Spherical => {
-                    let mut a = vec![0.0; n_out];
-                    for (j, &(sj, i)) in order.iter().enumerate() {
-                        for (out, v) in a.iter_mut().enumerate() {
-                            *v = alpha[out * n + i];
-                        }
+                    for (j, &sj) in s.iter().enumerate() {
+                        let a = &am[j * n_out..(j + 1) * n_out];
                         let (head, tail) = cum.split_at_mut((j + 1) * stride);
                         let prev = head[j * stride..].chunks_exact(n_out);
                         let next = tail[..stride].chunks_exact_mut(n_out);
                         let mut pw = 1.0;
                         for (nx, pv) in next.zip(prev) {
-                            for ((x, p), ai) in nx.iter_mut().zip(pv).zip(&a) {
+                            for ((x, p), ai) in nx.iter_mut().zip(pv).zip(a) {
                                 *x = p + ai * pw;
                             }
                             pw *= sj;
@@ -287,21 +306,21 @@ impl LineIndex {
                     for (b, &beta) in rates.iter().enumerate() {
                         if beta >= 0.0 {
                             // Prefix sums, anchor s = +1.
-                            for (j, &(sj, i)) in order.iter().enumerate() {
+                            for (j, &sj) in s.iter().enumerate() {
                                 let t = (beta * (sj - 1.0)).exp();
                                 for out in 0..n_out {
                                     cum[(j + 1) * stride + b * n_out + out] =
-                                        cum[j * stride + b * n_out + out] + alpha[out * n + i] * t;
+                                        cum[j * stride + b * n_out + out] + am[j * n_out + out] * t;
                                 }
                             }
                         } else {
                             // Suffix sums, anchor s = −1: cum[j] = Σ_{i ≥ j}.
-                            for (j, &(sj, i)) in order.iter().enumerate().rev() {
+                            for (j, &sj) in s.iter().enumerate().rev() {
                                 let t = (beta * (sj + 1.0)).exp();
                                 for out in 0..n_out {
                                     cum[j * stride + b * n_out + out] = cum
                                         [(j + 1) * stride + b * n_out + out]
-                                        + alpha[out * n + i] * t;
+                                        + am[j * n_out + out] * t;
                                 }
                             }
                         }
@@ -330,6 +349,12 @@ impl LineIndex {
     /// Number of lines.
     pub(super) fn n_lines(&self) -> usize {
         self.lines.len()
+    }
+
+    /// Number of distinct points the sums run over (replicated samples count once).
+    #[cfg(test)]
+    pub(super) fn n_points(&self) -> usize {
+        self.lines.iter().map(|l| l.s.len()).sum()
     }
 
     /// Compare with the direct sum at probe queries (see the module docs).

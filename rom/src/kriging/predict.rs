@@ -96,6 +96,12 @@ impl OrdinaryKriging {
         self.line_index().map(LineIndex::n_lines)
     }
 
+    /// Number of distinct points the line sums run over (`None`: no line index).
+    #[cfg(test)]
+    pub(super) fn n_line_points(&self) -> Option<usize> {
+        self.line_index().map(LineIndex::n_points)
+    }
+
     /// [`predict_into`](Self::predict_into) by the sum over every sample, leaving the
     /// correlations `r` in `ws`.
     pub fn predict_direct(&self, query: &[f64], ws: &mut Workspace, out: &mut [f64]) {

@@ -279,6 +279,23 @@ fn with_variogram(x: &[f64], y: &[f64], model: Model, ranges: Vec<f64>) -> Ordin
     .unwrap()
 }
 
+/// The line sums of both outputs at `q` equal the direct sum to `1e-9` of the output's
+/// standard deviation.
+fn assert_line_sum_is_direct(ok: &OrdinaryKriging, q: &[f64], ws: &mut Workspace, what: &str) {
+    let (mut fast, mut direct) = ([0.0; 2], [0.0; 2]);
+    ok.predict_into(q, ws, &mut fast);
+    ok.predict_direct(q, ws, &mut direct);
+    for o in 0..2 {
+        let scale = ok.sills()[o].sqrt().max(1e-12);
+        assert!(
+            (fast[o] - direct[o]).abs() <= 1e-9 * scale,
+            "{what}: {} vs {}",
+            fast[o],
+            direct[o]
+        );
+    }
+}
+
 #[test]
 fn line_sums_equal_the_direct_sum_for_both_families_and_any_range() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
@@ -323,17 +340,8 @@ fn line_sums_equal_the_direct_sum_for_both_families_and_any_range() {
                     let q: Vec<f64> = (0..3)
                         .map(|k| lo[k] + (hi[k] - lo[k]) * rng.gen_range(-0.2..1.2))
                         .collect();
-                    ok.predict_into(&q, &mut ws, &mut fast);
-                    ok.predict_direct(&q, &mut ws, &mut direct);
-                    for o in 0..2 {
-                        let scale = ok.sills()[o].sqrt().max(1e-12);
-                        assert!(
-                            (fast[o] - direct[o]).abs() <= 1e-9 * scale,
-                            "{model:?} {ranges:?} transport {transport}: {} vs {}",
-                            fast[o],
-                            direct[o]
-                        );
-                    }
+                    let what = format!("{model:?} {ranges:?} transport {transport}");
+                    assert_line_sum_is_direct(&ok, &q, &mut ws, &what);
                 }
                 // At a training point too (the root of every moving dimension is a sample).
                 let q = &x[3 * 17..3 * 18];
@@ -341,6 +349,45 @@ fn line_sums_equal_the_direct_sum_for_both_families_and_any_range() {
                 ok.predict_direct(q, &mut ws, &mut direct);
                 assert!((fast[0] - direct[0]).abs() <= 1e-9 * ok.sills()[0].sqrt().max(1e-12));
             }
+        }
+    }
+}
+
+#[test]
+fn replicated_inputs_enter_the_line_sums_once_and_give_the_direct_sum() {
+    // Every transport input three times over (as binning the relaxation weight replicates
+    // rows), in an order that interleaves the copies.
+    let (x1, y1, lines) = segment_design(true);
+    let n1 = y1.len();
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    for copy in 0..3 {
+        for i in 0..n1 {
+            let j = (i + copy * 7) % n1;
+            x.extend_from_slice(&x1[3 * j..3 * j + 3]);
+            y.push(y1[j] + 0.01 * copy as f64);
+        }
+    }
+    let mut distinct: Vec<[u64; 3]> = x1
+        .chunks_exact(3)
+        .map(|r| [r[0].to_bits(), r[1].to_bits(), r[2].to_bits()])
+        .collect();
+    distinct.sort_unstable();
+    distinct.dedup();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+    for model in [Model::Spherical, Model::Exponential] {
+        let ok = with_variogram(&x, &y, model, vec![2.0, 0.35, 0.6]);
+        assert_eq!(ok.n_lines(), Some(lines), "{model:?}");
+        assert_eq!(ok.n_line_points(), Some(distinct.len()), "{model:?}");
+        assert!(distinct.len() < n1, "the design itself repeats points");
+        let mut ws = Workspace::default();
+        for _ in 0..200 {
+            let i = rng.gen_range(0..n1);
+            let j = rng.gen_range(0..n1);
+            let a = rng.gen_range(-0.2..1.2);
+            let q: Vec<f64> = (0..3)
+                .map(|k| x1[3 * i + k] + a * (x1[3 * j + k] - x1[3 * i + k]))
+                .collect();
+            assert_line_sum_is_direct(&ok, &q, &mut ws, &format!("{model:?}"));
         }
     }
 }
