@@ -443,7 +443,7 @@ impl Stepper {
     ) -> Result<StepStats> {
         self.check_step(gen, src, state.len(), h)?;
         match self.integrator {
-            Integrator::Uniformization => self.uniformization(gen, gen_id, src, state, h),
+            Integrator::Uniformization => Ok(self.uniformization(gen, gen_id, src, state, h)),
             Integrator::BackwardEuler { max_step_s } => {
                 let m = max_step_s.map_or(1, |hm| (h / hm - 1e-9).ceil().max(1.0) as u64);
                 self.backward_euler(gen, gen_id, src, state, h / m as f64, m, t_s)
@@ -515,6 +515,22 @@ impl Stepper {
             });
         }
         self.check_step(gen, src, state.len(), h)?;
+        Ok(self.dense_series(gen, gen_id, src, state, h, m, out))
+    }
+
+    /// The series of [`Stepper::advance_dense`], on a step already checked
+    /// ([`Stepper::check_step`]).
+    #[allow(clippy::too_many_arguments)]
+    fn dense_series(
+        &mut self,
+        gen: &Generator,
+        gen_id: u64,
+        src: Source<'_>,
+        state: &[f64],
+        h: f64,
+        m: usize,
+        out: &mut Vec<f64>,
+    ) -> StepStats {
         let m = m.max(1);
         let n = gen.n_rows();
         let ns = src.rates.len();
@@ -639,16 +655,16 @@ impl Stepper {
                 }
             }
         }
-        Ok(StepStats {
+        StepStats {
             substeps: m as u64,
             rejected: 0,
             matvecs: k,
             factorisations: 0,
-        })
+        }
     }
 
-    /// One step of the uniformization (the series of [`Stepper::advance_dense`] with one
-    /// output).
+    /// One step of the uniformization, checked by [`Stepper::advance`] (the series of
+    /// [`Stepper::advance_dense`] with one output).
     fn uniformization(
         &mut self,
         gen: &Generator,
@@ -656,12 +672,10 @@ impl Stepper {
         src: Source<'_>,
         state: &mut [f64],
         h: f64,
-    ) -> Result<StepStats> {
+    ) -> StepStats {
         let mut out = std::mem::take(&mut self.dense);
-        let st = self.advance_dense(gen, gen_id, src, state, h, 1, &mut out);
-        if st.is_ok() {
-            state.copy_from_slice(&out[..state.len()]);
-        }
+        let st = self.dense_series(gen, gen_id, src, state, h, 1, &mut out);
+        state.copy_from_slice(&out[..state.len()]);
         self.dense = out;
         st
     }

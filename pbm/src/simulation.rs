@@ -909,7 +909,7 @@ impl<'a> Simulation<'a> {
             self.health.field_reuses += 1;
         } else if hold {
             self.evaluate(q, in_ramp, tm)?;
-            self.hold_change(k);
+            self.hold_change(k, k + span);
             refilled = true;
         } else if self.flux_mode && every > 1 {
             self.interpolated(q, tm, a, h, m, every)?;
@@ -1026,10 +1026,10 @@ impl<'a> Simulation<'a> {
         true
     }
 
-    /// Under `transport_hold`, after the evaluation of the interval starting at step `k`:
-    /// the change of the rates from the interval before it (same piece, ending at `k`), as
+    /// Under `transport_hold`, after the evaluation of the interval of steps `k..end`: the
+    /// change of the rates from the interval before it (same piece, ending at `k`), as
     /// [`crate::flux_closure::FluxClosureParams::transport_hold`] states it.
-    fn hold_change(&mut self, k: usize) {
+    fn hold_change(&mut self, k: usize, end: usize) {
         if let Some(last) = &self.hold_last {
             if last.piece == self.piece && last.end == k {
                 let n = &self.cn;
@@ -1052,12 +1052,6 @@ impl<'a> Simulation<'a> {
                 }
             }
         }
-        let every = self
-            .params
-            .flux
-            .transport_every_s
-            .map_or(1, |e| ((e / self.step_len()).round() as usize).max(1));
-        let end = (k + every).min(self.piece_steps());
         let last = self.hold_last.get_or_insert_with(|| HeldRates {
             piece: 0,
             end: 0,
@@ -1068,20 +1062,6 @@ impl<'a> Simulation<'a> {
         last.end = end;
         last.face_k.clone_from(&self.face_k);
         last.out_k.clone_from(&self.out_k);
-    }
-
-    /// Steps of the current piece.
-    fn piece_steps(&self) -> usize {
-        steps_in(
-            self.cuts[self.piece],
-            self.cuts[self.piece + 1],
-            self.params.dt_s,
-        )
-    }
-
-    /// Step length (s) of the current piece.
-    fn step_len(&self) -> f64 {
-        (self.cuts[self.piece + 1] - self.cuts[self.piece]) / self.piece_steps() as f64
     }
 
     /// Step to the end, calling `observer` at `t = 0` and after every step, and return the

@@ -664,6 +664,12 @@ fn holding_the_transport_over_an_interval_keeps_the_steady_state() {
     });
     assert!(simulate(&mut field, &bad, &scenario).is_err());
     bad.flux.transport_every_s = Some(0.5);
+    bad.capacity = Some(pbm::Capacity::sphere(4e-3, 0.6));
+    let err = simulate(&mut field, &bad, &scenario)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("capacity closure"), "{err}");
+    bad.capacity = None;
     bad.integrator = pbm::Integrator::BackwardEuler { max_step_s: None };
     assert!(simulate(&mut field, &bad, &scenario).is_err());
 }
