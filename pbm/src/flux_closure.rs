@@ -54,7 +54,7 @@
 //! equal and opposite fluxes `E = D min(N_p, N_q) / Δx²` on every face, which leave the
 //! steady state unchanged and carry axial dispersion.
 
-use field::kernels::dot;
+use field::kernels::{dot, dot_by, with_fma};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
@@ -466,7 +466,23 @@ impl FluxClosure {
     /// [`DIRECT_TOL`]. With `outlet_pass`, only the outlet faces' weights changed since the
     /// last factorisation (an active-set pass of the same projection): the rows before the
     /// first outlet compartment keep their factor and only the rest is factorised again.
+    /// The dot products of the factorisation and the substitutions are fused where the
+    /// processor has FMA ([`with_fma`]).
     fn solve_direct(&mut self, outlet_pass: bool) -> bool {
+        with_fma(
+            #[inline(always)]
+            |fused| {
+                if fused {
+                    self.solve_direct_in::<true>(outlet_pass)
+                } else {
+                    self.solve_direct_in::<false>(outlet_pass)
+                }
+            },
+        )
+    }
+
+    #[inline(always)]
+    fn solve_direct_in<const FUSED: bool>(&mut self, outlet_pass: bool) -> bool {
         let Some(b) = self.band_width else {
             return false;
         };
@@ -509,26 +525,8 @@ impl FluxClosure {
         for i in from..n {
             band[at(i, i)] += ridge;
         }
-        // L Lᵀ = A in place (row-oriented, band of half-width b, within the envelope),
-        // rows `from..n`.
-        let env = &self.env;
-        for i in from..n {
-            let j0 = env[i];
-            for j in j0..=i {
-                let k0 = j0.max(env[j]);
-                // Σ_k L_ik L_jk over k0..j: both rows are contiguous in the band.
-                let s =
-                    band[at(i, j)] - dot(&band[at(i, k0)..at(i, j)], &band[at(j, k0)..at(j, j)]);
-                if j == i {
-                    if !(s > 0.0 && s.is_finite()) {
-                        return false;
-                    }
-                    band[at(i, i)] = s.sqrt();
-                    self.inv_diag[i] = 1.0 / band[at(i, i)];
-                } else {
-                    band[at(i, j)] = s * self.inv_diag[j];
-                }
-            }
+        if !band_factor::<FUSED>(band, &mut self.inv_diag, &self.env, b, from) {
+            return false;
         }
         self.factored = true;
         // μ = A⁻¹ r by forward and backward substitution (in the slice order), then up to
@@ -539,7 +537,7 @@ impl FluxClosure {
         for (i, &p) in self.pos.iter().enumerate() {
             y[p] = self.r[i];
         }
-        band_solve(&self.band, &self.inv_diag, &self.env, b, &mut y);
+        band_solve::<FUSED>(&self.band, &self.inv_diag, &self.env, b, &mut y);
         for (m, &p) in self.mu.iter_mut().zip(&self.pos) {
             *m = y[p];
         }
@@ -560,7 +558,7 @@ impl FluxClosure {
                 ok = true;
                 break;
             }
-            band_solve(&self.band, &self.inv_diag, &self.env, b, &mut y);
+            band_solve::<FUSED>(&self.band, &self.inv_diag, &self.env, b, &mut y);
             for (m, &p) in self.mu.iter_mut().zip(&self.pos) {
                 *m += y[p];
             }
@@ -736,16 +734,57 @@ pub fn count_weighted_shares(base: &[f64], inlet: &[u32], n: &[f64], out: &mut [
     }
 }
 
+/// `L Lᵀ = A` in place, rows `from..n` of the band (row-oriented, half-width `b`, row `i`'s
+/// first entry in column `env[i]`), the inverses of the diagonal into `inv_diag`; `false`
+/// at a pivot that is not positive and finite. The dot products are fused when `FUSED`.
+#[inline(always)]
+fn band_factor<const FUSED: bool>(
+    band: &mut [f64],
+    inv_diag: &mut [f64],
+    env: &[usize],
+    b: usize,
+    from: usize,
+) -> bool {
+    let w = b + 1;
+    let at = |i: usize, j: usize| i * w + (j + b - i);
+    for i in from..inv_diag.len() {
+        let j0 = env[i];
+        for j in j0..=i {
+            let k0 = j0.max(env[j]);
+            // Σ_k L_ik L_jk over k0..j: both rows are contiguous in the band.
+            let s = band[at(i, j)]
+                - dot_by::<FUSED>(&band[at(i, k0)..at(i, j)], &band[at(j, k0)..at(j, j)]);
+            if j == i {
+                if !(s > 0.0 && s.is_finite()) {
+                    return false;
+                }
+                band[at(i, i)] = s.sqrt();
+                inv_diag[i] = 1.0 / band[at(i, i)];
+            } else {
+                band[at(i, j)] = s * inv_diag[j];
+            }
+        }
+    }
+    true
+}
+
 /// Solve `L Lᵀ x = y` in place for the banded factor `band` (half-width `b`, the inverses
 /// of its diagonal in `inv_diag`, row `i`'s first entry in column `env[i]`; see
-/// [`FluxClosure::solve_direct`]).
-fn band_solve(band: &[f64], inv_diag: &[f64], env: &[usize], b: usize, x: &mut [f64]) {
+/// [`FluxClosure::solve_direct`]), fused as [`band_factor`] is.
+#[inline(always)]
+fn band_solve<const FUSED: bool>(
+    band: &[f64],
+    inv_diag: &[f64],
+    env: &[usize],
+    b: usize,
+    x: &mut [f64],
+) {
     let n = x.len();
     let w = b + 1;
     let at = |i: usize, j: usize| i * w + (j + b - i);
     for i in 0..n {
         let j0 = env[i];
-        let s = x[i] - dot(&band[at(i, j0)..at(i, i)], &x[j0..i]);
+        let s = x[i] - dot_by::<FUSED>(&band[at(i, j0)..at(i, i)], &x[j0..i]);
         x[i] = s * inv_diag[i];
     }
     for i in (0..n).rev() {

@@ -73,6 +73,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{PbmError, Result};
 use crate::flux::Generator;
+use field::kernels::{madd, with_fma};
 
 /// Right tail of the Poisson series left out by the uniformization.
 pub const POISSON_TAIL: f64 = 1e-14;
@@ -304,7 +305,9 @@ impl Hybrid {
     /// one load of a neighbour's row serves every species and the additions of the species
     /// are independent chains that the processor overlaps and packs into vector
     /// instructions (one species alone is bound by the latency of one addition after
-    /// another).
+    /// another). On an x86-64 processor with AVX2 and FMA (detected at run time) the
+    /// products and additions are fused (one rounding instead of two), so the last bits
+    /// differ from those of other processors; every term is non-negative either way.
     #[allow(clippy::too_many_arguments)]
     fn matvec(
         &self,
@@ -317,20 +320,58 @@ impl Hybrid {
         x: &[f64],
         out: &mut [f64],
     ) {
+        let p = Product {
+            hy: self,
+            d,
+            row_ptr,
+            col,
+            val,
+            n,
+            x,
+        };
+        with_fma(
+            #[inline(always)]
+            |fused| {
+                if fused {
+                    p.run::<true>(ns, out)
+                } else {
+                    p.run::<false>(ns, out)
+                }
+            },
+        );
+    }
+}
+
+/// The operands of [`Hybrid::matvec`].
+#[derive(Clone, Copy)]
+struct Product<'a> {
+    hy: &'a Hybrid,
+    d: &'a [f64],
+    row_ptr: &'a [usize],
+    col: &'a [u32],
+    val: &'a [f64],
+    n: usize,
+    x: &'a [f64],
+}
+
+impl Product<'_> {
+    #[inline(always)]
+    fn run<const FUSED: bool>(self, ns: usize, out: &mut [f64]) {
         match ns {
-            1 => self.matvec_rows::<1>(d, row_ptr, col, val, n, x, out),
-            2 => self.matvec_rows::<2>(d, row_ptr, col, val, n, x, out),
-            3 => self.matvec_rows::<3>(d, row_ptr, col, val, n, x, out),
-            4 => self.matvec_rows::<4>(d, row_ptr, col, val, n, x, out),
-            5 => self.matvec_rows::<5>(d, row_ptr, col, val, n, x, out),
-            6 => self.matvec_rows::<6>(d, row_ptr, col, val, n, x, out),
+            1 => self.rows::<1, FUSED>(out),
+            2 => self.rows::<2, FUSED>(out),
+            3 => self.rows::<3, FUSED>(out),
+            4 => self.rows::<4, FUSED>(out),
+            5 => self.rows::<5, FUSED>(out),
+            6 => self.rows::<6, FUSED>(out),
             // Any number of species, through the compressed rows.
             _ => {
-                for i in 0..n {
+                let (d, x) = (self.d, self.x);
+                for i in 0..self.n {
                     for s in 0..ns {
                         let mut y = d[i] * x[i * ns + s];
-                        for j in row_ptr[i]..row_ptr[i + 1] {
-                            y += val[j] * x[col[j] as usize * ns + s];
+                        for j in self.row_ptr[i]..self.row_ptr[i + 1] {
+                            y = madd::<FUSED>(self.val[j], x[self.col[j] as usize * ns + s], y);
                         }
                         out[i * ns + s] = y;
                     }
@@ -339,51 +380,61 @@ impl Hybrid {
         }
     }
 
-    /// [`matvec`](Self::matvec) for `K` species.
-    #[allow(clippy::too_many_arguments)]
-    fn matvec_rows<const K: usize>(
-        &self,
-        d: &[f64],
-        row_ptr: &[usize],
-        col: &[u32],
-        val: &[f64],
-        n: usize,
-        x: &[f64],
-        out: &mut [f64],
-    ) {
+    /// [`Hybrid::matvec`] for `K` species.
+    #[inline(always)]
+    fn rows<const K: usize, const FUSED: bool>(self, out: &mut [f64]) {
+        let (hy, d, x) = (self.hy, self.d, self.x);
         let row = |i: usize| -> [f64; K] {
             let mut r = [0.0; K];
             r.copy_from_slice(&x[i * K..(i + 1) * K]);
             r
         };
-        let ell = self
+        let ell = hy
             .ell_col
             .chunks_exact(ELL_WIDTH)
-            .zip(self.ell_val.chunks_exact(ELL_WIDTH));
-        let (head, tail) = out.split_at_mut(self.ell_rows * K);
+            .zip(hy.ell_val.chunks_exact(ELL_WIDTH));
+        let (head, tail) = out.split_at_mut(hy.ell_rows * K);
         for (i, ((c, v), o)) in ell.zip(head.chunks_exact_mut(K)).enumerate() {
             let xi = row(i);
             let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xi[s]);
             for k in 0..ELL_WIDTH {
                 let (xk, vk) = (row(c[k] as usize), v[k]);
                 for s in 0..K {
-                    y[s] += vk * xk[s];
+                    y[s] = madd::<FUSED>(vk, xk[s], y[s]);
                 }
             }
             o.copy_from_slice(&y);
         }
-        for (i, o) in (self.ell_rows..n).zip(tail.chunks_exact_mut(K)) {
+        for (i, o) in (hy.ell_rows..self.n).zip(tail.chunks_exact_mut(K)) {
             let xi = row(i);
             let mut y: [f64; K] = std::array::from_fn(|s| d[i] * xi[s]);
-            for j in row_ptr[i]..row_ptr[i + 1] {
-                let (xj, vj) = (row(col[j] as usize), val[j]);
+            for j in self.row_ptr[i]..self.row_ptr[i + 1] {
+                let (xj, vj) = (row(self.col[j] as usize), self.val[j]);
                 for s in 0..K {
-                    y[s] += vj * xj[s];
+                    y[s] = madd::<FUSED>(vj, xj[s], y[s]);
                 }
             }
             o.copy_from_slice(&y);
         }
     }
+}
+
+/// `acc += w x`, with fused multiply-adds where [`Hybrid::matvec`] has them.
+fn axpy(acc: &mut [f64], w: f64, x: &[f64]) {
+    with_fma(
+        #[inline(always)]
+        |fused| {
+            if fused {
+                for (a, &x) in acc.iter_mut().zip(x) {
+                    *a = w.mul_add(x, *a);
+                }
+            } else {
+                for (a, &x) in acc.iter_mut().zip(x) {
+                    *a += w * x;
+                }
+            }
+        },
+    )
 }
 
 impl std::fmt::Debug for Stepper {
@@ -589,13 +640,16 @@ impl Stepper {
                 if o.done {
                     continue;
                 }
-                let wk = o.lw.exp();
-                // Below the mean, weights under 1e-17 are left out (see the doc comment).
-                if wk > 0.0 && (m == 1 || wk >= 1e-17 || (k as f64) >= o.lam) {
-                    let acc = &mut self.acc[j * len..(j + 1) * len];
-                    for (a, &x) in acc.iter_mut().zip(&self.v) {
-                        *a += wk * x;
-                    }
+                // Below the mean, weights under 1e-17 are left out (see the doc comment);
+                // their exponential is not even taken (ln 1e-17 = -39.1, with a margin).
+                let below = m > 1 && (k as f64) < o.lam;
+                let wk = if below && o.lw < -40.0 {
+                    0.0
+                } else {
+                    o.lw.exp()
+                };
+                if wk > 0.0 && (!below || wk >= 1e-17) {
+                    axpy(&mut self.acc[j * len..(j + 1) * len], wk, &self.v);
                     o.wsum += wk;
                 }
                 let lw_next = o.lw + o.ln_lam - ((k + 1) as f64).ln();
@@ -890,6 +944,48 @@ mod tests {
             .collect();
         g.fill(&comp, &u, FaceVelocity::Average);
         (comp, g)
+    }
+
+    /// The fused product (AVX2 + FMA) and the plain one sum the same terms: for every
+    /// number of species they agree to a few units of rounding of the sum of the terms'
+    /// magnitudes, and the dispatched product is one of the two bit for bit. A uniformized
+    /// matrix is non-negative, so the bound is relative to the result itself.
+    #[test]
+    fn the_fused_and_the_plain_products_agree_to_rounding() {
+        let (_, g) = random_generator(5, 11, 0.3);
+        let lam = g.max_exit_rate();
+        let (row_ptr, col, val) = g.csr();
+        let pval: Vec<f64> = val.iter().map(|v| v / lam).collect();
+        let pdiag: Vec<f64> = g.diag().iter().map(|d| (1.0 + d / lam).max(0.0)).collect();
+        let hy = Hybrid::new(row_ptr, col, &pval);
+        let n = g.n_rows();
+        for ns in 1..=8 {
+            let x: Vec<f64> = (0..n * ns).map(|i| 1.0 + ((i * 37) % 101) as f64).collect();
+            let p = Product {
+                hy: &hy,
+                d: &pdiag,
+                row_ptr,
+                col,
+                val: &pval,
+                n,
+                x: &x,
+            };
+            let (mut plain, mut fused, mut dispatched) =
+                (vec![0.0; n * ns], vec![0.0; n * ns], vec![0.0; n * ns]);
+            p.run::<false>(ns, &mut plain);
+            p.run::<true>(ns, &mut fused);
+            hy.matvec(&pdiag, row_ptr, col, &pval, n, ns, &x, &mut dispatched);
+            for ((a, b), c) in plain.iter().zip(&fused).zip(&dispatched) {
+                assert!(
+                    *a > 0.0 && (a - b).abs() <= 8.0 * f64::EPSILON * a,
+                    "{a} {b}"
+                );
+                assert!(c.to_bits() == a.to_bits() || c.to_bits() == b.to_bits());
+            }
+        }
+        let (x, mut acc) = (vec![3.0, 1e-3, 7.5, 2.0, 9.0], vec![1.0; 5]);
+        axpy(&mut acc, 0.25, &x);
+        assert_eq!(acc, [1.75, 1.00025, 2.875, 1.5, 3.25]);
     }
 
     #[test]

@@ -43,6 +43,8 @@
 //! direct sum to `1e-10 Σ_j |α_j r_j|` per output, the scale of the direct sum's own
 //! rounding. Otherwise the model predicts by the direct sum, as before.
 
+use field::kernels::{madd, with_fma};
+
 use super::variogram::Model;
 
 /// Most dimensions moving along one line.
@@ -393,8 +395,24 @@ impl LineIndex {
         true
     }
 
-    /// Add `r'α` of every output at the scaled query `q` to `out`.
+    /// Add `r'α` of every output at the scaled query `q` to `out`. On an x86-64 processor
+    /// with AVX2 and FMA (detected at run time) the sums over the outputs are vector
+    /// instructions with fused multiply-adds (one rounding a term instead of two).
     pub(super) fn add_into(&self, q: &[f64], out: &mut [f64]) {
+        with_fma(
+            #[inline(always)]
+            |fused| {
+                if fused {
+                    self.add_into_in::<true>(q, out)
+                } else {
+                    self.add_into_in::<false>(q, out)
+                }
+            },
+        )
+    }
+
+    #[inline(always)]
+    fn add_into_in<const FUSED: bool>(&self, q: &[f64], out: &mut [f64]) {
         let n_out = self.n_out;
         for line in &self.lines {
             let mut fixed = 1.0;
@@ -465,8 +483,10 @@ impl LineIndex {
                         if !zero {
                             for (p, c) in poly.iter().enumerate().take(deg + 1) {
                                 let (ap, bp) = (&a[p * n_out..], &b[p * n_out..]);
-                                for (o, v) in out.iter_mut().enumerate() {
-                                    *v += c * (bp[o] - ap[o]);
+                                for ((v, x), y) in
+                                    out.iter_mut().zip(&bp[..n_out]).zip(&ap[..n_out])
+                                {
+                                    *v = madd::<FUSED>(*c, x - y, *v);
                                 }
                             }
                         }
@@ -489,8 +509,8 @@ impl LineIndex {
                         };
                         let c = fixed * (beta * anchor + gamma).exp() * sign;
                         let (ab, bb) = (&a[bits * n_out..], &b[bits * n_out..]);
-                        for (o, v) in out.iter_mut().enumerate() {
-                            *v += c * (bb[o] - ab[o]);
+                        for ((v, x), y) in out.iter_mut().zip(&bb[..n_out]).zip(&ab[..n_out]) {
+                            *v = madd::<FUSED>(c, x - y, *v);
                         }
                     }
                 }
