@@ -7,19 +7,40 @@
 //! open on the thread, as `{"blob": [offset, len]}` (offset and length in `f64` values)
 //! with its values appended to the block, and otherwise as a plain JSON array (format 1).
 //! It deserialises either form; a reference reads the block that a [`read_scope`] opened on
-//! the thread, and one outside it, or outside a scope, is an error. The scopes are thread
+//! the thread (the block in memory) or a [`stream_scope`] (the block read from a reader as
+//! the arrays are met, in order: what a model load uses), and one outside it, or outside a
+//! scope, is an error. The scopes are thread
 //! local because serde gives a field no context of its own; each is closed when its guard
 //! drops, error or not.
 
 use std::cell::RefCell;
+use std::io::Read;
 
 use serde::de::Error as _;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 thread_local! {
     static SINK: RefCell<Option<Vec<u8>>> = const { RefCell::new(None) };
-    static SOURCE: RefCell<Option<Vec<u8>>> = const { RefCell::new(None) };
+    static SOURCE: RefCell<Option<Source>> = const { RefCell::new(None) };
 }
+
+/// Where the arrays of a read scope come from.
+enum Source {
+    /// The whole block in memory.
+    Block(Vec<u8>),
+    /// The block read as the arrays are met ([`stream_scope`]).
+    Stream(Stream),
+}
+
+/// A block of `len` values read in one pass; `pos` values of it consumed.
+struct Stream {
+    reader: Box<dyn Read>,
+    pos: u64,
+    len: u64,
+}
+
+/// Bytes converted at a time when a stream is read (64 KiB).
+const CHUNK: usize = 1 << 16;
 
 /// An open write scope; [`WriteScope::finish`] returns the block.
 pub struct WriteScope(());
@@ -49,8 +70,93 @@ pub struct ReadScope(());
 
 /// Open a read scope on this thread over `block`.
 pub fn read_scope(block: Vec<u8>) -> ReadScope {
-    SOURCE.with(|s| *s.borrow_mut() = Some(block));
+    SOURCE.with(|s| *s.borrow_mut() = Some(Source::Block(block)));
     ReadScope(())
+}
+
+/// An open stream scope ([`stream_scope`]); [`StreamScope::finish`] reads what the arrays
+/// left of the block and returns its length.
+pub struct StreamScope(());
+
+/// Open a read scope on this thread over the next `len_bytes` bytes of `reader`, read as the
+/// arrays are met: each array is read straight into its own vector, so the block is never
+/// held whole in memory (a model load touches half the memory it would otherwise). The
+/// arrays must appear in the block in the order they are deserialised (the order
+/// [`serialize`] wrote them, which is the order of the JSON); a reference behind the
+/// position already read is an error, one ahead of it skips the bytes between.
+pub fn stream_scope(reader: Box<dyn Read>, len_bytes: u64) -> StreamScope {
+    let stream = Stream {
+        reader,
+        pos: 0,
+        len: len_bytes / 8,
+    };
+    SOURCE.with(|s| *s.borrow_mut() = Some(Source::Stream(stream)));
+    StreamScope(())
+}
+
+impl StreamScope {
+    /// Close the scope, reading the bytes no array referred to; the bytes of the block read
+    /// in all (fewer than announced where the reader ended early).
+    pub fn finish(self) -> std::io::Result<u64> {
+        match SOURCE.with(|s| s.borrow_mut().take()) {
+            Some(Source::Stream(mut st)) => {
+                let rest = std::io::copy(&mut st.reader, &mut std::io::sink())?;
+                Ok(st.pos * 8 + rest)
+            }
+            _ => Ok(0),
+        }
+    }
+}
+
+impl Drop for StreamScope {
+    fn drop(&mut self) {
+        SOURCE.with(|s| s.borrow_mut().take());
+    }
+}
+
+/// Values `[offset, offset + len)` of the stream, read in order.
+fn read_stream(st: &mut Stream, offset: u64, len: u64) -> Result<Vec<f64>, String> {
+    let end = offset
+        .checked_add(len)
+        .filter(|&e| e <= st.len)
+        .ok_or_else(|| {
+            format!(
+                "array [{offset}, +{len}) outside the {}-byte block",
+                st.len * 8
+            )
+        })?;
+    if offset < st.pos {
+        return Err(format!(
+            "array [{offset}, +{len}) behind the {} values already read: the block is read in              the order of the arrays",
+            st.pos
+        ));
+    }
+    let truncated =
+        |e: std::io::Error| format!("array [{offset}, +{len}): {e} (the file is truncated)");
+    let gap = (offset - st.pos) * 8;
+    let skipped =
+        std::io::copy(&mut (&mut st.reader).take(gap), &mut std::io::sink()).map_err(truncated)?;
+    if skipped != gap {
+        return Err(truncated(std::io::ErrorKind::UnexpectedEof.into()));
+    }
+    // `len` is bounded by the block's announced length; the vector grows as the bytes
+    // arrive, so a length beyond the file costs no allocation beyond what it holds.
+    let n = usize::try_from(len).map_err(|_| format!("array of {len} values"))?;
+    let mut v = Vec::with_capacity(n.min(1 << 23));
+    let mut buf = vec![0u8; CHUNK];
+    let mut left = n;
+    while left > 0 {
+        let take = (left * 8).min(CHUNK);
+        st.reader.read_exact(&mut buf[..take]).map_err(truncated)?;
+        v.extend(buf[..take].chunks_exact(8).map(|c| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(c);
+            f64::from_le_bytes(b)
+        }));
+        left -= take / 8;
+    }
+    st.pos = end;
+    Ok(v)
 }
 
 impl Drop for ReadScope {
@@ -99,10 +205,14 @@ pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error
         Repr::Ref(Ref {
             blob: (offset, len),
         }) => SOURCE.with(|src| {
-            let src = src.borrow();
-            let block = src
-                .as_ref()
-                .ok_or_else(|| D::Error::custom("array stored out of line, but no block"))?;
+            let mut src = src.borrow_mut();
+            let block = match src.as_mut() {
+                Some(Source::Block(b)) => b,
+                Some(Source::Stream(st)) => {
+                    return read_stream(st, offset, len).map_err(D::Error::custom)
+                }
+                None => return Err(D::Error::custom("array stored out of line, but no block")),
+            };
             let range = offset
                 .checked_mul(8)
                 .zip(len.checked_mul(8))
@@ -214,6 +324,39 @@ mod tests {
         assert_eq!(back.c, sample().c);
         let none: T = serde_json::from_str(r#"{"a": [], "b": []}"#).unwrap();
         assert_eq!(none.c, None, "a missing optional array reads as None");
+    }
+
+    #[test]
+    fn a_streamed_block_reads_in_order_skips_gaps_and_refuses_going_back() {
+        let scope = write_scope();
+        let json = serde_json::to_string(&sample()).unwrap();
+        let block = scope.finish();
+        let stream = |block: Vec<u8>| {
+            let len = block.len() as u64;
+            stream_scope(Box::new(std::io::Cursor::new(block)), len)
+        };
+        let s = stream(block.clone());
+        let back: T = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, sample());
+        assert_eq!(s.finish().unwrap(), block.len() as u64);
+        // References ahead of the position skip the values between; the unread tail is
+        // drained and counted.
+        let s = stream(vec![0; 8 * 6]);
+        let gap = r#"{"a": {"blob": [2, 1]}, "b": [{"blob": [4, 1]}]}"#;
+        let t: T = serde_json::from_str(gap).unwrap();
+        assert_eq!((t.a, t.b), (vec![0.0], vec![vec![0.0]]));
+        assert_eq!(s.finish().unwrap(), 48);
+        // Going back, past the end, or a block shorter than announced: errors.
+        for bad in [
+            r#"{"a": {"blob": [2, 1]}, "b": [{"blob": [1, 1]}]}"#,
+            r#"{"a": {"blob": [5, 2]}, "b": []}"#,
+        ] {
+            let _s = stream(vec![0; 8 * 6]);
+            assert!(serde_json::from_str::<T>(bad).is_err(), "{bad}");
+        }
+        let _s = stream_scope(Box::new(std::io::Cursor::new(vec![0; 8])), 48);
+        let e = serde_json::from_str::<T>(r#"{"a": {"blob": [0, 4]}, "b": []}"#).unwrap_err();
+        assert!(e.to_string().contains("truncated"), "{e}");
     }
 
     #[test]

@@ -11,6 +11,9 @@
 //! and its large float arrays refer into the block of raw little-endian `f64` that follows
 //! ([`crate::blob`]): a load copies bytes instead of parsing and decompressing 12 MB of
 //! decimal numbers (full blender: 0.32 s in format 1, figures in `docs/benchmarks.md`).
+//! The block is read in one pass as the JSON names its arrays, each straight into its
+//! vector, so a load never holds the whole file in memory (the reader passed to
+//! [`Rom::read_from`] is moved into that pass, hence `'static`).
 
 use std::io::Read;
 use std::path::Path;
@@ -142,7 +145,7 @@ impl Rom {
             clippy::panic
         )
     )]
-    pub fn read_from(mut r: impl Read, path: &Path) -> Result<Rom> {
+    pub fn read_from(mut r: impl Read + 'static, path: &Path) -> Result<Rom> {
         let mut head = [0u8; 12];
         r.read_exact(&mut head)
             .map_err(|e| RomError::format(path, "magic", e.to_string()))?;
@@ -154,11 +157,26 @@ impl Rom {
             ));
         }
         let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
-        let (json, block) = match version {
+        let file: RomFile = match version {
             MODEL_VERSION => {
+                // The block is read as the JSON names its arrays, each straight into its
+                // vector (`blob::stream_scope`): the file is not held whole in memory.
                 let json = read_sized(&mut r, path, "json", MAX_MODEL_JSON_BYTES)?;
-                let block = read_sized(&mut r, path, "block", MAX_MODEL_BLOCK_BYTES)?;
-                (json, block)
+                let len = read_len(&mut r, path, "block", MAX_MODEL_BLOCK_BYTES)?;
+                let scope = crate::blob::stream_scope(Box::new(r.take(len)), len);
+                let file = serde_json::from_slice(&json)
+                    .map_err(|e| RomError::format(path, "model", e.to_string()))?;
+                let read = scope
+                    .finish()
+                    .map_err(|e| RomError::format(path, "block", e.to_string()))?;
+                if read != len {
+                    return Err(RomError::format(
+                        path,
+                        "block",
+                        format!("{read} of {len} bytes: the file is truncated"),
+                    ));
+                }
+                file
             }
             MODEL_VERSION_GZIP_JSON => {
                 let mut json = Vec::new();
@@ -173,7 +191,9 @@ impl Rom {
                         format!("more than {MAX_MODEL_JSON_BYTES} bytes of JSON once decompressed"),
                     ));
                 }
-                (json, Vec::new())
+                let _scope = crate::blob::read_scope(Vec::new());
+                serde_json::from_slice(&json)
+                    .map_err(|e| RomError::format(path, "model", e.to_string()))?
             }
             _ => {
                 return Err(RomError::Version {
@@ -182,11 +202,6 @@ impl Rom {
                     expected: MODEL_VERSION,
                 })
             }
-        };
-        let file: RomFile = {
-            let _scope = crate::blob::read_scope(block);
-            serde_json::from_slice(&json)
-                .map_err(|e| RomError::format(path, "model", e.to_string()))?
         };
         let bad = |f: &str, m: &str| RomError::format(path, f, m);
         if file.format != "derom-model" {
@@ -277,9 +292,8 @@ impl Rom {
     }
 }
 
-/// A length-prefixed section (`len u64 ‖ bytes`) of at most `max` bytes. The bytes are read
-/// as they come, so a length beyond the file costs no allocation beyond what it holds.
-fn read_sized(r: &mut impl Read, path: &Path, what: &str, max: u64) -> Result<Vec<u8>> {
+/// The length of a section (`len u64`), at most `max` bytes.
+fn read_len(r: &mut impl Read, path: &Path, what: &str, max: u64) -> Result<u64> {
     let mut len = [0u8; 8];
     r.read_exact(&mut len)
         .map_err(|e| RomError::format(path, what, format!("length: {e}")))?;
@@ -291,6 +305,13 @@ fn read_sized(r: &mut impl Read, path: &Path, what: &str, max: u64) -> Result<Ve
             format!("{len} bytes, more than the {max} allowed"),
         ));
     }
+    Ok(len)
+}
+
+/// A length-prefixed section (`len u64 ‖ bytes`) of at most `max` bytes. The bytes are read
+/// as they come, so a length beyond the file costs no allocation beyond what it holds.
+fn read_sized(r: &mut impl Read, path: &Path, what: &str, max: u64) -> Result<Vec<u8>> {
+    let len = read_len(r, path, what, max)?;
     // Reserve what the length announces, up to 64 MiB: a growing buffer would copy the
     // block several times, and an announced length is not trusted beyond that.
     let mut buf = Vec::with_capacity(len.min(1 << 26) as usize);

@@ -1,4 +1,4 @@
-use std::io::Read;
+use std::io::{Cursor, Read};
 use std::path::Path;
 
 use super::*;
@@ -65,7 +65,7 @@ fn format_2_round_trips_bit_for_bit_format_1_still_loads_and_truncation_is_an_er
         assert!(rom.rsd.as_ref().map(|k| k.parts()) == back.rsd.as_ref().map(|k| k.parts()));
         assert!(rom.pca == back.pca);
     }
-    let load = |b: &[u8]| Rom::read_from(b, Path::new("m.drom"));
+    let load = |b: &[u8]| Rom::read_from(Cursor::new(b.to_vec()), Path::new("m.drom"));
     for cut in [12, 19, 20 + 10, bytes.len() / 2, bytes.len() - 1] {
         let e = load(&bytes[..cut])
             .err()
@@ -104,7 +104,7 @@ fn edited_model(rom: &Rom, edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8>
 fn inconsistent_model_files_are_refused() {
     let (_, rom) = fitted();
     assert!(rom.pls.is_some() && rom.rsd.is_some() && !rom.groups.is_empty());
-    let load = |b: Vec<u8>| Rom::read_from(&b[..], Path::new("m.drom"));
+    let load = |b: Vec<u8>| Rom::read_from(Cursor::new(b), Path::new("m.drom"));
     assert!(load(edited_model(&rom, |_| {})).is_ok());
     let err = |b: Vec<u8>| load(b).err().map(|e| e.to_string()).unwrap_or_default();
     // 2^22 cells per axis: the cell count overflowed (a panic in debug builds).
@@ -248,7 +248,8 @@ fn a_pls_that_cannot_be_fitted_is_skipped_with_the_reason_kept() {
     let why = rom.pls_skipped.clone().unwrap_or_default();
     assert!(why.contains("pls_scores_per_component"), "{why}");
     // The reason survives a round trip.
-    let back = Rom::read_from(&edited_model(&rom, |_| {})[..], Path::new("m.drom")).unwrap();
+    let back =
+        Rom::read_from(Cursor::new(edited_model(&rom, |_| {})), Path::new("m.drom")).unwrap();
     assert_eq!(back.pls_skipped, rom.pls_skipped);
     // No sample has an RSD: neither the RSD surface nor the PLS.
     let rom = skipped(RomParams {
@@ -265,7 +266,7 @@ fn a_pls_that_cannot_be_fitted_is_skipped_with_the_reason_kept() {
 #[test]
 fn model_files_without_the_pls_record_load_and_contradictory_ones_are_refused() {
     let (_, rom) = fitted();
-    let load = |b: Vec<u8>| Rom::read_from(&b[..], Path::new("m.drom"));
+    let load = |b: Vec<u8>| Rom::read_from(Cursor::new(b), Path::new("m.drom"));
     let without = RomParams {
         pls_scores_per_component: 0,
         ..RomParams::default()
