@@ -37,6 +37,8 @@ struct Stream {
     reader: Box<dyn Read>,
     pos: u64,
     len: u64,
+    /// Bytes in flight, [`CHUNK`] at most.
+    buf: Vec<u8>,
 }
 
 /// Bytes converted at a time when a stream is read (64 KiB).
@@ -89,6 +91,7 @@ pub fn stream_scope(reader: Box<dyn Read>, len_bytes: u64) -> StreamScope {
         reader,
         pos: 0,
         len: len_bytes / 8,
+        buf: Vec::new(),
     };
     SOURCE.with(|s| *s.borrow_mut() = Some(Source::Stream(stream)));
     StreamScope(())
@@ -143,12 +146,15 @@ fn read_stream(st: &mut Stream, offset: u64, len: u64) -> Result<Vec<f64>, Strin
     // arrive, so a length beyond the file costs no allocation beyond what it holds.
     let n = usize::try_from(len).map_err(|_| format!("array of {len} values"))?;
     let mut v = Vec::with_capacity(n.min(1 << 23));
-    let mut buf = vec![0u8; CHUNK];
     let mut left = n;
     while left > 0 {
         let take = (left * 8).min(CHUNK);
-        st.reader.read_exact(&mut buf[..take]).map_err(truncated)?;
-        v.extend(buf[..take].chunks_exact(8).map(|c| {
+        if st.buf.len() < take {
+            st.buf.resize(take, 0);
+        }
+        let buf = &mut st.buf[..take];
+        st.reader.read_exact(buf).map_err(truncated)?;
+        v.extend(buf.chunks_exact(8).map(|c| {
             let mut b = [0u8; 8];
             b.copy_from_slice(c);
             f64::from_le_bytes(b)
