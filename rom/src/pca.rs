@@ -225,14 +225,31 @@ impl Pca {
     }
 
     /// Reconstruct one state `z = (t P') ∘ s + z̄` (Eq. 7) into `out` (length k), no allocation.
+    ///
+    /// The loadings are stored column by column, so the sum runs over the columns (each
+    /// entry still adds its terms in the order of the scores: the same result bit for bit as
+    /// the sum row by row, in a loop the compiler vectorises).
     pub fn reconstruct_into(&self, t: &[f64], out: &mut [f64]) {
         let p = self.loadings.as_ref();
-        for (j, o) in out.iter_mut().enumerate() {
-            let mut v = 0.0;
-            for (a, ta) in t.iter().enumerate() {
-                v += ta * p[(j, a)];
+        let k = out.len().min(p.nrows());
+        out.fill(0.0);
+        for (a, &ta) in t.iter().enumerate().take(p.ncols()) {
+            let col = p.col(a);
+            match col.try_as_col_major() {
+                Some(c) => {
+                    for (o, &x) in out[..k].iter_mut().zip(c.as_slice()) {
+                        *o += ta * x;
+                    }
+                }
+                None => {
+                    for (j, o) in out[..k].iter_mut().enumerate() {
+                        *o += ta * col[j];
+                    }
+                }
             }
-            *o = v * self.scale[j] + self.mean[j];
+        }
+        for ((o, s), m) in out.iter_mut().zip(&self.scale).zip(&self.mean) {
+            *o = *o * s + m;
         }
     }
 
