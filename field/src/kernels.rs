@@ -87,7 +87,13 @@ mod tests {
         // One rounding instead of two: (1 + 2⁻³⁰)(1 − 2⁻³⁰) − 1 = −2⁻⁶⁰ exactly when fused,
         // 0 when the product is rounded first.
         let e = 2f64.powi(-30);
-        assert_eq!(madd::<true>(1.0 + e, 1.0 - e, -1.0), -e * e);
-        assert_eq!(madd::<false>(1.0 + e, 1.0 - e, -1.0), 0.0);
+        assert_eq!(
+            madd::<true>(1.0 + e, 1.0 - e, -1.0).to_bits(),
+            (-e * e).to_bits()
+        );
+        assert_eq!(
+            madd::<false>(1.0 + e, 1.0 - e, -1.0).to_bits(),
+            0f64.to_bits()
+        );
     }
 }

@@ -985,7 +985,14 @@ mod tests {
         }
         let (x, mut acc) = (vec![3.0, 1e-3, 7.5, 2.0, 9.0], vec![1.0; 5]);
         axpy(&mut acc, 0.25, &x);
-        assert_eq!(acc, [1.75, 1.00025, 2.875, 1.5, 3.25]);
+        // Every product is exact (w = 1/4), so both paths give the same sums.
+        let want: [f64; 5] = [1.75, 1.00025, 2.875, 1.5, 3.25];
+        assert!(
+            acc.iter()
+                .zip(want)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{acc:?}"
+        );
     }
 
     #[test]
