@@ -213,14 +213,21 @@ fn pipeline(a: PipelineArgs) -> anyhow::Result<()> {
     } = prepare(&sc)?;
     let load_s = median_s(a.reps, || prepare(&sc).map(|_| ()))?;
     let scen = runs[0].scenario(&feed, sc.file.pbm.initial_per_compartment);
-    // The model file alone (format 2), and the first predictions of a freshly loaded model,
-    // which build its line indices.
+    // The model file alone (format 2, read for prediction as a run reads it: the file the
+    // model came from, or a copy saved here), and the first predictions of a freshly loaded
+    // model, which build its line indices.
     let tmp = std::env::temp_dir().join(format!("derom-bench-{}.drom", std::process::id()));
-    src.rom.save(&tmp)?;
+    let file = match &src.model_file {
+        Some(f) => f.clone(),
+        None => {
+            src.rom.save(&tmp)?;
+            tmp.clone()
+        }
+    };
     let q0 = scen.schedule.query_at(0.5 * scen.t_end_s).0;
     let timed = || -> anyhow::Result<(f64, f64)> {
         let t0 = std::time::Instant::now();
-        let rom = rom::model::Rom::load(&tmp)?;
+        let rom = rom::model::Rom::load_for_prediction(&file)?;
         let loaded = t0.elapsed().as_secs_f64();
         let nc = rom.mesh.n_cells();
         let mut p = rom.predictor();

@@ -42,6 +42,9 @@ pub struct RomSource {
     pub load_s: f64,
     /// Whether the model came from the cache.
     pub cached: bool,
+    /// The model file the model was loaded from or cached in (`None`: a fit that could not
+    /// be cached).
+    pub model_file: Option<PathBuf>,
 }
 
 /// The ROM settings of a scenario.
@@ -129,13 +132,14 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             .into()),
         (None, Some(m)) => {
             let path = sc.existing("rom.model", m)?;
-            let mut rom =
-                Rom::load(&path).with_context(|| format!("loading model {}", path.display()))?;
+            let mut rom = Rom::load_for_prediction(&path)
+                .with_context(|| format!("loading model {}", path.display()))?;
             rom.params.allow_extrapolation = r.allow_extrapolation;
             Ok(RomSource {
                 rom,
                 dataset: None,
                 digest: None,
+                model_file: Some(path.clone()),
                 path,
                 fit_s: 0.0,
                 load_s: t0.elapsed().as_secs_f64(),
@@ -191,6 +195,7 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             // A cache hit with its digest decodes no cells: the header and the digest are
             // all that the run and its DEM comparison read.
             let cached_rom = load_cached(&file);
+            let mut model_file = cached_rom.as_ref().map(|_| file.clone());
             let cached_digest = cached_rom
                 .as_ref()
                 .and_then(|_| DemDigest::read(&digest_file, ds.n_samples(), per));
@@ -216,17 +221,18 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
                             (rom, t.elapsed().as_secs_f64(), false)
                         }
                     };
-                    if let Err(e) = std::fs::create_dir_all(cache_dir())
+                    let saved = std::fs::create_dir_all(cache_dir())
                         .map_err(anyhow::Error::from)
                         .and_then(|()| {
                             if !cached {
                                 rom.save(&file)?;
                             }
                             digest.write(&digest_file).map_err(anyhow::Error::from)
-                        })
-                    {
+                        });
+                    if let Err(e) = &saved {
                         eprintln!("derom: warning: ROM not cached ({e:#})");
                     }
+                    model_file = saved.is_ok().then(|| file.clone());
                     (rom, digest, full, fit_s, cached)
                 }
             };
@@ -239,6 +245,7 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
                 fit_s,
                 load_s: t0.elapsed().as_secs_f64(),
                 cached,
+                model_file,
             })
         }
     }
@@ -300,7 +307,7 @@ fn load_cached(file: &Path) -> Option<Rom> {
     if !file.is_file() {
         return None;
     }
-    match Rom::load(file) {
+    match Rom::load_for_prediction(file) {
         Ok(r) => Some(r),
         Err(e) => {
             eprintln!(

@@ -39,6 +39,8 @@ struct Stream {
     len: u64,
     /// Bytes in flight, [`CHUNK`] at most.
     buf: Vec<u8>,
+    /// Leave the arrays of [`nested`] lists unread ([`stream_scope_without_lists`]).
+    skip_lists: bool,
 }
 
 /// Bytes converted at a time when a stream is read (64 KiB).
@@ -87,14 +89,32 @@ pub struct StreamScope(());
 /// [`serialize`] wrote them, which is the order of the JSON); a reference behind the
 /// position already read is an error, one ahead of it skips the bytes between.
 pub fn stream_scope(reader: Box<dyn Read>, len_bytes: u64) -> StreamScope {
+    open_stream(reader, len_bytes, false)
+}
+
+/// [`stream_scope`], except that the arrays of every [`nested`] list stored out of line are
+/// not read: each reads as an empty vector (one per array, so the list keeps its length)
+/// and its bytes are skipped. The Kriging models' training outputs are the only such lists,
+/// and a prediction does not read them.
+pub fn stream_scope_without_lists(reader: Box<dyn Read>, len_bytes: u64) -> StreamScope {
+    open_stream(reader, len_bytes, true)
+}
+
+fn open_stream(reader: Box<dyn Read>, len_bytes: u64, skip_lists: bool) -> StreamScope {
     let stream = Stream {
         reader,
         pos: 0,
         len: len_bytes / 8,
         buf: Vec::new(),
+        skip_lists,
     };
     SOURCE.with(|s| *s.borrow_mut() = Some(Source::Stream(stream)));
     StreamScope(())
+}
+
+/// Whether the open scope leaves [`nested`] lists unread.
+fn skipping_lists() -> bool {
+    SOURCE.with(|s| matches!(&*s.borrow(), Some(Source::Stream(st)) if st.skip_lists))
 }
 
 impl StreamScope {
@@ -266,8 +286,18 @@ pub mod nested {
         s.collect_seq(v.iter().map(|x| One(x)))
     }
 
-    /// Deserialise.
+    /// Deserialise (out-of-line arrays as empty vectors under
+    /// [`stream_scope_without_lists`](super::stream_scope_without_lists)).
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec<f64>>, D::Error> {
+        if super::skipping_lists() {
+            return Ok(Vec::<super::Repr>::deserialize(d)?
+                .into_iter()
+                .map(|r| match r {
+                    super::Repr::Inline(v) => v,
+                    super::Repr::Ref(_) => Vec::new(),
+                })
+                .collect());
+        }
         Ok(Vec::<Owned>::deserialize(d)?
             .into_iter()
             .map(|o| o.0)

@@ -592,6 +592,18 @@ impl TransportRom {
     /// Rebuild from the on-disk form, checking its consistency against a mesh of `n_cells`
     /// cells and `dims` inputs.
     pub fn assemble(parts: TransportParts, n_cells: usize, dims: usize) -> Result<TransportRom> {
+        Self::assemble_with(parts, n_cells, dims, OrdinaryKriging::assemble)
+    }
+
+    /// [`TransportRom::assemble`] with each Kriging model rebuilt by `kriging`
+    /// ([`OrdinaryKriging::assemble`], or [`OrdinaryKriging::assemble_without_outputs`] for
+    /// parts read without their training outputs).
+    pub fn assemble_with(
+        parts: TransportParts,
+        n_cells: usize,
+        dims: usize,
+        kriging: fn(KrigingParts) -> Result<OrdinaryKriging>,
+    ) -> Result<TransportRom> {
         let bad = |msg: String| RomError::InvalidParameter {
             name: "model transport",
             msg,
@@ -616,7 +628,7 @@ impl TransportRom {
         let kriging: Vec<OrdinaryKriging> = parts
             .kriging
             .into_iter()
-            .map(OrdinaryKriging::assemble)
+            .map(kriging)
             .collect::<Result<_>>()?;
         if let Some(h) = kriging.get(N_FIELDS) {
             if h.n_outputs() != 1 || h.dims() != dims {

@@ -144,6 +144,7 @@ impl OrdinaryKriging {
                     nugget_ratio: vg.nugget_ratio().max(p.min_nugget_ratio),
                     variogram: vg,
                     solution: None,
+                    outputs_read: true,
                 },
                 sills,
                 corr,
@@ -265,6 +266,7 @@ impl OrdinaryKriging {
                             nugget_ratio: lr.eta,
                             variogram: vg,
                             solution: None,
+                            outputs_read: true,
                         },
                         lr,
                         sills,
@@ -289,6 +291,7 @@ impl OrdinaryKriging {
             scaler: parts.scaler,
             x: parts.x,
             y: parts.y,
+            outputs_read: true,
             train_x: parts.train_x,
             variogram: parts.variogram,
             nugget_ratio: lr.eta,
@@ -305,6 +308,28 @@ impl OrdinaryKriging {
 
     /// Rebuild from saved parts: with a saved solution, without factorising `K`.
     pub fn assemble(parts: KrigingParts) -> Result<OrdinaryKriging> {
+        Self::assemble_with(parts, None, None)
+    }
+
+    /// [`assemble`](Self::assemble) from parts whose training outputs were not read (each
+    /// output an empty vector, `crate::blob::stream_scope_without_lists`): the model
+    /// predicts from its saved solution, which it needs, and its parts cannot be assembled
+    /// again ([`OrdinaryKriging::has_outputs`] is false).
+    pub fn assemble_without_outputs(mut parts: KrigingParts) -> Result<OrdinaryKriging> {
+        if parts.solution.is_none() {
+            return Err(RomError::InvalidParameter {
+                name: "Kriging parts",
+                msg: "a model without its saved solution needs its training outputs".into(),
+            });
+        }
+        if let Some(i) = parts.y.iter().position(|v| !v.is_empty()) {
+            return Err(RomError::DimensionMismatch {
+                what: "Kriging outputs left unread",
+                expected: 0,
+                found: parts.y[i].len(),
+            });
+        }
+        parts.outputs_read = false;
         Self::assemble_with(parts, None, None)
     }
 
@@ -326,10 +351,12 @@ impl OrdinaryKriging {
             variogram,
             nugget_ratio,
             solution,
+            outputs_read,
         } = parts;
         let n = x.len() / dims.max(1);
         let n_train = train_x.as_ref().map_or(n, |t| t.len() / dims.max(1));
-        if let Some(i) = y.iter().position(|v| v.len() != n_train) {
+        let expected = if outputs_read { n_train } else { 0 };
+        if let Some(i) = y.iter().position(|v| v.len() != expected) {
             return Err(RomError::DimensionMismatch {
                 what: "Kriging outputs",
                 expected: n_train,
@@ -354,6 +381,7 @@ impl OrdinaryKriging {
                 scaler,
                 x,
                 y,
+                outputs_read,
                 train_x,
                 variogram,
                 nugget_ratio,
@@ -378,6 +406,7 @@ impl OrdinaryKriging {
                 variogram,
                 nugget_ratio,
                 solution: None,
+                outputs_read: true,
             };
             return Ok(Self::from_low_rank(parts, lr, calibrated));
         }
@@ -429,6 +458,7 @@ impl OrdinaryKriging {
             scaler,
             x,
             y,
+            outputs_read: true,
             train_x: None,
             variogram,
             nugget_ratio: eta,

@@ -299,8 +299,12 @@ pub struct OrdinaryKriging {
     /// Scaled inputs the estimate sums over, `n × d` row-major: the training inputs, or
     /// the basis inputs of a low-rank model.
     x: Vec<f64>,
-    /// Training outputs, one vector per output (at `train_x` for a low-rank model).
+    /// Training outputs, one vector per output (at `train_x` for a low-rank model); empty
+    /// vectors where `outputs_read` is false.
     y: Vec<Vec<f64>>,
+    /// Whether `y` holds the training outputs: false for a model read for prediction only
+    /// ([`OrdinaryKriging::assemble_without_outputs`]), whose parts cannot be saved.
+    outputs_read: bool,
     /// The scaled training inputs of a low-rank model (`None`: exact, they are `x`).
     train_x: Option<Vec<f64>>,
     variogram: Fitted,
@@ -368,6 +372,15 @@ pub struct KrigingParts {
     /// The solved system (absent in older files).
     #[serde(default)]
     pub solution: Option<KrigingSolution>,
+    /// Whether `y` holds the training outputs (not stored: true as read by
+    /// [`OrdinaryKriging::assemble`], set false by
+    /// [`OrdinaryKriging::assemble_without_outputs`]).
+    #[serde(skip, default = "outputs_read_default")]
+    pub outputs_read: bool,
+}
+
+fn outputs_read_default() -> bool {
+    true
 }
 
 impl OrdinaryKriging {
@@ -388,12 +401,20 @@ impl OrdinaryKriging {
                 mean: self.mean.clone(),
                 sill: self.sill.clone(),
             }),
+            outputs_read: self.outputs_read,
         }
     }
 
     /// Input dimensions.
     pub fn dims(&self) -> usize {
         self.dims
+    }
+
+    /// Whether the training outputs were read ([`OrdinaryKriging::assemble_without_outputs`]
+    /// leaves them out); [`OrdinaryKriging::parts`] of a model without them cannot be
+    /// assembled again.
+    pub fn has_outputs(&self) -> bool {
+        self.outputs_read
     }
 
     /// Number of samples the estimate sums over (the basis of a low-rank model).

@@ -22,6 +22,7 @@ fn a_model_rebuilt_from_its_saved_solution_predicts_the_same_without_refactoring
     assert!(loaded.factor.get().is_none(), "no factorisation on load");
     let refactored = OrdinaryKriging::assemble(KrigingParts {
         solution: None,
+        outputs_read: true,
         ..saved
     })
     .unwrap();
@@ -275,6 +276,7 @@ fn with_variogram(x: &[f64], y: &[f64], model: Model, ranges: Vec<f64>) -> Ordin
         },
         nugget_ratio: 1e-3,
         solution: None,
+        outputs_read: true,
     })
     .unwrap()
 }
@@ -484,6 +486,7 @@ fn uncorrelated_groups_factor_by_blocks_with_the_estimate_and_variance_of_the_fu
         variogram: vg.clone(),
         nugget_ratio: 1e-3,
         solution: None,
+        outputs_read: true,
     })
     .unwrap();
     assert!(matches!(ok.factor.get(), Some(factor::Factor::Blocks(b)) if b.len() == 3));
@@ -545,6 +548,7 @@ fn repeated_inputs_factor_through_the_distinct_ones_with_the_estimate_and_varian
         variogram: vg.clone(),
         nugget_ratio: 1e-2,
         solution: None,
+        outputs_read: true,
     })
     .unwrap();
     assert!(
@@ -581,6 +585,7 @@ fn low_rank_model(
         variogram: vg.clone(),
         nugget_ratio: eta,
         solution: None,
+        outputs_read: true,
     })
     .unwrap()
 }

@@ -92,8 +92,18 @@ impl Rom {
         }
     }
 
-    /// Save atomically, in format 2 (module docs).
+    /// Save atomically, in format 2 (module docs). A model loaded by
+    /// [`Rom::load_for_prediction`] is refused: it lacks its training outputs.
     pub fn save(&self, path: &Path) -> Result<()> {
+        if !self.has_outputs() {
+            return Err(RomError::InvalidParameter {
+                name: "model",
+                msg: format!(
+                    "{}: loaded for prediction only, without its training outputs; load it with Rom::load to save it",
+                    path.display()
+                ),
+            });
+        }
         let file = self.file();
         let scope = crate::blob::write_scope();
         let json = serde_json::to_vec(&file)
@@ -132,10 +142,36 @@ impl Rom {
         Self::read_from(std::io::BufReader::new(f), path)
     }
 
+    /// [`Rom::load`] without the Kriging models' training outputs, which a prediction does
+    /// not read (10 MB of the 18 MB stored full-blender model): every check of
+    /// [`Rom::read_from`] still applies, the predictions are the same bit for bit, and the
+    /// model cannot be saved again ([`Rom::save`] refuses it; [`Rom::has_outputs`]).
+    pub fn load_for_prediction(path: &Path) -> Result<Rom> {
+        let f = std::fs::File::open(path).map_err(|e| RomError::io(path, e))?;
+        Self::read(std::io::BufReader::new(f), path, false)
+    }
+
+    /// Whether every Kriging model holds its training outputs (false after
+    /// [`Rom::load_for_prediction`]).
+    pub fn has_outputs(&self) -> bool {
+        self.groups.iter().all(|g| g.kriging.has_outputs())
+            && self.rsd.as_ref().is_none_or(OrdinaryKriging::has_outputs)
+            && self
+                .transport
+                .as_ref()
+                .is_none_or(|t| t.kriging.iter().all(OrdinaryKriging::has_outputs))
+    }
+
     /// [`Rom::load`] from any reader; `path` names it in errors. At most
     /// [`MAX_MODEL_JSON_BYTES`] of decompressed JSON are read, so a corrupt or hostile file
     /// (a gzip bomb) cannot make the reader allocate more than that bound plus the model it
     /// describes.
+    pub fn read_from(r: impl Read + 'static, path: &Path) -> Result<Rom> {
+        Self::read(r, path, true)
+    }
+
+    /// [`Rom::read_from`]; without `outputs`, the training outputs of a format-2 file are
+    /// skipped ([`Rom::load_for_prediction`]).
     #[cfg_attr(
         not(test),
         deny(
@@ -145,7 +181,7 @@ impl Rom {
             clippy::panic
         )
     )]
-    pub fn read_from(mut r: impl Read + 'static, path: &Path) -> Result<Rom> {
+    fn read(mut r: impl Read + 'static, path: &Path, outputs: bool) -> Result<Rom> {
         let mut head = [0u8; 12];
         r.read_exact(&mut head)
             .map_err(|e| RomError::format(path, "magic", e.to_string()))?;
@@ -157,13 +193,21 @@ impl Rom {
             ));
         }
         let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
+        // Whether the training outputs were left unread (format 2 without `outputs`).
+        let mut skipped = false;
         let file: RomFile = match version {
             MODEL_VERSION => {
                 // The block is read as the JSON names its arrays, each straight into its
                 // vector (`blob::stream_scope`): the file is not held whole in memory.
                 let json = read_sized(&mut r, path, "json", MAX_MODEL_JSON_BYTES)?;
                 let len = read_len(&mut r, path, "block", MAX_MODEL_BLOCK_BYTES)?;
-                let scope = crate::blob::stream_scope(Box::new(r.take(len)), len);
+                skipped = !outputs;
+                let reader = Box::new(r.take(len));
+                let scope = if outputs {
+                    crate::blob::stream_scope(reader, len)
+                } else {
+                    crate::blob::stream_scope_without_lists(reader, len)
+                };
                 let file = serde_json::from_slice(&json)
                     .map_err(|e| RomError::format(path, "model", e.to_string()))?;
                 let read = scope
@@ -226,6 +270,11 @@ impl Rom {
         if file.input_lo.len() != d || file.input_hi.len() != d || file.t2_limit.len() != 3 {
             return Err(bad("inputs", "input ranges do not match the input set"));
         }
+        let assemble = if skipped {
+            OrdinaryKriging::assemble_without_outputs
+        } else {
+            OrdinaryKriging::assemble
+        };
         let mut groups = Vec::with_capacity(file.groups.len());
         for (c, first, parts) in file.groups {
             let n_components = file.pca.get(c).map(Pca::n_components);
@@ -237,7 +286,7 @@ impl Rom {
             groups.push(ScoreGroup {
                 comp: c,
                 first,
-                kriging: OrdinaryKriging::assemble(parts)?,
+                kriging: assemble(parts)?,
             });
         }
         if file
@@ -250,7 +299,7 @@ impl Rom {
                 "the RSD model needs the input set and one output",
             ));
         }
-        let rsd = file.rsd.map(OrdinaryKriging::assemble).transpose()?;
+        let rsd = file.rsd.map(assemble).transpose()?;
         if let Some((pls, cols)) = &file.pls {
             // `rsd_from_scores` reads score `a` of component `c` for every column, then
             // `predict_row` the PLS means and coefficients of those columns.
@@ -270,7 +319,7 @@ impl Rom {
         }
         let transport = file
             .transport
-            .map(|t| TransportRom::assemble(t, n, 3))
+            .map(|t| TransportRom::assemble_with(t, n, 3, assemble))
             .transpose()
             .map_err(|e| RomError::format(path, "transport", e.to_string()))?;
         Ok(Rom {

@@ -46,6 +46,48 @@ fn save_load_round_trip_predicts_identically() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Read for prediction, a model leaves its training outputs unread: it predicts the same
+/// field, score variances and RSD bit for bit as the full load, and refuses to be saved,
+/// which the full load still does; a format-1 file (arrays inline) keeps its outputs.
+#[test]
+fn a_model_read_for_prediction_predicts_the_same_and_cannot_be_saved() {
+    let (ds, rom) = fitted();
+    let dir = tempfile::tempdir().unwrap();
+    let (p, p1) = (dir.path().join("m.drom"), dir.path().join("m1.drom"));
+    rom.save(&p).unwrap();
+    rom.save_format1(&p1).unwrap();
+    let full = Rom::load(&p).unwrap();
+    let lean = Rom::load_for_prediction(&p).unwrap();
+    assert!(rom.has_outputs() && full.has_outputs() && !lean.has_outputs());
+    assert!(lean.groups.iter().all(|g| !g.kriging.has_outputs()));
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let n = 3 * ds.n_cells();
+    for (prev_rpm, rpm, t) in [(60.0, 130.0, 0.75), (130.0, 90.0, 4.0)] {
+        let q = Query {
+            prev_rpm,
+            rpm,
+            t_since_change_s: t,
+        };
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        full.predictor().predict_into(q, &mut a).unwrap();
+        lean.predictor().predict_into(q, &mut b).unwrap();
+        assert_eq!(bits(&a), bits(&b));
+        let (va, vb) = (
+            full.predict_scores_with_variance(q).unwrap(),
+            lean.predict_scores_with_variance(q).unwrap(),
+        );
+        assert_eq!(format!("{va:?}"), format!("{vb:?}"));
+        let (ra, rb) = (full.predict_rsd(q).unwrap(), lean.predict_rsd(q).unwrap());
+        assert_eq!(format!("{ra:?}"), format!("{rb:?}"));
+    }
+    let again = dir.path().join("again.drom");
+    let e = lean.save(&again).unwrap_err().to_string();
+    assert!(e.contains("prediction only"), "{e}");
+    assert!(!again.exists());
+    full.save(&again).unwrap();
+    assert!(Rom::load_for_prediction(&p1).unwrap().has_outputs());
+}
+
 #[test]
 fn format_2_round_trips_bit_for_bit_format_1_still_loads_and_truncation_is_an_error() {
     let (_, rom) = fitted();
