@@ -30,8 +30,8 @@
 //! of compartments reaches an outlet face; a ridge of 1e-12 of its largest diagonal keeps it
 //! definite otherwise). `L μ = r` is solved directly, by a banded Cholesky factorisation with
 //! the compartments ordered by x slice (the outlet slice last, so an active-set pass, which
-//! changes only outlet weights, factorises only the rows from the first outlet compartment
-//! on), where its cost `n b²/2` (bandwidth `b`, the largest index gap of
+//! changes only outlet weights, factorises again only the trailing block of rows and columns
+//! from the first outlet compartment on), where its cost `n b²/2` (bandwidth `b`, the largest index gap of
 //! a face) is at most [`DIRECT_MAX_WORK`], refined iteratively up to three times: the
 //! 6 × 6 × 6 blender (`b` ≤ 36) costs ~10⁵ multiply-adds where conjugate gradients needed
 //! hundreds of iterations, the weights `min(N_p, N_q)` spanning five decades. Larger meshes,
@@ -464,8 +464,10 @@ impl FluxClosure {
     /// Banded Cholesky solve of `L μ = r` (`r` left unchanged), in the slice order; `false`
     /// where it does not apply, a pivot is not positive, or the residual exceeds
     /// [`DIRECT_TOL`]. With `outlet_pass`, only the outlet faces' weights changed since the
-    /// last factorisation (an active-set pass of the same projection): the rows before the
-    /// first outlet compartment keep their factor and only the rest is factorised again.
+    /// last factorisation (an active-set pass of the same projection): the factor's columns
+    /// before the first outlet compartment stay (they depend only on the rows before it)
+    /// and only the trailing block is assembled and factorised again, the same numbers bit
+    /// for bit as a factorisation of the whole rows.
     /// The dot products of the factorisation and the substitutions are fused where the
     /// processor has FMA ([`with_fma`]).
     fn solve_direct(&mut self, outlet_pass: bool) -> bool {
@@ -497,13 +499,21 @@ impl FluxClosure {
         self.factored = false;
         let pos = &self.pos;
         let band = &mut self.band;
-        band[from * w..].fill(0.0);
+        // Rows `from..n`, columns `from..`: an outlet pass changes only the diagonal of the
+        // outlet rows, so the factor's columns before `from` stay as they are (the same
+        // numbers the factorisation would compute again, bit for bit) and only the
+        // trailing block is assembled and factorised again.
+        for i in from..n {
+            band[i * w + (from + b).saturating_sub(i).min(w)..(i + 1) * w].fill(0.0);
+        }
         for (k, &(p, q, _, _)) in self.faces.iter().enumerate() {
             let (rp, rq) = (pos[p as usize], pos[q as usize]);
             let c = self.cf[k];
             let (hi, lo) = if rp > rq { (rp, rq) } else { (rq, rp) };
             if hi >= from {
-                band[at(hi, lo)] -= c;
+                if lo >= from {
+                    band[at(hi, lo)] -= c;
+                }
                 band[at(hi, hi)] += c;
             }
             if lo >= from {
@@ -734,9 +744,10 @@ pub fn count_weighted_shares(base: &[f64], inlet: &[u32], n: &[f64], out: &mut [
     }
 }
 
-/// `L Lᵀ = A` in place, rows `from..n` of the band (row-oriented, half-width `b`, row `i`'s
-/// first entry in column `env[i]`), the inverses of the diagonal into `inv_diag`; `false`
-/// at a pivot that is not positive and finite. The dot products are fused when `FUSED`.
+/// `L Lᵀ = A` in place, rows and columns `from..n` of the band (row-oriented, half-width
+/// `b`, row `i`'s first entry in column `env[i]`; the columns before `from` already hold the
+/// factor), the inverses of the diagonal into `inv_diag`; `false` at a pivot that is not
+/// positive and finite. The dot products are fused when `FUSED`.
 #[inline(always)]
 fn band_factor<const FUSED: bool>(
     band: &mut [f64],
@@ -749,7 +760,7 @@ fn band_factor<const FUSED: bool>(
     let at = |i: usize, j: usize| i * w + (j + b - i);
     for i in from..inv_diag.len() {
         let j0 = env[i];
-        for j in j0..=i {
+        for j in j0.max(from)..=i {
             let k0 = j0.max(env[j]);
             // Σ_k L_ik L_jk over k0..j: both rows are contiguous in the band.
             let s = band[at(i, j)]
@@ -798,4 +809,67 @@ fn band_solve<const FUSED: bool>(
 
 fn norm(a: &[f64]) -> f64 {
     dot(a, a).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::CompartmentParams;
+    use crate::test_field::TestField;
+
+    /// An active-set projection that closes outlet faces refactorises only the trailing
+    /// block of the band in each later pass. Its direct solves must all succeed (no
+    /// conjugate-gradient fallback) and give the fluxes that conjugate gradients alone give,
+    /// to their tolerance, with continuity met in every compartment.
+    #[test]
+    fn the_outlet_passes_refactorise_only_the_trailing_block_and_solve_exactly() {
+        let f = TestField::cube(5, 0.1);
+        let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
+        let n = comp.len();
+        let mut s = 7u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let counts: Vec<f64> = (0..n).map(|_| 5.0 + 50.0 * rnd()).collect();
+        let mut j = vec![0.0; 3 * n];
+        for (i, c) in counts.iter().enumerate() {
+            j[i] = c * (0.05 + 0.1 * rnd());
+            j[n + i] = c * 0.05 * (rnd() - 0.5);
+            j[2 * n + i] = c * 0.05 * (rnd() - 0.5);
+        }
+        // Half the outlet compartments point back in: their faces close pass by pass.
+        for (k, &i) in comp.outlet().iter().enumerate() {
+            if k % 2 == 1 {
+                j[i as usize] = -j[i as usize];
+            }
+        }
+        let mut source = vec![0.0; n];
+        for &i in comp.inlet() {
+            source[i as usize] = 100.0 / comp.inlet().len() as f64;
+        }
+        let mut direct = FluxClosure::new(&comp);
+        assert!(direct.band_width.is_some());
+        direct.project(&counts, &j, &source).unwrap();
+        let st = direct.stats;
+        assert!(st.outlets_closed > 0, "{st:?}");
+        assert_eq!(st.cg_iterations, 0, "a direct solve fell back: {st:?}");
+        assert!(st.defect_after < 1e-10, "{st:?}");
+        let mut cg = FluxClosure::new(&comp);
+        cg.band_width = None;
+        cg.project(&counts, &j, &source).unwrap();
+        assert!(cg.stats.cg_iterations > 0);
+        assert_eq!(cg.stats.outlets_closed, st.outlets_closed);
+        let scale = direct.face_flux.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (a, b) in direct
+            .face_flux
+            .iter()
+            .chain(&direct.outlet_flux)
+            .zip(cg.face_flux.iter().chain(&cg.outlet_flux))
+        {
+            assert!((a - b).abs() <= 1e-8 * scale, "{a} against {b}");
+        }
+    }
 }
