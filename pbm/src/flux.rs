@@ -445,12 +445,9 @@ mod tests {
         let mut g = Generator::new(&comp, false);
         let n = comp.len();
         let mut u = vec![0.0; 3 * n];
-        let mut state = 12345u64;
+        let mut rnd = crate::test_field::uniform(12345);
         for v in &mut u {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            *v = ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.2;
+            *v = (rnd() - 0.5) * 0.2;
         }
         g.fill(&comp, &u, FaceVelocity::Average);
         let mut colsum = vec![0.0; g.n_rows()];
@@ -498,13 +495,7 @@ mod tests {
         let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
         let n = comp.len();
         let mut g = Generator::new(&comp, true);
-        let mut state = 99u64;
-        let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = crate::test_field::uniform(99);
         let u: Vec<f64> = (0..3 * n).map(|_| (rnd() - 0.4) * 0.2).collect();
         g.fill(&comp, &u, FaceVelocity::Upwind);
         let base = g.clone();

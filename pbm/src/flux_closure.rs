@@ -826,13 +826,7 @@ mod tests {
         let f = TestField::cube(5, 0.1);
         let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
         let n = comp.len();
-        let mut s = 7u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = crate::test_field::uniform(7);
         let counts: Vec<f64> = (0..n).map(|_| 5.0 + 50.0 * rnd()).collect();
         let mut j = vec![0.0; 3 * n];
         for (i, c) in counts.iter().enumerate() {

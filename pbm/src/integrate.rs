@@ -421,17 +421,19 @@ impl Product<'_> {
 
 /// `acc += w x`, with fused multiply-adds where [`Hybrid::matvec`] has them.
 fn axpy(acc: &mut [f64], w: f64, x: &[f64]) {
+    #[inline(always)]
+    fn run<const FUSED: bool>(acc: &mut [f64], w: f64, x: &[f64]) {
+        for (a, &x) in acc.iter_mut().zip(x) {
+            *a = madd::<FUSED>(w, x, *a);
+        }
+    }
     with_fma(
         #[inline(always)]
         |fused| {
             if fused {
-                for (a, &x) in acc.iter_mut().zip(x) {
-                    *a = w.mul_add(x, *a);
-                }
+                run::<true>(acc, w, x)
             } else {
-                for (a, &x) in acc.iter_mut().zip(x) {
-                    *a += w * x;
-                }
+                run::<false>(acc, w, x)
             }
         },
     )
@@ -933,14 +935,9 @@ mod tests {
         let f = TestField::cube(n, 0.1);
         let comp = Compartments::new(&CompartmentParams::default(), &f).unwrap();
         let mut g = Generator::new(&comp, false);
-        let mut s = seed;
+        let mut rnd = crate::test_field::uniform(seed);
         let u: Vec<f64> = (0..3 * comp.len())
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.3) * scale_m_per_s
-            })
+            .map(|_| (rnd() - 0.3) * scale_m_per_s)
             .collect();
         g.fill(&comp, &u, FaceVelocity::Average);
         (comp, g)

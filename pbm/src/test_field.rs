@@ -296,3 +296,17 @@ pub fn cube_mesh(n: usize, side_m: f64) -> Mesh {
         periodic_x: false,
     }
 }
+
+/// Uniform numbers in `[0, 1)` from a 64-bit linear congruential generator (Knuth's MMIX
+/// constants, the top 53 bits) seeded with `seed`: the unit tests' reproducible random
+/// fields.
+#[cfg(test)]
+pub(crate) fn uniform(seed: u64) -> impl FnMut() -> f64 {
+    let mut s = seed;
+    move || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
