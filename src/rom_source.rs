@@ -195,47 +195,47 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
             // A cache hit with its digest decodes no cells: the header and the digest are
             // all that the run and its DEM comparison read.
             let cached_rom = load_cached(&file);
-            let mut model_file = cached_rom.as_ref().map(|_| file.clone());
             let cached_digest = cached_rom
                 .as_ref()
                 .and_then(|_| DemDigest::read(&digest_file, ds.n_samples(), per));
-            let (mut rom, digest, dataset, fit_s, cached) = match (cached_rom, cached_digest) {
-                (Some(rom), Some(d)) => (rom, d, head, 0.0, true),
-                (cached_rom, _) => {
-                    let bytes = match bytes.take() {
-                        Some(b) => b,
-                        None => std::fs::read(&path)
-                            .with_context(|| format!("reading {}", path.display()))?,
-                    };
-                    let full = Dataset::read_from(bytes.as_slice(), &path)
-                        .with_context(|| format!("reading dataset {}", path.display()))?;
-                    let digest = DemDigest::of(&full);
-                    let (rom, fit_s, cached) = match cached_rom {
-                        Some(rom) => (rom, 0.0, true),
-                        None => {
-                            let t = Instant::now();
-                            let rom =
-                                fit_params.fit(&full, rows.as_deref()).with_context(|| {
-                                    format!("fitting the ROM to {}", path.display())
-                                })?;
-                            (rom, t.elapsed().as_secs_f64(), false)
-                        }
-                    };
-                    let saved = std::fs::create_dir_all(cache_dir())
-                        .map_err(anyhow::Error::from)
-                        .and_then(|()| {
-                            if !cached {
-                                rom.save(&file)?;
+            // `in_file`: the model is in `file` (read from it, or fitted and saved there).
+            let (mut rom, digest, dataset, fit_s, cached, in_file) =
+                match (cached_rom, cached_digest) {
+                    (Some(rom), Some(d)) => (rom, d, head, 0.0, true, true),
+                    (cached_rom, _) => {
+                        let bytes = match bytes.take() {
+                            Some(b) => b,
+                            None => std::fs::read(&path)
+                                .with_context(|| format!("reading {}", path.display()))?,
+                        };
+                        let full = Dataset::read_from(bytes.as_slice(), &path)
+                            .with_context(|| format!("reading dataset {}", path.display()))?;
+                        let digest = DemDigest::of(&full);
+                        let (rom, fit_s, cached) = match cached_rom {
+                            Some(rom) => (rom, 0.0, true),
+                            None => {
+                                let t = Instant::now();
+                                let rom =
+                                    fit_params.fit(&full, rows.as_deref()).with_context(|| {
+                                        format!("fitting the ROM to {}", path.display())
+                                    })?;
+                                (rom, t.elapsed().as_secs_f64(), false)
                             }
-                            digest.write(&digest_file).map_err(anyhow::Error::from)
-                        });
-                    if let Err(e) = &saved {
-                        eprintln!("derom: warning: ROM not cached ({e:#})");
+                        };
+                        let saved = std::fs::create_dir_all(cache_dir())
+                            .map_err(anyhow::Error::from)
+                            .and_then(|()| {
+                                if !cached {
+                                    rom.save(&file)?;
+                                }
+                                digest.write(&digest_file).map_err(anyhow::Error::from)
+                            });
+                        if let Err(e) = &saved {
+                            eprintln!("derom: warning: ROM not cached ({e:#})");
+                        }
+                        (rom, digest, full, fit_s, cached, cached || saved.is_ok())
                     }
-                    model_file = saved.is_ok().then(|| file.clone());
-                    (rom, digest, full, fit_s, cached)
-                }
-            };
+                };
             rom.params.allow_extrapolation = r.allow_extrapolation;
             Ok(RomSource {
                 rom,
@@ -245,7 +245,7 @@ pub fn load(sc: &Loaded) -> anyhow::Result<RomSource> {
                 fit_s,
                 load_s: t0.elapsed().as_secs_f64(),
                 cached,
-                model_file,
+                model_file: in_file.then_some(file),
             })
         }
     }

@@ -150,7 +150,8 @@ fn read_stream(st: &mut Stream, offset: u64, len: u64) -> Result<Vec<f64>, Strin
         })?;
     if offset < st.pos {
         return Err(format!(
-            "array [{offset}, +{len}) behind the {} values already read: the block is read in              the order of the arrays",
+            "array [{offset}, +{len}) behind the {} values already read: the block is read in \
+             the order of the arrays",
             st.pos
         ));
     }

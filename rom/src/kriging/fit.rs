@@ -322,13 +322,7 @@ impl OrdinaryKriging {
                 msg: "a model without its saved solution needs its training outputs".into(),
             });
         }
-        if let Some(i) = parts.y.iter().position(|v| !v.is_empty()) {
-            return Err(RomError::DimensionMismatch {
-                what: "Kriging outputs left unread",
-                expected: 0,
-                found: parts.y[i].len(),
-            });
-        }
+        // `assemble_with` checks that every output is empty.
         parts.outputs_read = false;
         Self::assemble_with(parts, None, None)
     }
@@ -359,7 +353,7 @@ impl OrdinaryKriging {
         if let Some(i) = y.iter().position(|v| v.len() != expected) {
             return Err(RomError::DimensionMismatch {
                 what: "Kriging outputs",
-                expected: n_train,
+                expected,
                 found: y[i].len(),
             });
         }

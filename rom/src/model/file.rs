@@ -193,20 +193,19 @@ impl Rom {
             ));
         }
         let version = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
-        // Whether the training outputs were left unread (format 2 without `outputs`).
-        let mut skipped = false;
+        // Whether the training outputs are left unread (format 2 without `outputs`).
+        let skipped = !outputs && version == MODEL_VERSION;
         let file: RomFile = match version {
             MODEL_VERSION => {
                 // The block is read as the JSON names its arrays, each straight into its
                 // vector (`blob::stream_scope`): the file is not held whole in memory.
                 let json = read_sized(&mut r, path, "json", MAX_MODEL_JSON_BYTES)?;
                 let len = read_len(&mut r, path, "block", MAX_MODEL_BLOCK_BYTES)?;
-                skipped = !outputs;
                 let reader = Box::new(r.take(len));
-                let scope = if outputs {
-                    crate::blob::stream_scope(reader, len)
-                } else {
+                let scope = if skipped {
                     crate::blob::stream_scope_without_lists(reader, len)
+                } else {
+                    crate::blob::stream_scope(reader, len)
                 };
                 let file = serde_json::from_slice(&json)
                     .map_err(|e| RomError::format(path, "model", e.to_string()))?;
