@@ -42,6 +42,20 @@ pub fn drift(h: &[f64], w: usize) -> Option<f64> {
     (a > 0.0).then(|| (b - a) / a)
 }
 
+/// How long the series `h` has stayed settled at its end, in samples: the largest `m` such
+/// that the [`drift`] of every trailing `w`-sample window ending at one of the last `m + 1`
+/// samples is within `±tol` (`h[..h.len() − j]` for `j = 0 … m`). `None` when the last window
+/// itself is not within `±tol` (or the series is shorter than `w`). A level is "settled and
+/// held for `m · Δt` after" in the sense of a segment whose last `w` samples settled first
+/// `m` samples before its end.
+pub fn settled_span(h: &[f64], w: usize, tol: f64) -> Option<usize> {
+    let ok = |n: usize| drift(&h[..n], w).is_some_and(|d| d.abs() <= tol);
+    if !ok(h.len()) {
+        return None;
+    }
+    Some((w..h.len()).rev().take_while(|&n| ok(n)).count())
+}
+
 /// `∫ y dx` by the trapezoid rule.
 pub fn trapezoid(x: &[f64], y: &[f64]) -> f64 {
     x.windows(2)
@@ -497,6 +511,23 @@ pub fn compare_with_dem(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_step_stays_settled_from_the_first_window_whose_start_third_holds_one_old_value() {
+        // 100 samples at 100, then 300 samples at 300; windows of 150 (thirds of 50), ±2 %.
+        // A window ending at n holds 150 − n + 100 old values in its first third while
+        // n < 250: one old value gives (300 − 296) / 296 = 1.35 %, two give 2.74 %. So the
+        // windows ending at n = 249 … 400 are settled: 151 samples before the end.
+        let mut h = vec![100.0; 100];
+        h.extend([300.0; 300]);
+        assert_eq!(settled_span(&h, 150, 0.02), Some(151));
+        // A constant tail: every window from the first full one.
+        assert_eq!(settled_span(&[7.0; 40], 15, 0.02), Some(25));
+        // Not settled at the end: none.
+        let ramp: Vec<f64> = (0..60).map(|k| 100.0 + 2.0 * f64::from(k)).collect();
+        assert_eq!(settled_span(&ramp, 15, 0.02), None);
+        assert_eq!(settled_span(&[1.0; 10], 15, 0.02), None);
+    }
 
     #[test]
     fn drift_of_a_constant_is_zero_and_of_a_ramp_its_slope() {

@@ -45,3 +45,5 @@ run full-v2-descending scenarios/dem/full_blender.in scenarios/dem/schedules/ful
     -var geom scenarios/dem/geometry/full-blender-weir08 -var weir_h 0.08 -var seed 104729
 run full-v2-low scenarios/dem/full_blender.in scenarios/dem/schedules/full-v2-low.toml \
     -var geom scenarios/dem/geometry/full-blender-weir08 -var weir_h 0.08 -var seed 104723
+run full-v2-high scenarios/dem/full_blender.in scenarios/dem/schedules/full-v2-high.toml \
+    -var geom scenarios/dem/geometry/full-blender-weir08 -var weir_h 0.08 -var seed 104717

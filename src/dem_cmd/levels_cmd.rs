@@ -41,6 +41,17 @@ pub struct Level {
     pub drift: Option<f64>,
     /// `|drift| ≤ tolerance`.
     pub settled: bool,
+    /// The drift of the `drift_window_s` window that ends `drift_window_s` before the
+    /// segment's end (see [`drift`]); `None` when the segment is shorter than twice the
+    /// window.
+    pub drift_before: Option<f64>,
+    /// Settled over both windows: the level settled and was then held for at least
+    /// `drift_window_s`.
+    pub held: bool,
+    /// How long before the segment's end its trailing window came within the tolerance and
+    /// stayed there without a break (s; [`derom::compare::settled_span`]); `None` when it
+    /// is not settled. Stricter than `held`: one noisy window breaks the span.
+    pub settled_span_s: Option<f64>,
     /// Fewest and most outlet-slice cells holding more than the dataset's RSD threshold
     /// over the last `mean_window_s`.
     pub outlet_cells_above_threshold: (usize, usize),
@@ -144,6 +155,13 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
             });
             let d = drift(h, n_drift);
             let settled = d.is_some_and(|d| d.abs() <= a.tolerance);
+            let drift_before = h
+                .len()
+                .checked_sub(n_drift)
+                .and_then(|n| drift(&h[..n], n_drift));
+            let held = settled && drift_before.is_some_and(|d| d.abs() <= a.tolerance);
+            let settled_span_s =
+                derom::compare::settled_span(h, n_drift, a.tolerance).map(|m| m as f64 * dt);
             let first = &ds.samples[s.start];
             let change_s = first.t_s - first.t_since_change_s;
             let t1 = ds.samples[s.end - 1].t_s;
@@ -177,6 +195,9 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                 holdup_mean: tail.iter().sum::<f64>() / tail.len().max(1) as f64,
                 drift: d,
                 settled,
+                drift_before,
+                held,
+                settled_span_s,
                 outlet_cells_above_threshold: (
                     cells.iter().copied().min().unwrap_or(0),
                     cells.iter().copied().max().unwrap_or(0),
@@ -200,16 +221,17 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "| campaign | rpm | duration (s) | hold-up (mean of last {} s) | drift over last {} s | settled (±{} %) | outlet cells > {} | outlet-slice RSD / binomial alone |",
+        "| campaign | rpm | duration (s) | hold-up (mean of last {} s) | drift over last {} s | settled (±{} %) | drift over the {} s before | held (settled over both) | unbroken span (s) | outlet cells > {} | outlet-slice RSD / binomial alone |",
         a.mean_window_s,
         a.drift_window_s,
         a.tolerance * 100.0,
+        a.drift_window_s,
         ds.rsd_min_particles
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for l in &lv {
         println!(
-            "| {} | {:.2} | {:.1} | {:.0} | {} | {} | {}–{} | {} |",
+            "| {} | {:.2} | {:.1} | {:.0} | {} | {} | {} | {} | {} | {}–{} | {} |",
             l.campaign,
             l.rpm,
             l.duration_s,
@@ -217,6 +239,10 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
             l.drift
                 .map_or("–".into(), |d| format!("{:+.1} %", d * 100.0)),
             if l.settled { "yes" } else { "no" },
+            l.drift_before
+                .map_or("–".into(), |d| format!("{:+.1} %", d * 100.0)),
+            if l.held { "yes" } else { "no" },
+            l.settled_span_s.map_or("–".into(), |t| format!("{t:.1}")),
             l.outlet_cells_above_threshold.0,
             l.outlet_cells_above_threshold.1,
             l.outlet_rsd
@@ -228,11 +254,19 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
         .filter(|l| l.settled)
         .map(|l| format!("{:.1}", l.rpm))
         .collect();
+    let held: Vec<String> = lv
+        .iter()
+        .filter(|l| l.held)
+        .map(|l| format!("{:.1}", l.rpm))
+        .collect();
     println!(
-        "\n{} of {} segments settled: {} rpm",
+        "\n{} of {} segments settled: {} rpm; {} of them settled {} s before the end too (held): {} rpm",
         settled.len(),
         lv.len(),
-        settled.join(", ")
+        settled.join(", "),
+        held.len(),
+        a.drift_window_s,
+        held.join(", ")
     );
     if lv.iter().any(|l| l.exit_ages.is_some()) {
         println!(
