@@ -33,6 +33,45 @@ pub struct PcaParams {
     pub unit_variance: bool,
 }
 
+/// The singular values `σ` (non-increasing) and the right singular vectors `V` (`k ×
+/// min(N, k)`, columns) of `zc` (`N × k`): the thin SVD without its left vectors `U`,
+/// which the PCA never reads (its scores are `Z_c V`, [`Pca::transform`]). faer's SVD of a
+/// tall matrix factorises `Z_c = Q R` first and takes the SVD of `R`; without `U` it skips
+/// computing `U_R` and applying `Q` to it, about half the work at `N ≫ k`. `V` and `σ` are
+/// those of the full thin SVD bit for bit (test
+/// `the_svd_without_u_gives_the_thin_svds_v_and_sigma`).
+fn singular_values_and_right_vectors(zc: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>)> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::svd::{svd, svd_scratch, ComputeSvdVectors};
+    let (n, k) = (zc.nrows(), zc.ncols());
+    let size = n.min(k);
+    let par = faer::get_global_parallelism();
+    let mut sigma = faer::diag::Diag::<f64>::zeros(size);
+    let mut v = Mat::<f64>::zeros(k, size);
+    let mut buf = MemBuffer::new(svd_scratch::<f64>(
+        n,
+        k,
+        ComputeSvdVectors::No,
+        ComputeSvdVectors::Thin,
+        par,
+        Default::default(),
+    ));
+    svd(
+        zc,
+        sigma.as_mut(),
+        None,
+        Some(v.as_mut()),
+        par,
+        MemStack::new(&mut buf),
+        Default::default(),
+    )
+    .map_err(|_| RomError::NoConvergence {
+        what: "PCA thin SVD",
+    })?;
+    let s = (0..size).map(|a| sigma[a]).collect();
+    Ok((s, v))
+}
+
 impl PcaParams {
     /// Keep components up to `fraction` of the variance, centring only.
     pub fn variance(fraction: f64) -> Self {
@@ -94,10 +133,7 @@ impl PcaParams {
             })
             .collect();
         let zc = Mat::from_fn(n, k, |i, j| (z[(i, j)] - mean[j]) / scale[j]);
-        let svd = zc.thin_svd().map_err(|_| RomError::NoConvergence {
-            what: "PCA thin SVD",
-        })?;
-        let s: Vec<f64> = (0..n.min(k)).map(|a| svd.S()[a]).collect();
+        let (s, v) = singular_values_and_right_vectors(zc.as_ref())?;
         let total: f64 = s.iter().map(|v| v * v).sum();
         let explained: Vec<f64> = s
             .iter()
@@ -124,7 +160,6 @@ impl PcaParams {
                 c.max(1)
             }
         };
-        let v = svd.V();
         let loadings = Mat::from_fn(k, n_keep, |i, a| v[(i, a)]);
         let score_var: Vec<f64> = s[..n_keep]
             .iter()
@@ -278,6 +313,34 @@ mod tests {
     fn random(n: usize, k: usize, seed: u64) -> Mat<f64> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         Mat::from_fn(n, k, |_, _| rng.gen_range(-1.0..1.0))
+    }
+
+    #[test]
+    fn the_svd_without_u_gives_the_thin_svds_v_and_sigma() {
+        // Tall (the QR path, N ≫ k), square, wide and tiny shapes.
+        for (n, k, seed) in [
+            (2000, 40, 5),
+            (300, 140, 6),
+            (50, 50, 7),
+            (8, 12, 8),
+            (3, 2, 9),
+        ] {
+            let z = random(n, k, seed);
+            let full = z.thin_svd().unwrap();
+            let (s, v) = singular_values_and_right_vectors(z.as_ref()).unwrap();
+            assert_eq!(s.len(), n.min(k));
+            assert_eq!((v.nrows(), v.ncols()), (k, n.min(k)));
+            for (a, sa) in s.iter().enumerate() {
+                assert_eq!(sa.to_bits(), full.S()[a].to_bits(), "σ_{a} of {n}x{k}");
+                for i in 0..k {
+                    assert_eq!(
+                        v[(i, a)].to_bits(),
+                        full.V()[(i, a)].to_bits(),
+                        "V[{i},{a}] of {n}x{k}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
