@@ -153,13 +153,14 @@ pub fn levels(ds: &dem::Dataset, a: &LevelsArgs) -> Vec<Level> {
                     rsd.iter().map(|x| x.1).sum::<f64>() / k,
                 )
             });
+            let within = |d: Option<f64>| d.is_some_and(|d| d.abs() <= a.tolerance);
             let d = drift(h, n_drift);
-            let settled = d.is_some_and(|d| d.abs() <= a.tolerance);
+            let settled = within(d);
             let drift_before = h
                 .len()
                 .checked_sub(n_drift)
                 .and_then(|n| drift(&h[..n], n_drift));
-            let held = settled && drift_before.is_some_and(|d| d.abs() <= a.tolerance);
+            let held = settled && within(drift_before);
             let settled_span_s =
                 derom::compare::settled_span(h, n_drift, a.tolerance).map(|m| m as f64 * dt);
             let first = &ds.samples[s.start];
@@ -229,6 +230,7 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
         ds.rsd_min_particles
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let pct = |d: Option<f64>| d.map_or("–".into(), |d| format!("{:+.1} %", d * 100.0));
     for l in &lv {
         println!(
             "| {} | {:.2} | {:.1} | {:.0} | {} | {} | {} | {} | {} | {}–{} | {} |",
@@ -236,11 +238,9 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
             l.rpm,
             l.duration_s,
             l.holdup_mean,
-            l.drift
-                .map_or("–".into(), |d| format!("{:+.1} %", d * 100.0)),
+            pct(l.drift),
             if l.settled { "yes" } else { "no" },
-            l.drift_before
-                .map_or("–".into(), |d| format!("{:+.1} %", d * 100.0)),
+            pct(l.drift_before),
             if l.held { "yes" } else { "no" },
             l.settled_span_s.map_or("–".into(), |t| format!("{t:.1}")),
             l.outlet_cells_above_threshold.0,
@@ -249,16 +249,13 @@ pub fn run(a: LevelsArgs) -> anyhow::Result<()> {
                 .map_or("–".into(), |(d, b)| format!("{d:.3} / {b:.3}"))
         );
     }
-    let settled: Vec<String> = lv
-        .iter()
-        .filter(|l| l.settled)
-        .map(|l| format!("{:.1}", l.rpm))
-        .collect();
-    let held: Vec<String> = lv
-        .iter()
-        .filter(|l| l.held)
-        .map(|l| format!("{:.1}", l.rpm))
-        .collect();
+    let rpms = |keep: fn(&Level) -> bool| -> Vec<String> {
+        lv.iter()
+            .filter(|l| keep(l))
+            .map(|l| format!("{:.1}", l.rpm))
+            .collect()
+    };
+    let (settled, held) = (rpms(|l| l.settled), rpms(|l| l.held));
     println!(
         "\n{} of {} segments settled: {} rpm; {} of them settled {} s before the end too (held): {} rpm",
         settled.len(),
